@@ -1,0 +1,37 @@
+"""The paper's first-order linear plant, eq. (6): ``x' = -a x + b u``, ``y = x``."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+from plants.base import Components, Plant
+from plants.ops import Ops
+
+
+def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+    """``x' = -a x + b u`` (a = 2, b = 3 in the paper)."""
+    return [-p["a"] * x[0] + p["b"] * u[0]]
+
+
+def output(x: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+    """``y = x``."""
+    return [x[0]]
+
+
+def make() -> Plant:
+    """The plant with the paper's parameters and test condition (x0 = 1 to y_r = 0, |u| <= 1)."""
+    return Plant(
+        name="first_order",
+        rhs=rhs,
+        output_map=output,
+        state_names=("x",),
+        input_names=("u",),
+        output_names=("y",),
+        u_low=(-1.0,),
+        u_high=(1.0,),
+        x0=(1.0,),
+        y_ref=(0.0,),
+        params={"a": 2.0, "b": 3.0},
+        description="x' = -2x + 3u, y = x (paper eq. 6)",
+    )
