@@ -1,0 +1,87 @@
+"""The controller interface shared by every controller family, model-based or learned.
+
+A controller is built once from a plant and its typed settings, reset at the start of each episode,
+and asked once per sample for the commanded input. It returns what it *wants*; the closed-loop harness
+saturates that command to the plant's bounds, identically for every controller, and logs both.
+
+The model-based controllers (``place``, ``lqr``, ``mpc``) read the plant's model (its dynamics,
+linearisation and equilibria) when they are built. TD3 does not: it is model-free and learns from
+interaction only. That asymmetry is the point of the comparison.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol, runtime_checkable
+
+import numpy as np
+
+from plants import ConfigError, Plant, equilibrium, wrap_angle
+
+STATUS_OK = "ok"
+"""The status of a step on which the controller computed its command as designed."""
+
+
+@dataclass(frozen=True)
+class Specification:
+    """The response specification a controller is designed (or trained) for.
+
+    The paper asks the closed-loop error to follow ``e' + K e = 0``: a first-order decay with rate
+    ``K`` (rise time ``ln 10 / K`` from the start to 90 %).
+    """
+
+    K: float = 1.0
+    """Desired error-decay rate in 1/s; must be finite and > 0."""
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.K, int | float) and math.isfinite(self.K) and self.K > 0):
+            raise ConfigError(f"K must be a finite number > 0 (1/s), got {self.K!r}")
+
+
+@runtime_checkable
+class Controller(Protocol):
+    """What the harness needs of a controller."""
+
+    name: str
+    """Registry name, e.g. ``"lqr"``."""
+    status: str
+    """Outcome of the latest :meth:`make_step`: :data:`STATUS_OK`, or what went wrong and which
+    documented fallback produced the command (e.g. ``"fallback: solver failed (...)"``)."""
+
+    def reset(self) -> None:
+        """Forget per-episode state (warm starts, filters) before a new episode."""
+
+    def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Commanded input at time ``t`` (s) for state ``x`` (n_x,) and reference ``r`` (n_y,).
+
+        Returns an array of shape (n_u,). It may lie outside the input bounds; the harness saturates.
+        """
+        ...
+
+
+class Feedforward:
+    """Steady state ``(x_ss, u_ss)`` for a reference, cached while the reference does not change.
+
+    Linear state-feedback laws ``u = u_ss - K (x - x_ss)`` use it so that the closed loop settles on
+    the reference; errors on angle states are wrapped to the shortest signed angle.
+    """
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self._angles = np.asarray(plant.angle_states)
+        self._r: np.ndarray | None = None
+        self._ss: tuple[np.ndarray, np.ndarray] = (np.zeros(plant.n_x), np.zeros(plant.n_u))
+
+    def steady_state(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``(x_ss (n_x,), u_ss (n_u,))`` with ``f(x_ss, u_ss) = 0`` and ``g(x_ss) = r``."""
+        r = np.asarray(r, dtype=float)
+        if self._r is None or not np.array_equal(r, self._r):
+            self._ss = equilibrium(self.plant, r)
+            self._r = r.copy()
+        return self._ss
+
+    def state_error(self, x: np.ndarray, x_ss: np.ndarray) -> np.ndarray:
+        """``x - x_ss`` with angle components wrapped, shape (n_x,)."""
+        dx = np.asarray(x, dtype=float) - x_ss
+        return np.where(self._angles, wrap_angle(dx), dx)
