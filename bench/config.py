@@ -1,0 +1,215 @@
+"""Run configuration: frozen, typed, resolved once and written into every result.
+
+``--set key=value`` overrides reach three places:
+
+- ``K=4``, ``seed=1``, ``threads=1``: the run itself (the specification ``e' + K e = 0`` and the root seed);
+- ``plant.dt=0.01``, ``plant.x0=0.5,0``, ``plant.y_ref=1``, ``plant.u_low=-2``, ``plant.u_high=2``,
+  ``plant.integrator=rk4``, and any named parameter such as ``plant.wn=2``: the plant;
+- ``<controller>.<field>=value``, e.g. ``lqr.Q=1,0.1`` or ``mpc.horizon=20``: a controller's settings.
+
+Values are parsed by the type of the field they set; tuples are comma-separated, ``none`` restores a
+derived default, and non-finite numbers are refused.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import types
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Any
+
+from controllers import Specification, get_controller
+from plants import ConfigError, Plant, make_plant
+
+
+@dataclass(frozen=True)
+class PlantDefaults:
+    """What a run uses for a plant unless told otherwise."""
+
+    K: float
+    """Specification ``e' + K e = 0`` (1/s)."""
+    steps: int
+    """Test horizon in samples."""
+
+
+PLANT_DEFAULTS: Mapping[str, PlantDefaults] = types.MappingProxyType(
+    {
+        # The paper's reference entries: Table I-1, Table II-2 and Table III-3.
+        "first_order": PlantDefaults(K=4.0, steps=200),
+        "second_order": PlantDefaults(K=1.0, steps=400),
+        "pendulum": PlantDefaults(K=2.0, steps=200),
+    }
+)
+FALLBACK_DEFAULTS = PlantDefaults(K=1.0, steps=200)
+"""Defaults for a plant registered by a user."""
+
+_PLANT_FIELDS = ("dt", "x0", "y_ref", "u_low", "u_high", "integrator")
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """Everything that determines a ``bench run``; the resolved form is stored with its results."""
+
+    plant: str
+    """Registry name of the plant."""
+    controllers: tuple[str, ...]
+    """Registry names of the controllers, in the order they run and are reported."""
+    steps: int
+    """Closed-loop horizon in samples."""
+    spec: Specification
+    """The response specification (K) the controllers are designed for."""
+    seed: int = 0
+    """Root seed; the classical controllers here are deterministic, learned ones split it."""
+    threads: int = 1
+    """Threads a learned controller's torch may use (``torch.set_num_threads``): the count changes
+    its bits, so it is fixed and recorded."""
+    plant_overrides: Mapping[str, Any] = field(default_factory=dict)
+    """Plant fields and parameters changed from the plant's defaults."""
+    settings: Mapping[str, Any] = field(default_factory=dict)
+    """Settings dataclass per controller name."""
+
+    def build_plant(self) -> Plant:
+        """The plant with the overrides applied (validated)."""
+        plant = make_plant(self.plant)
+        fields = {k: v for k, v in self.plant_overrides.items() if k in _PLANT_FIELDS}
+        params = {k: v for k, v in self.plant_overrides.items() if k not in _PLANT_FIELDS}
+        return plant.replace(**fields).with_params(**params)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-serialisable form (settings as field dicts)."""
+        return {
+            "steps": self.steps,
+            "spec": dataclasses.asdict(self.spec),
+            "seed": self.seed,
+            "threads": self.threads,
+            "plant_overrides": dict(self.plant_overrides),
+            "controllers": {n: dataclasses.asdict(s) for n, s in self.settings.items()},
+        }
+
+
+def parse_controllers(text: str) -> tuple[str, ...]:
+    """``"place,lqr"`` -> ``("place", "lqr")``, each name checked against the registry."""
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise ConfigError("the controller list is empty; give one or more of: place, lqr, mpc")
+    if len(set(names)) != len(names):
+        raise ConfigError(f"controller list has duplicates: {','.join(names)}")
+    for name in names:
+        get_controller(name)
+    return names
+
+
+def _float(text: str, key: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise ConfigError(f"{key} must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise ConfigError(f"{key} must be a finite number, got {text!r}")
+    return value
+
+
+def _int(text: str, key: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise ConfigError(f"{key} must be an integer, got {text!r}") from None
+
+
+def _bool(text: str, key: str) -> bool:
+    lowered = text.strip().lower()
+    if lowered not in ("true", "false", "1", "0", "yes", "no"):
+        raise ConfigError(f"{key} must be true or false, got {text!r}")
+    return lowered in ("true", "1", "yes")
+
+
+def parse_value(text: str, hint: Any, key: str) -> Any:
+    """Parse ``text`` as the type ``hint`` (float, int, bool, str, tuple of floats, optional)."""
+    args = typing.get_args(hint)
+    if type(None) in args:
+        if text.strip().lower() == "none":
+            return None
+        hint = next(a for a in args if a is not type(None))
+    if typing.get_origin(hint) is tuple:
+        parts = [p for p in text.split(",") if p.strip()]
+        if not parts:
+            raise ConfigError(f"{key} needs at least one value, got {text!r}")
+        return tuple(_float(p, key) for p in parts)
+    parsers = {float: _float, int: _int, bool: _bool}
+    if hint in parsers:
+        return parsers[hint](text, key)
+    return text.strip()
+
+
+def _split(assignment: str) -> tuple[str, str]:
+    key, sep, value = assignment.partition("=")
+    if not sep or not key.strip():
+        raise ConfigError(f"--set takes key=value, got {assignment!r}")
+    return key.strip(), value
+
+
+def _plant_override(name: str, value: str, key: str) -> Any:
+    if name == "integrator":
+        return value.strip()
+    if name == "dt":
+        return _float(value, key)
+    if name in _PLANT_FIELDS:
+        return parse_value(value, tuple[float, ...], key)
+    return _float(value, key)
+
+
+def _settings_override(current: Any, field_name: str, value: str, key: str) -> Any:
+    hints = typing.get_type_hints(type(current))
+    if field_name not in hints:
+        valid = ", ".join(f.name for f in dataclasses.fields(current))
+        raise ConfigError(f"unknown setting {key!r}; valid for {key.split('.')[0]}: {valid}")
+    return dataclasses.replace(current, **{field_name: parse_value(value, hints[field_name], key)})
+
+
+def resolve(
+    plant: str,
+    controllers: str,
+    *,
+    steps: int | None = None,
+    overrides: Sequence[str] = (),
+) -> RunConfig:
+    """Build a validated :class:`RunConfig` from command-line style inputs.
+
+    Raises
+    ------
+    ConfigError
+        On any unknown name or invalid value; the message says what is valid.
+    """
+    names = parse_controllers(controllers)
+    defaults = PLANT_DEFAULTS.get(plant, FALLBACK_DEFAULTS)
+    make_plant(plant)  # unknown plant names fail here, listing the valid ones
+    K, seed, threads = defaults.K, 0, 1
+    plant_overrides: dict[str, Any] = {}
+    settings = {n: get_controller(n).settings() for n in names}
+    for assignment in overrides:
+        key, value = _split(assignment)
+        head, _, tail = key.partition(".")
+        if key == "K":
+            K = _float(value, key)
+        elif key == "seed":
+            seed = _int(value, key)
+        elif key == "threads":
+            threads = _int(value, key)
+            if threads < 1:
+                raise ConfigError(f"threads must be an integer >= 1, got {value!r}")
+        elif head == "plant" and tail:
+            plant_overrides[tail] = _plant_override(tail, value, key)
+        elif head in settings and tail:
+            settings[head] = _settings_override(settings[head], tail, value, key)
+        else:
+            groups = ", ".join(["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)])
+            raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
+    steps = defaults.steps if steps is None else steps
+    if steps < 2:
+        raise ConfigError(f"--steps must be an integer >= 2, got {steps}")
+    config = RunConfig(plant, names, steps, Specification(K=K), seed, threads, plant_overrides, settings)
+    config.build_plant()  # validate the overrides now, before anything runs
+    return config

@@ -1,0 +1,139 @@
+"""Run a configuration end to end: build, simulate, score, and write the results atomically.
+
+A run directory holds ``config.json`` (the resolved configuration and provenance), ``metrics.csv``
+(one row per controller), ``trajectories.csv`` (long format, one row per controller and step) and the
+reports rendered from those files. Everything is written into a hidden temporary folder beside the
+destination and renamed into place at the end, so an interrupted or failed run leaves nothing behind.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import datetime as dt
+import json
+import os
+import shutil
+import sys
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+import reports
+from bench import provenance
+from bench.config import RunConfig
+from bench.harness import Trajectory, simulate
+from bench.metrics import evaluate
+from controllers import make_controller
+from plants import ConfigError, Plant
+
+
+@dataclass(frozen=True)
+class RunResult:
+    """What a run produced, in memory and on disk."""
+
+    config: RunConfig
+    plant: Plant
+    metrics: pd.DataFrame
+    """One row per controller, the columns of :class:`bench.metrics.Metrics`."""
+    trajectories: tuple[Trajectory, ...]
+    out: Path | None
+    """The run directory, or ``None`` if nothing was written."""
+
+
+def simulate_all(config: RunConfig, *, progress: bool = False) -> tuple[Plant, list[Trajectory]]:
+    """Build the plant and each controller and run every closed loop."""
+    plant = config.build_plant()
+    trajectories = []
+    for name in tqdm(config.controllers, desc="controllers", disable=not progress, file=sys.stderr):
+        controller = make_controller(name, plant, config.settings[name], config.spec)
+        trajectories.append(simulate(plant, controller, config.steps))
+    return plant, trajectories
+
+
+def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFrame:
+    """Long-format table: one row per controller and step (the schema of ``trajectories.csv``)."""
+
+    def channel(name: str, arr: np.ndarray, names: tuple[str, ...]) -> dict[str, object]:
+        if arr.shape[1] == 1:
+            return {name: arr[:, 0]}
+        return {f"{name}_{n}": arr[:, i] for i, n in enumerate(names)}
+
+    frames = []
+    for tr in trajectories:
+        cols: dict[str, object] = {"controller": tr.controller, "k": range(len(tr.t)), "t": tr.t}
+        cols.update({f"x_{n}": tr.x[:, i] for i, n in enumerate(plant.state_names)})
+        cols.update(channel("y", tr.y, plant.output_names))
+        cols.update(channel("r", tr.r, plant.output_names))
+        cols.update(channel("e", tr.e, plant.output_names))
+        cols.update(channel("u_cmd", tr.u_cmd, plant.input_names))
+        cols.update(channel("u", tr.u, plant.input_names))
+        cols.update({"status": tr.status, "step_ms": tr.step_s * 1e3})
+        frames.append(pd.DataFrame(cols))
+    return pd.concat(frames, ignore_index=True)
+
+
+def default_out_dir(plant: str, root: Path = Path("runs")) -> Path:
+    """``runs/<UTC time>-<plant>``, with a counter if that exists already."""
+    stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
+    out = root / f"{stamp}-{plant}"
+    n = 2
+    while out.exists():
+        out, n = root / f"{stamp}-{plant}-{n}", n + 1
+    return out
+
+
+def _write_json(path: Path, data: object) -> None:
+    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+
+
+def write_run(result: RunResult, out: Path, *, command: str) -> Path:
+    """Write a run directory at ``out`` atomically (temporary folder, then rename)."""
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    try:
+        config = {
+            "plant": result.plant.describe(),
+            **result.config.to_dict(),
+            "provenance": provenance.collect(
+                seed=result.config.seed, threads=result.config.threads, command=command
+            ),
+        }
+        _write_json(tmp / "config.json", config)
+        result.metrics.to_csv(tmp / "metrics.csv", index=False)
+        trajectory_table(result.plant, list(result.trajectories)).to_csv(tmp / "trajectories.csv", index=False)
+        reports.render(tmp)
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def run(config: RunConfig, out: Path | None = None, *, command: str = "", progress: bool = False) -> RunResult:
+    """Simulate every controller of ``config``, score it, and (if ``out`` is given) write the results.
+
+    Parameters
+    ----------
+    config : RunConfig
+    out : Path, optional
+        Run directory to create; nothing is written when ``None``.
+    command : str
+        The command line, recorded in the provenance.
+    progress : bool
+        Show a progress bar on stderr.
+    """
+    plant, trajectories = simulate_all(config, progress=progress)
+    angle = plant.angle_outputs[0]
+    rows = [dataclasses.asdict(evaluate(tr, plant.name, angle=angle)) for tr in trajectories]
+    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), out)
+    if out is not None:
+        write_run(result, out, command=command)
+    return result

@@ -1,0 +1,146 @@
+"""Classical controllers against analytic answers, and every controller on every plant."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import control
+import numpy as np
+import pytest
+
+from bench.harness import simulate
+from bench.metrics import evaluate
+from controllers import LQRSettings, PlaceSettings, Specification, list_controllers, make_controller
+from plants import ConfigError, Plant, linearise, list_plants, make_plant, register_plant, unregister_plant
+from plants.ops import Ops
+
+STEPS = {"first_order": 200, "second_order": 400, "pendulum": 200}
+
+
+def _run(plant: Plant, name: str, steps: int, settings: Any = None, K: float = 1.0):
+    controller = make_controller(name, plant, settings, Specification(K=K))
+    traj = simulate(plant, controller, steps)
+    return traj, evaluate(traj, plant.name, angle=plant.angle_outputs[0])
+
+
+@pytest.mark.parametrize("name", ["first_order", "second_order", "pendulum"])
+def test_place_puts_the_closed_loop_eigenvalues_on_the_requested_poles(name):
+    plant = make_plant(name)
+    poles = (-3.0,) if plant.n_x == 1 else (-2.0, -5.0)
+    ctrl = make_controller("place", plant, PlaceSettings(poles=poles))
+    lin = linearise(plant, [math.pi, 0.0] if name == "pendulum" else None)
+    eig = np.linalg.eigvals(lin.A - lin.B @ ctrl.gain)
+    np.testing.assert_allclose(np.sort(eig.real), np.sort(poles), rtol=1e-9)
+    np.testing.assert_allclose(eig.imag, 0, atol=1e-9)
+
+
+def test_place_default_poles_come_from_K():
+    plant = make_plant("second_order")
+    ctrl = make_controller("place", plant, spec=Specification(K=2.0))
+    lin = linearise(plant)
+    np.testing.assert_allclose(np.sort(np.linalg.eigvals(lin.A - lin.B @ ctrl.gain).real), [-3.0, -2.0])
+
+
+@pytest.mark.parametrize("K", [0.1, 1.0, 4.0])
+def test_place_on_first_order_gives_the_rise_time_of_e_dot_plus_K_e(K):
+    plant = make_plant("first_order")
+    steps = int(round(12 / K / plant.dt)) + 50  # long enough to settle
+    _, m = _run(plant, "place", steps, K=K)
+    assert m.Tr == pytest.approx(math.log(10) / K, rel=0.05)
+    assert m.SSE < 0.5
+
+
+def _integrator() -> Plant:
+    def rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+        return [u[0]]
+
+    return Plant("integrator", rhs, lambda x, p, ops: [x[0]], ("x",), ("u",), ("y",),
+                 (-10.0,), (10.0,), (1.0,), (0.0,))
+
+
+@pytest.mark.parametrize(("q", "r"), [(1.0, 1.0), (4.0, 0.25), (10.0, 0.1)])
+def test_lqr_on_a_scalar_integrator_matches_the_analytic_gain(q, r):
+    plant = _integrator()
+    cont = make_controller("lqr", plant, LQRSettings(Q=(q,), R=(r,), discrete=False))
+    assert cont.gain[0, 0] == pytest.approx(math.sqrt(q / r), rel=1e-10)  # Riccati: P^2 / r = q
+    disc = make_controller("lqr", plant, LQRSettings(Q=(q,), R=(r,)))
+    h = plant.dt  # x+ = x + h u; scalar DARE: h^2 P^2 - q h^2 P - q r = 0
+    P = (q * h**2 + math.sqrt(q**2 * h**4 + 4 * h**2 * q * r)) / (2 * h**2)
+    assert disc.gain[0, 0] == pytest.approx(h * P / (r + h**2 * P), rel=1e-10)
+
+
+def test_lqr_design_agrees_with_python_control_on_the_discretised_model():
+    plant = make_plant("second_order")
+    ctrl = make_controller("lqr", plant, LQRSettings(Q=(1.0, 2.0), R=(0.5,)))
+    Ad = np.eye(2) + plant.dt * np.array([[0, 1], [-1, -1]])  # forward Euler of eq. (10)
+    K, _, _ = control.dlqr(Ad, plant.dt * np.array([[0], [1]]), np.diag([1.0, 2.0]), [[0.5]])
+    np.testing.assert_allclose(ctrl.gain, K, rtol=1e-10)
+
+
+def test_feedforward_puts_the_steady_state_on_a_nonzero_reference():
+    plant = make_plant("second_order").replace(y_ref=(0.7,))
+    for name in ("place", "lqr"):
+        traj, m = _run(plant, name, 600)
+        assert traj.y[-1, 0] == pytest.approx(0.7, abs=1e-6)
+
+
+@pytest.mark.parametrize("plant_name", list(STEPS))
+@pytest.mark.parametrize("name", list_controllers())
+def test_every_controller_respects_the_bounds_on_every_plant(plant_name, name):
+    plant = make_plant(plant_name)
+    traj, m = _run(plant, name, STEPS[plant_name], K=2.0)
+    low, high = plant.bounds
+    assert np.all(traj.u >= low) and np.all(traj.u <= high)
+    assert np.all(np.isfinite(traj.u))
+
+
+@pytest.mark.parametrize("plant_name", list(STEPS))
+@pytest.mark.parametrize("name", ["lqr", "mpc"])
+def test_lqr_and_mpc_reach_the_reference(plant_name, name):
+    plant = make_plant(plant_name)
+    _, m = _run(plant, name, STEPS[plant_name])
+    assert m.SSE < 0.5, m
+
+
+def test_invalid_settings_are_refused():
+    plant = make_plant("second_order")
+    with pytest.raises(ConfigError, match="needs 2 poles"):
+        make_controller("place", plant, PlaceSettings(poles=(-1.0,)))
+    with pytest.raises(ConfigError, match="negative"):
+        PlaceSettings(poles=(1.0, -1.0))
+    with pytest.raises(ConfigError, match="R must be"):
+        LQRSettings(R=(0.0,))
+    with pytest.raises(ConfigError, match="2 and R 1"):
+        make_controller("lqr", plant, LQRSettings(Q=(1.0,)))
+    with pytest.raises(ConfigError, match="K must be"):
+        Specification(K=0.0)
+    with pytest.raises(ConfigError, match="valid: place, lqr, mpc"):
+        make_controller("pid", plant)
+
+
+def _tank_rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+    # A nonlinear tank (Torricelli outflow) defined only here: h' = (q_in - c sqrt(h)) / area.
+    return [(u[0] - p["c"] * (x[0] ** 2 + 1e-6) ** 0.25) / p["area"]]
+
+
+def _tank() -> Plant:
+    return Plant("test_tank", _tank_rhs, lambda x, p, ops: [x[0]], ("h",), ("q_in",), ("h",),
+                 (0.0,), (2.0,), (0.2,), (1.0,), params={"c": 1.0, "area": 2.0})
+
+
+@pytest.fixture
+def user_plant():
+    register_plant("test_tank", _tank)
+    yield "test_tank"
+    unregister_plant("test_tank")
+
+
+@pytest.mark.parametrize("name", list_controllers())
+def test_a_user_registered_plant_runs_with_every_classical_controller(user_plant, name):
+    assert user_plant in list_plants()
+    plant = make_plant(user_plant)
+    traj, m = _run(plant, name, 600, K=1.0)
+    assert np.all((traj.u >= 0.0) & (traj.u <= 2.0))
+    assert traj.y[-1, 0] == pytest.approx(1.0, abs=0.01)

@@ -1,0 +1,102 @@
+"""Metric definitions against analytic answers and python-control's step_info."""
+
+from __future__ import annotations
+
+import math
+
+import control
+import numpy as np
+import pytest
+
+from bench.harness import Trajectory
+from bench.metrics import evaluate, step_metrics
+
+DT = 0.01
+
+
+@pytest.mark.parametrize("K", [0.5, 1.0, 4.0])
+def test_first_order_decay_matches_analytic_rise_and_settling(K):
+    t = np.arange(4000) * DT
+    m = step_metrics(t, np.exp(-K * t), 0.0)  # e' = -K e from 1 to 0
+    assert m.Tr == pytest.approx(math.log(10) / K, abs=DT)
+    assert m.Tr_10_90 == pytest.approx(math.log(9) / K, abs=DT)
+    assert m.Ts == pytest.approx(math.log(50) / K, abs=DT)
+    assert m.O == 0.0
+    assert m.SSE == pytest.approx(100 * math.exp(-K * t[-1]), abs=1e-9)
+    assert m.notes == ""
+
+
+def test_direction_and_size_of_the_step_do_not_matter():
+    t = np.arange(2000) * DT
+    down = step_metrics(t, np.exp(-t), 0.0)
+    up = step_metrics(t, 3 - 5 * np.exp(-t), 3.0)  # from -2 up to 3
+    assert (down.Tr, down.Ts, down.O) == (up.Tr, up.Ts, up.O)
+
+
+def test_underdamped_second_order_matches_analytic_overshoot_and_step_info():
+    zeta = 0.5
+    sys = control.tf([1], [1, 2 * zeta, 1])
+    t = np.arange(4000) * DT
+    _, y = control.step_response(sys, t)
+    m = step_metrics(t, y, 1.0)
+    assert m.O == pytest.approx(100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), rel=1e-3)
+    info = control.step_info(sys, T=t)  # the final value is 1 here, so both definitions coincide
+    assert m.Tr_10_90 == pytest.approx(info["RiseTime"], abs=DT)
+    assert m.Ts == pytest.approx(info["SettlingTime"], abs=DT)
+    assert m.O == pytest.approx(info["Overshoot"], rel=1e-3)
+
+
+def test_overshoot_and_settling_are_in_percent_of_the_step():
+    t = np.arange(3000) * DT
+    y = 0.9 * (1 - np.exp(-t))  # settles 10 % short of the reference
+    m = step_metrics(t, y, 1.0)
+    assert m.SSE == pytest.approx(10.0, abs=1e-6)
+    # within 2 % of the step (0.02) of the final value 0.9: 0.9 e^-t < 0.02 -> t > ln 45
+    assert m.Ts == pytest.approx(math.log(45), abs=DT)
+
+
+def test_never_rising_response_gives_nan_with_a_reason():
+    t = np.arange(500) * DT
+    m = step_metrics(t, 1 + 0.1 * t, 0.0)  # moves away from the reference
+    assert all(math.isnan(v) for v in (m.Tr, m.Tr_10_90, m.Ts, m.O))
+    assert "never rises" in m.notes
+    assert m.SSE > 100
+
+
+def test_unsettled_response_gives_nan_settling_time_with_a_reason():
+    t = np.arange(1000) * DT
+    m = step_metrics(t, 0.3 * np.cos(3 * t), 0.0)  # sustained oscillation around the reference
+    assert math.isnan(m.Ts)
+    assert "not settled" in m.notes
+
+
+def test_zero_step_gives_nan():
+    m = step_metrics(np.arange(10) * DT, np.zeros(10), 0.0)
+    assert math.isnan(m.Tr) and math.isnan(m.SSE) and "zero step" in m.notes
+
+
+def test_angle_response_is_measured_toward_the_copy_it_reached():
+    t = np.arange(2000) * DT
+    theta = -math.pi * (1 - np.exp(-t))  # swings to -pi, the same point as the reference pi
+    wrapped = (theta + math.pi) % (2 * math.pi) - math.pi
+    m = step_metrics(t, wrapped, math.pi, angle=True)
+    assert m.Tr == pytest.approx(math.log(10), abs=DT)
+    assert m.SSE < 1e-6
+
+
+def test_effort_integrals_saturation_and_timing_columns():
+    n, dt = 100, 0.05
+    u_cmd = np.full((n, 1), 2.0)
+    u_cmd[50:] = 0.5
+    u = np.clip(u_cmd, -1, 1)
+    t = np.arange(n) * dt
+    y = np.exp(-t)[:, None]
+    traj = Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, ("ok",) * 99 + ("fallback: x",),
+                      np.full(n, 2e-4), dt)
+    m = evaluate(traj, "p")
+    assert m.CE_abs == pytest.approx(50 * dt * 1.0 + 50 * dt * 0.5)
+    assert m.CE_sq == pytest.approx(50 * dt * 1.0 + 50 * dt * 0.25)
+    assert m.IAE == pytest.approx(np.sum(np.exp(-t)) * dt)
+    assert m.sat_frac == pytest.approx(0.5)
+    assert m.step_ms_median == pytest.approx(0.2)
+    assert m.failed_steps == 1 and "fallback: x" in m.notes
