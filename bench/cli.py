@@ -30,11 +30,21 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="list plants and controllers")
     run = sub.add_parser("run", help="run controllers on a plant and report the metrics")
     run.add_argument("--plant", required=True, help="plant name (see `bench list`)")
-    run.add_argument("--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc")
-    run.add_argument("--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)")
-    run.add_argument("--out", type=Path, default=None, help="run directory to create (default: runs/<time>-<plant>)")
     run.add_argument(
-        "--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
+        "--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc"
+    )
+    run.add_argument(
+        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+    )
+    run.add_argument(
+        "--out", type=Path, default=None, help="run directory to create (default: runs/<time>-<plant>)"
+    )
+    run.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help="override a setting, e.g. K=2, plant.dt=0.01, lqr.Q=10,1, mpc.horizon=20 (repeatable)",
     )
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
@@ -59,10 +69,30 @@ def _list() -> int:
 
 def format_table(metrics: pd.DataFrame) -> str:
     """The metric table as aligned text (NaN as a dash)."""
-    cols = ["controller", "Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE", "sat_frac",
-            "step_ms_median", "failed_steps"]
-    table = metrics[cols].rename(columns={"Tr": "Tr[s]", "Tr_10_90": "Tr10-90[s]", "Ts": "Ts[s]", "O": "O[%]",
-                                          "SSE": "SSE[%]", "step_ms_median": "ms/step"})
+    cols = [
+        "controller",
+        "Tr",
+        "Tr_10_90",
+        "Ts",
+        "O",
+        "SSE",
+        "CE_abs",
+        "CE_sq",
+        "IAE",
+        "sat_frac",
+        "step_ms_median",
+        "failed_steps",
+    ]
+    table = metrics[cols].rename(
+        columns={
+            "Tr": "Tr[s]",
+            "Tr_10_90": "Tr10-90[s]",
+            "Ts": "Ts[s]",
+            "O": "O[%]",
+            "SSE": "SSE[%]",
+            "step_ms_median": "ms/step",
+        }
+    )
     text = table.to_string(index=False, float_format=lambda v: f"{v:.4g}", na_rep="—")
     notes = [f"  {c}: {n}" for c, n in zip(metrics["controller"], metrics["notes"], strict=True) if n]
     return text + ("\nnotes:\n" + "\n".join(notes) if notes else "")
@@ -78,8 +108,10 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     progress = not args.no_progress and sys.stderr.isatty()
     result = run(config, out, command=command, progress=progress)
     plant = result.plant
-    print(f"plant {plant.name}: x0={list(plant.x0)} -> y_ref={list(plant.y_ref)}, K={config.spec.K:g}, "
-          f"{config.steps} steps of {plant.dt:g} s")
+    print(
+        f"plant {plant.name}: x0={list(plant.x0)} -> y_ref={list(plant.y_ref)}, K={config.spec.K:g}, "
+        f"{config.steps} steps of {plant.dt:g} s"
+    )
     print(format_table(result.metrics))
     print(f"wrote {out}/ (metrics.csv, trajectories.csv, report.md, report.html)")
     return 0

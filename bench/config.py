@@ -205,7 +205,9 @@ def resolve(
         elif head in settings and tail:
             settings[head] = _settings_override(settings[head], tail, value, key)
         else:
-            groups = ", ".join(["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)])
+            groups = ", ".join(
+                ["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)]
+            )
             raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
     steps = defaults.steps if steps is None else steps
     if steps < 2:

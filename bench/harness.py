@@ -23,7 +23,7 @@ class NonFiniteCommandError(RuntimeError):
 
 @dataclass(frozen=True)
 class Trajectory:
-    """One closed-loop episode, sample ``k`` holding the state at ``t_k`` and the input over ``[t_k, t_k+dt)``.
+    """One closed-loop episode; sample ``k`` holds the state at ``t_k`` and the input held after it.
 
     Arrays have ``N`` rows, one per control step.
     """

@@ -132,8 +132,12 @@ def step_metrics(t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = Fa
     info = control.step_info(p, t, yfinal=p_final, SettlingTimeThreshold=SETTLING_BAND / p_final)
     tail = max(2, math.ceil(SETTLED_TAIL * len(p)))
     settled = bool(np.all(np.abs(p[-tail:] - p_final) < SETTLING_BAND))
-    notes = "" if settled else (
-        f"not settled: leaves the {SETTLING_BAND:.0%} band in the last {SETTLED_TAIL:.0%} of the horizon"
+    notes = (
+        ""
+        if settled
+        else (
+            f"not settled: leaves the {SETTLING_BAND:.0%} band in the last {SETTLED_TAIL:.0%} of the horizon"
+        )
     )
     return StepMetrics(
         Tr=tr["RiseTime"],

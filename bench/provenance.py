@@ -11,8 +11,16 @@ from pathlib import Path
 from typing import Any
 
 PACKAGES = (
-    "numpy", "scipy", "control", "casadi", "pandas", "matplotlib", "jinja2",
-    "gymnasium", "torch", "stable-baselines3",
+    "numpy",
+    "scipy",
+    "control",
+    "casadi",
+    "pandas",
+    "matplotlib",
+    "jinja2",
+    "gymnasium",
+    "torch",
+    "stable-baselines3",
 )
 """Packages whose versions can change a metric table."""
 
@@ -28,7 +36,11 @@ def git_revision(root: Path = _ROOT) -> str:
         ).stdout.strip()
         dirty = subprocess.run(
             ["git", "status", "--porcelain", "--untracked-files=no"],
-            cwd=root, capture_output=True, text=True, check=True, timeout=10,
+            cwd=root,
+            capture_output=True,
+            text=True,
+            check=True,
+            timeout=10,
         ).stdout.strip()
     except (OSError, subprocess.SubprocessError):
         return "unknown"

@@ -106,7 +106,9 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         }
         _write_json(tmp / "config.json", config)
         result.metrics.to_csv(tmp / "metrics.csv", index=False)
-        trajectory_table(result.plant, list(result.trajectories)).to_csv(tmp / "trajectories.csv", index=False)
+        trajectory_table(result.plant, list(result.trajectories)).to_csv(
+            tmp / "trajectories.csv", index=False
+        )
         reports.render(tmp)
         if out.exists():
             out.rmdir()
@@ -117,7 +119,9 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
     return out
 
 
-def run(config: RunConfig, out: Path | None = None, *, command: str = "", progress: bool = False) -> RunResult:
+def run(
+    config: RunConfig, out: Path | None = None, *, command: str = "", progress: bool = False
+) -> RunResult:
     """Simulate every controller of ``config``, score it, and (if ``out`` is given) write the results.
 
     Parameters

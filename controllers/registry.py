@@ -43,12 +43,27 @@ class ControllerEntry:
 CONTROLLERS: dict[str, ControllerEntry] = {
     e.name: e
     for e in (
-        ControllerEntry("place", "controllers.place:make", PlaceSettings, True,
-                        "pole placement (python-control place), poles from K"),
-        ControllerEntry("lqr", "controllers.lqr:make", LQRSettings, True,
-                        "LQR (python-control dlqr/lqr) with reference feed-forward"),
-        ControllerEntry("mpc", "controllers.mpc:make", MPCSettings, True,
-                        "MPC (CasADi), input bounds as constraints, Riccati terminal cost"),
+        ControllerEntry(
+            "place",
+            "controllers.place:make",
+            PlaceSettings,
+            True,
+            "pole placement (python-control place), poles from K",
+        ),
+        ControllerEntry(
+            "lqr",
+            "controllers.lqr:make",
+            LQRSettings,
+            True,
+            "LQR (python-control dlqr/lqr) with reference feed-forward",
+        ),
+        ControllerEntry(
+            "mpc",
+            "controllers.mpc:make",
+            MPCSettings,
+            True,
+            "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
+        ),
     )
 }
 
@@ -66,7 +81,9 @@ def get_controller(name: str) -> ControllerEntry:
         raise ConfigError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}") from None
 
 
-def make_controller(name: str, plant: Plant, settings: Any = None, spec: Specification | None = None) -> Controller:
+def make_controller(
+    name: str, plant: Plant, settings: Any = None, spec: Specification | None = None
+) -> Controller:
     """Build controller ``name`` for ``plant`` with ``settings`` (defaults if ``None``)."""
     entry = get_controller(name)
     settings = entry.settings() if settings is None else settings

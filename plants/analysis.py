@@ -63,8 +63,11 @@ def linearise(
     u_op = np.zeros(plant.n_u) if u_op is None else np.asarray(u_op, dtype=float).reshape(plant.n_u)
     m = plant.symbolic()
     dyn = m.x_next if discrete else m.f
-    jac = ca.Function("linearisation", [m.x, m.u], [ca.jacobian(dyn, m.x), ca.jacobian(dyn, m.u),
-                                          ca.jacobian(m.y, m.x), ca.jacobian(m.y, m.u)])
+    jac = ca.Function(
+        "linearisation",
+        [m.x, m.u],
+        [ca.jacobian(dyn, m.x), ca.jacobian(dyn, m.u), ca.jacobian(m.y, m.x), ca.jacobian(m.y, m.u)],
+    )
     A, B, C, D = (np.array(M, dtype=float) for M in jac(x_op, u_op))
     return Linearisation(A, B, C, D, x_op, u_op, plant.dt if discrete else None)
 

@@ -61,9 +61,7 @@ def rk4(rhs: RHS, x: Components, u: Components, p: Mapping[str, float], dt: floa
     k2 = rhs(shifted(k1, dt / 2), u, p, ops)
     k3 = rhs(shifted(k2, dt / 2), u, p, ops)
     k4 = rhs(shifted(k3, dt), u, p, ops)
-    return [
-        xi + dt / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)
-    ]
+    return [xi + dt / 6 * (a + 2 * b + 2 * c + d) for xi, a, b, c, d in zip(x, k1, k2, k3, k4, strict=True)]
 
 
 INTEGRATORS: Mapping[str, Callable[..., list[Any]]] = MappingProxyType({"euler": euler, "rk4": rk4})

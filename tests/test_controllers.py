@@ -36,7 +36,7 @@ def test_place_puts_the_closed_loop_eigenvalues_on_the_requested_poles(name):
     np.testing.assert_allclose(eig.imag, 0, atol=1e-9)
 
 
-def test_place_default_poles_come_from_K():
+def test_place_default_poles_come_from_k():
     plant = make_plant("second_order")
     ctrl = make_controller("place", plant, spec=Specification(K=2.0))
     lin = linearise(plant)
@@ -44,9 +44,9 @@ def test_place_default_poles_come_from_K():
 
 
 @pytest.mark.parametrize("K", [0.1, 1.0, 4.0])
-def test_place_on_first_order_gives_the_rise_time_of_e_dot_plus_K_e(K):
+def test_place_on_first_order_gives_the_rise_time_of_e_dot_plus_k_e(K):
     plant = make_plant("first_order")
-    steps = int(round(12 / K / plant.dt)) + 50  # long enough to settle
+    steps = round(12 / K / plant.dt) + 50  # long enough to settle
     _, m = _run(plant, "place", steps, K=K)
     assert m.Tr == pytest.approx(math.log(10) / K, rel=0.05)
     assert m.SSE < 0.5
@@ -56,8 +56,9 @@ def _integrator() -> Plant:
     def rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
         return [u[0]]
 
-    return Plant("integrator", rhs, lambda x, p, ops: [x[0]], ("x",), ("u",), ("y",),
-                 (-10.0,), (10.0,), (1.0,), (0.0,))
+    return Plant(
+        "integrator", rhs, lambda x, p, ops: [x[0]], ("x",), ("u",), ("y",), (-10.0,), (10.0,), (1.0,), (0.0,)
+    )
 
 
 @pytest.mark.parametrize(("q", "r"), [(1.0, 1.0), (4.0, 0.25), (10.0, 0.1)])
@@ -82,7 +83,7 @@ def test_lqr_design_agrees_with_python_control_on_the_discretised_model():
 def test_feedforward_puts_the_steady_state_on_a_nonzero_reference():
     plant = make_plant("second_order").replace(y_ref=(0.7,))
     for name in ("place", "lqr"):
-        traj, m = _run(plant, name, 600)
+        traj, _m = _run(plant, name, 600)
         assert traj.y[-1, 0] == pytest.approx(0.7, abs=1e-6)
 
 
@@ -90,7 +91,7 @@ def test_feedforward_puts_the_steady_state_on_a_nonzero_reference():
 @pytest.mark.parametrize("name", list_controllers())
 def test_every_controller_respects_the_bounds_on_every_plant(plant_name, name):
     plant = make_plant(plant_name)
-    traj, m = _run(plant, name, STEPS[plant_name], K=2.0)
+    traj, _m = _run(plant, name, STEPS[plant_name], K=2.0)
     low, high = plant.bounds
     assert np.all(traj.u >= low) and np.all(traj.u <= high)
     assert np.all(np.isfinite(traj.u))
@@ -126,8 +127,19 @@ def _tank_rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[An
 
 
 def _tank() -> Plant:
-    return Plant("test_tank", _tank_rhs, lambda x, p, ops: [x[0]], ("h",), ("q_in",), ("h",),
-                 (0.0,), (2.0,), (0.2,), (1.0,), params={"c": 1.0, "area": 2.0})
+    return Plant(
+        "test_tank",
+        _tank_rhs,
+        lambda x, p, ops: [x[0]],
+        ("h",),
+        ("q_in",),
+        ("h",),
+        (0.0,),
+        (2.0,),
+        (0.2,),
+        (1.0,),
+        params={"c": 1.0, "area": 2.0},
+    )
 
 
 @pytest.fixture
@@ -141,6 +153,6 @@ def user_plant():
 def test_a_user_registered_plant_runs_with_every_classical_controller(user_plant, name):
     assert user_plant in list_plants()
     plant = make_plant(user_plant)
-    traj, m = _run(plant, name, 600, K=1.0)
+    traj, _m = _run(plant, name, 600, K=1.0)
     assert np.all((traj.u >= 0.0) & (traj.u <= 2.0))
     assert traj.y[-1, 0] == pytest.approx(1.0, abs=0.01)

@@ -91,8 +91,9 @@ def test_effort_integrals_saturation_and_timing_columns():
     u = np.clip(u_cmd, -1, 1)
     t = np.arange(n) * dt
     y = np.exp(-t)[:, None]
-    traj = Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, ("ok",) * 99 + ("fallback: x",),
-                      np.full(n, 2e-4), dt)
+    traj = Trajectory(
+        "c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, ("ok",) * 99 + ("fallback: x",), np.full(n, 2e-4), dt
+    )
     m = evaluate(traj, "p")
     assert m.CE_abs == pytest.approx(50 * dt * 1.0 + 50 * dt * 0.5)
     assert m.CE_sq == pytest.approx(50 * dt * 1.0 + 50 * dt * 0.25)

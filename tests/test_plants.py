@@ -129,8 +129,9 @@ def test_saturate_clips_to_bounds_and_keeps_nan():
 
 
 def test_wrap_angle_is_shortest_signed_angle():
-    np.testing.assert_allclose(wrap_angle(np.array([0.1, 2 * math.pi + 0.1, -math.pi - 0.1])),
-                               [0.1, 0.1, math.pi - 0.1])
+    np.testing.assert_allclose(
+        wrap_angle(np.array([0.1, 2 * math.pi + 0.1, -math.pi - 0.1])), [0.1, 0.1, math.pi - 0.1]
+    )
     np.testing.assert_allclose(make_plant("pendulum").error([math.pi], [-math.pi + 0.2]), [-0.2])
 
 

@@ -1,0 +1,158 @@
+"""The ``bench`` command line: outputs, determinism, and clear errors with exit status 2."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from bench import runner
+from bench.cli import main
+from bench.metrics import TIMING_COLUMNS
+
+FAST = ["--plant", "first_order", "--controllers", "place,lqr", "--steps", "60", "--no-progress"]
+
+
+def _without(path: Path, columns: tuple[str, ...]) -> str:
+    rows = list(csv.DictReader(path.open()))
+    keep = [c for c in rows[0] if c not in columns]
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, keep, extrasaction="ignore")
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def test_list_shows_plants_and_controllers(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("first_order", "second_order", "pendulum", "place", "lqr", "mpc"):
+        assert name in out
+
+
+def test_run_writes_the_documented_files(tmp_path, capsys):
+    out = tmp_path / "run"
+    assert main(["run", *FAST, "--out", str(out)]) == 0
+    assert {p.name for p in out.iterdir()} >= {
+        "config.json",
+        "metrics.csv",
+        "trajectories.csv",
+        "report.md",
+        "report.html",
+        "figures",
+    }
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [r["controller"] for r in rows] == ["place", "lqr"]
+    for col in (
+        "plant",
+        "Tr",
+        "Tr_10_90",
+        "Ts",
+        "O",
+        "SSE",
+        "CE_abs",
+        "CE_sq",
+        "IAE",
+        "sat_frac",
+        "step_ms_median",
+    ):
+        assert col in rows[0]
+    traj = list(csv.DictReader((out / "trajectories.csv").open()))
+    assert len(traj) == 2 * 60
+    assert {"controller", "t", "y", "r", "e", "u_cmd", "u"} <= set(traj[0])
+    config = json.loads((out / "config.json").read_text())
+    prov = config["provenance"]
+    assert prov["packages"]["control"] and prov["git_revision"] and prov["threads"] == 1
+    assert config["steps"] == 60 and config["spec"]["K"] == 4.0 and config["seed"] == 0
+    printed = capsys.readouterr().out
+    assert "place" in printed and "SSE" in printed
+
+
+def test_two_runs_with_the_same_settings_write_identical_tables(tmp_path):
+    for name in ("a", "b"):
+        assert main(["run", *FAST, "--set", "K=2", "--out", str(tmp_path / name)]) == 0
+    # Compute-time columns measure the machine, not the loop: everything else is bit-identical.
+    a, b = tmp_path / "a", tmp_path / "b"
+    assert _without(a / "metrics.csv", TIMING_COLUMNS) == _without(b / "metrics.csv", TIMING_COLUMNS)
+    assert _without(a / "trajectories.csv", ("step_ms",)) == _without(b / "trajectories.csv", ("step_ms",))
+
+
+def test_overrides_reach_the_plant_and_the_controllers(tmp_path):
+    out = tmp_path / "run"
+    args = ["--set", "plant.dt=0.02", "--set", "plant.b=1.5", "--set", "lqr.Q=3", "--set", "K=1"]
+    assert main(["run", *FAST, *args, "--out", str(out)]) == 0
+    config = json.loads((out / "config.json").read_text())
+    assert config["plant"]["dt"] == 0.02 and config["plant"]["params"]["b"] == 1.5
+    assert config["controllers"]["lqr"]["Q"] == [3.0] and config["spec"]["K"] == 1.0
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--plant", "cartpole", "--controllers", "lqr"], "valid: first_order, pendulum, second_order"),
+        (["--plant", "first_order", "--controllers", "lqr,pid"], "valid: place, lqr, mpc"),
+        (["--plant", "first_order", "--controllers", ","], "controller list is empty"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "plant.dt=0"], "dt must be"),
+        (
+            [
+                "--plant",
+                "first_order",
+                "--controllers",
+                "lqr",
+                "--set",
+                "plant.u_low=1",
+                "--set",
+                "plant.u_high=1",
+            ],
+            "empty",
+        ),
+        (["--plant", "first_order", "--controllers", "place", "--set", "K=0"], "K must be"),
+        (["--plant", "first_order", "--controllers", "place", "--set", "K=-1"], "K must be"),
+        (["--plant", "first_order", "--controllers", "place", "--set", "K=nan"], "finite"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "lqr.Q=inf"], "finite"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "lqr.gain=2"], "valid for lqr: Q, R"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "colour=red"], "unknown setting"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "plant.mass=2"], "valid: a, b"),
+        (["--plant", "first_order", "--controllers", "lqr", "--set", "noequals"], "key=value"),
+        (["--plant", "first_order", "--controllers", "lqr", "--steps", "1"], "--steps must be"),
+    ],
+)
+def test_bad_input_exits_2_with_a_clear_message_and_writes_nothing(tmp_path, capsys, args, message):
+    out = tmp_path / "run"
+    assert main(["run", *args, "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_existing_output_directory_is_refused(tmp_path, capsys):
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "keep.txt").write_text("mine")
+    assert main(["run", *FAST, "--out", str(tmp_path / "run")]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert [p.name for p in (tmp_path / "run").iterdir()] == ["keep.txt"]
+
+
+def test_a_failure_while_writing_leaves_no_partial_directory(tmp_path, monkeypatch):
+    def broken(run_dir: Path) -> list[Path]:
+        raise RuntimeError("disk full")
+
+    monkeypatch.setattr(runner.reports, "render", broken)
+    with pytest.raises(RuntimeError, match="disk full"):
+        main(["run", *FAST, "--out", str(tmp_path / "run")])
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_console_script_reports_argparse_errors_with_status_2():
+    proc = subprocess.run(
+        [sys.executable, "-m", "bench.cli", "run", "--plant", "first_order"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2 and "--controllers" in proc.stderr
