@@ -1,0 +1,113 @@
+"""What both templates show, gathered once from a :class:`~reports.reading.Run` as printable text."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from reports.figures import FigureFile
+from reports.reading import Run
+from reports.schema import METRICS, Metric
+from reports.table import MetricRow, metric_rows
+
+
+@dataclass(frozen=True)
+class Item:
+    """One labelled line of the summary, settings or provenance section."""
+
+    label: str
+    """What the value is."""
+    value: str
+    """The value as printed."""
+
+
+@dataclass(frozen=True)
+class Report:
+    """Everything the Markdown and HTML templates print; nothing in it is computed from the data."""
+
+    title: str
+    """Report title."""
+    summary: tuple[Item, ...]
+    """The run's plant and test condition."""
+    metrics: tuple[Metric, ...]
+    """Metric columns, for the table header and the glossary."""
+    rows: tuple[MetricRow, ...]
+    """One formatted row per controller."""
+    figures: tuple[FigureFile, ...]
+    """The figures, in report order."""
+    settings: tuple[Item, ...]
+    """One line of settings per controller."""
+    provenance: tuple[Item, ...]
+    """Where and how the results were made (without the command and the package versions)."""
+    command: str
+    """The command line that made the results."""
+    packages: tuple[Item, ...]
+    """Package versions, by package name."""
+
+
+def build_report(run: Run, figures: tuple[FigureFile, ...], title: str | None) -> Report:
+    """Gather the printable content of ``run``; ``title`` ``None`` gives a title naming the plant."""
+    config = run.config
+    provenance = config["provenance"]
+    fields = ("created", "git_revision", "python", "platform", "threads", "seed")
+    return Report(
+        title=title if title is not None else f"Benchmark report: {config['plant']['name']}",
+        summary=_summary(config),
+        metrics=METRICS,
+        rows=metric_rows(run.metrics),
+        figures=figures,
+        settings=tuple(Item(name, _settings(config["controllers"][name])) for name in run.controllers),
+        provenance=tuple(Item(key, _text(provenance[key])) for key in fields),
+        command=provenance["command"],
+        packages=tuple(
+            Item(name, _text(provenance["packages"][name])) for name in sorted(provenance["packages"])
+        ),
+    )
+
+
+def _summary(config: dict[str, Any]) -> tuple[Item, ...]:
+    plant = config["plant"]
+    dt, steps = float(plant["dt"]), int(config["steps"])  # the duration is only printed, rounded
+    bounds = zip(plant["u_low"], plant["input_names"], plant["u_high"], strict=True)
+    return (
+        Item("plant", plant["name"]),
+        Item("update rule", plant["update"]),
+        Item("specification K", f"{_text(config['spec']['K'])} 1/s"),
+        Item("steps", f"{steps} ({format(steps * dt, '.6g')} s)"),
+        Item("sample time dt", f"{_text(plant['dt'])} s"),
+        Item("initial state x0", _assignments(plant["state_names"], plant["x0"])),
+        Item("reference y_ref", _assignments(plant["output_names"], plant["y_ref"])),
+        Item("input bounds", ", ".join(f"{_text(lo)} ≤ {name} ≤ {_text(hi)}" for lo, name, hi in bounds)),
+        Item("parameters", _assignments(list(plant["params"]), list(plant["params"].values())) or "none"),
+    )
+
+
+def _assignments(names: Sequence[str], values: Sequence[Any]) -> str:
+    return ", ".join(f"{name} = {_text(value)}" for name, value in zip(names, values, strict=True))
+
+
+def _settings(settings: Any) -> str:
+    if not isinstance(settings, dict) or not settings:
+        return _text(settings) if settings else "defaults"
+    return "; ".join(f"{key} = {_text(value)}" for key, value in settings.items())
+
+
+def _text(value: Any) -> str:
+    """A JSON value as the command line writes it (``none``, ``true``, comma-separated lists).
+
+    Numbers print exactly (the shortest text that reads back as the stored float), so a setting in
+    the report can be pasted back into ``--set``.
+    """
+    if value is None:
+        return "none"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int | float):
+        return repr(value)
+    if isinstance(value, list):
+        return ",".join(_text(v) for v in value)
+    if isinstance(value, dict):
+        return json.dumps(value, sort_keys=True, ensure_ascii=False)
+    return str(value)

@@ -1,0 +1,212 @@
+"""Read a run directory into a :class:`Run` record, checking it against :mod:`reports.schema`."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from reports.errors import ReportError
+from reports.schema import (
+    CONFIG_FILE,
+    CONFIG_TYPES,
+    METRIC_TABLE_COLUMNS,
+    METRICS_FILE,
+    TRAJECTORIES_FILE,
+    TRAJECTORY_COLUMNS,
+    TRAJECTORY_TEXT,
+    state_columns,
+)
+
+_METRIC_TEXT = ("plant", "controller", "notes")
+_NAN_TEXT = frozenset({"nan", "-nan", "+nan"})
+_FILES = f"{CONFIG_FILE}, {METRICS_FILE} and {TRAJECTORIES_FILE}"
+_MISSING = object()
+
+
+@dataclass(frozen=True, eq=False)
+class Run:
+    """The stored results of one run, parsed and checked: the whole input of the renderer.
+
+    The tables are read-only by convention; the renderer never changes or recomputes them.
+    """
+
+    path: Path
+    """The run directory."""
+    config: dict[str, Any]
+    """``config.json`` as parsed (keys and types as in :mod:`reports.schema`)."""
+    metrics: pd.DataFrame
+    """``metrics.csv``: one row per controller; metric columns float, NaN where not computed;
+    ``plant``, ``controller`` and ``notes`` text (``notes`` ``""`` where empty)."""
+    trajectories: pd.DataFrame
+    """``trajectories.csv`` in long format; ``controller`` and ``status`` text, the rest numeric."""
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """Controller names in the order of ``metrics.csv``."""
+        return tuple(self.metrics["controller"])
+
+    def trajectory(self, controller: str) -> pd.DataFrame:
+        """The rows of one controller's trajectory, ordered by step index ``k``."""
+        rows = self.trajectories[self.trajectories["controller"] == controller]
+        return rows.sort_values("k", kind="stable")
+
+
+def read_run(run_dir: str | Path) -> Run:
+    """Read and check the result files of one run.
+
+    Parameters
+    ----------
+    run_dir : str or Path
+        Directory holding ``config.json``, ``metrics.csv`` and ``trajectories.csv``.
+
+    Returns
+    -------
+    Run
+        The parsed configuration and tables.
+
+    Raises
+    ------
+    ReportError
+        If a file is missing or unreadable, lacks keys or columns of the schema, holds a non-number
+        in a numeric column, describes a plant with more than one input or output, or the files
+        disagree on the plant or on the controllers.
+    """
+    path = Path(run_dir)
+    if not path.is_dir():
+        raise ReportError(f"run directory {path} does not exist or is not a directory")
+    config = _read_config(path / CONFIG_FILE)
+    metrics = _read_table(path / METRICS_FILE, METRIC_TABLE_COLUMNS, _METRIC_TEXT)
+    states = state_columns(config["plant"]["state_names"])
+    trajectories = _read_table(path / TRAJECTORIES_FILE, TRAJECTORY_COLUMNS + states, TRAJECTORY_TEXT)
+    _check_agreement(path, config, metrics, trajectories)
+    return Run(path=path, config=config, metrics=metrics, trajectories=trajectories)
+
+
+def _read_config(file: Path) -> dict[str, Any]:
+    if not file.is_file():
+        raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
+    try:
+        config = json.loads(file.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ReportError(f"{file}: not readable as JSON ({exc})") from exc
+    if not isinstance(config, dict):
+        raise ReportError(f"{file}: expected a JSON object at the top, got {type(config).__name__}")
+    problems = _config_key_problems(config) or _plant_problems(config["plant"])
+    if problems:
+        raise ReportError(f"{file}: " + "; ".join(problems))
+    return config
+
+
+def _config_key_problems(config: dict[str, Any]) -> list[str]:
+    missing: list[str] = []
+    wrong: list[str] = []
+    failed: set[str] = set()
+    for key, types in CONFIG_TYPES.items():
+        if key.rpartition(".")[0] in failed:
+            failed.add(key)
+            continue
+        node = _lookup(config, key)
+        if node is _MISSING:
+            missing.append(key)
+        elif not isinstance(node, types) or (isinstance(node, bool) and bool not in types):
+            expected = " or ".join(t.__name__ for t in types)
+            wrong.append(f"{key} (expected {expected}, got {type(node).__name__})")
+        else:
+            continue
+        failed.add(key)
+    problems = [f"missing key(s) {', '.join(missing)}"] if missing else []
+    return problems + ([f"wrong type of {', '.join(wrong)}"] if wrong else [])
+
+
+def _lookup(config: dict[str, Any], key: str) -> Any:
+    """The value at a dotted ``key``; its parents are known to be objects (checked first)."""
+    node: Any = config
+    for part in key.split("."):
+        node = node.get(part, _MISSING)
+        if node is _MISSING:
+            break
+    return node
+
+
+def _plant_problems(plant: dict[str, Any]) -> list[str]:
+    problems = [
+        f"plant.{key} must be a non-empty list of names"
+        for key in ("state_names", "input_names", "output_names")
+        if not plant[key] or not all(isinstance(name, str) for name in plant[key])
+    ]
+    if problems:
+        return problems
+    sizes = {"u_low": "input_names", "u_high": "input_names", "x0": "state_names", "y_ref": "output_names"}
+    for key, names in sizes.items():
+        values = plant[key]
+        numbers = all(isinstance(v, int | float) and not isinstance(v, bool) for v in values)
+        if not numbers or len(values) != len(plant[names]):
+            problems.append(f"plant.{key} must hold {len(plant[names])} number(s), one per {names}")
+    if len(plant["input_names"]) != 1 or len(plant["output_names"]) != 1:
+        problems.append(
+            "the trajectory schema holds one input and one output (SISO), but the plant has inputs "
+            f"{plant['input_names']} and outputs {plant['output_names']}"
+        )
+    return problems
+
+
+def _read_table(file: Path, required: tuple[str, ...], text: tuple[str, ...]) -> pd.DataFrame:
+    if not file.is_file():
+        raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
+    try:
+        frame = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=dict.fromkeys(text, str))
+    except (OSError, UnicodeDecodeError, pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
+        raise ReportError(f"{file}: not readable as CSV ({exc})") from exc
+    missing = [column for column in required if column not in frame.columns]
+    if missing:
+        raise ReportError(
+            f"{file}: missing column(s) {', '.join(missing)}; expected columns {', '.join(required)}"
+        )
+    frame = frame.loc[:, list(required)].copy()
+    for column in text:
+        frame[column] = frame[column].fillna("").astype(str)
+    bad = [_to_numeric(frame, column) for column in required if column not in text]
+    if any(bad):
+        raise ReportError(f"{file}: not a number in column(s) {', '.join(b for b in bad if b)}")
+    return frame
+
+
+def _to_numeric(frame: pd.DataFrame, column: str) -> str:
+    """Convert ``frame[column]`` to numbers in place; describe the first bad cell, or return ``""``."""
+    raw = frame[column]
+    values = pd.to_numeric(raw, errors="coerce")
+    spelled_nan = raw.astype(str).str.strip().str.lower().isin(_NAN_TEXT)
+    wrong = values.isna() & raw.notna() & ~spelled_nan
+    frame[column] = values
+    if not wrong.any():
+        return ""
+    row = int(wrong.to_numpy().argmax())
+    return f"{column} (line {row + 2}: {raw.iloc[row]!r})"
+
+
+def _check_agreement(path: Path, config: dict[str, Any], metrics: pd.DataFrame, traj: pd.DataFrame) -> None:
+    names = list(metrics["controller"])
+    if not names:
+        raise ReportError(f"{path / METRICS_FILE}: no controller rows")
+    repeated = sorted({name for name in names if names.count(name) > 1})
+    if repeated:
+        raise ReportError(f"{path / METRICS_FILE}: more than one row for controller(s) {', '.join(repeated)}")
+    plant = config["plant"]["name"]
+    others = sorted(set(metrics["plant"]) - {plant})
+    if others:
+        raise ReportError(
+            f"{path / METRICS_FILE}: rows for plant(s) {', '.join(others)}, "
+            f"but {CONFIG_FILE} is for {plant!r}"
+        )
+    found = {
+        METRICS_FILE: sorted(names),
+        TRAJECTORIES_FILE: sorted(set(traj["controller"])),
+        CONFIG_FILE: sorted(config["controllers"]),
+    }
+    if len({tuple(v) for v in found.values()}) > 1:
+        listing = "; ".join(f"{file} has {', '.join(v) or 'none'}" for file, v in found.items())
+        raise ReportError(f"{path}: the files name different controllers: {listing}")
