@@ -64,8 +64,9 @@ class RunConfig:
     seed: int = 0
     """Root seed; the classical controllers here are deterministic, learned ones split it."""
     threads: int = 1
-    """Threads a learned controller's torch may use (``torch.set_num_threads``): the count changes
-    its bits, so it is fixed and recorded."""
+    """Threads the numerical libraries may use during the run (BLAS through threadpoolctl; torch's
+    ``set_num_threads`` for learned controllers): the count can change results, so it is fixed and
+    recorded."""
     plant_overrides: Mapping[str, Any] = field(default_factory=dict)
     """Plant fields and parameters changed from the plant's defaults."""
     settings: Mapping[str, Any] = field(default_factory=dict)

@@ -20,6 +20,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import reports
@@ -134,7 +135,8 @@ def run(
     progress : bool
         Show a progress bar on stderr.
     """
-    plant, trajectories = simulate_all(config, progress=progress)
+    with threadpool_limits(limits=config.threads):
+        plant, trajectories = simulate_all(config, progress=progress)
     angle = plant.angle_outputs[0]
     rows = [dataclasses.asdict(evaluate(tr, plant.name, angle=angle)) for tr in trajectories]
     result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), out)
