@@ -19,7 +19,8 @@ def test_lqr_closed_loop_1000_steps(benchmark):
     controller = make_controller("lqr", plant)
     traj = benchmark(simulate, plant, controller, 1000)
     assert traj.x.shape == (1000, 2) and abs(traj.y[-1, 0]) < 1e-6  # it ran and regulated
-    print(f"\n1000 LQR closed-loop steps: median {benchmark.stats.stats.median * 1e3:.1f} ms")
+    if benchmark.stats is not None:  # None under --benchmark-disable
+        print(f"\n1000 LQR closed-loop steps: median {benchmark.stats.stats.median * 1e3:.1f} ms")
 
 
 def test_bench_run_end_to_end(benchmark, tmp_path):
@@ -45,4 +46,5 @@ def test_bench_run_end_to_end(benchmark, tmp_path):
 
     proc = benchmark.pedantic(run_once, rounds=3, iterations=1)
     assert proc.returncode == 0, proc.stderr
-    print(f"\nbench run end to end: median {benchmark.stats.stats.median:.2f} s")
+    if benchmark.stats is not None:
+        print(f"\nbench run end to end: median {benchmark.stats.stats.median:.2f} s")

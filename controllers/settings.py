@@ -68,8 +68,8 @@ class MPCSettings:
     """Terminal cost: ``"riccati"`` (the discrete LQR cost-to-go of the linearisation at the
     reference) or ``"none"``."""
     solver: str = "auto"
-    """``"auto"``: a QP (qrqp) for linear plants and SQP for nonlinear ones; or one of ``qrqp``,
-    ``osqp``, ``sqp``, ``ipopt``."""
+    """``"auto"``: a QP (daqp) for linear plants and SQP for nonlinear ones; or one of ``qrqp``,
+    ``daqp``, ``osqp`` (QPs, linear plants only), ``sqp``, ``ipopt``."""
 
     def __post_init__(self) -> None:
         if not isinstance(self.horizon, int) or self.horizon < 1:
@@ -78,6 +78,6 @@ class MPCSettings:
         _check_positive(self.R, "mpc.R", strict=True)
         if self.terminal not in ("riccati", "none"):
             raise ConfigError(f"mpc.terminal must be 'riccati' or 'none', got {self.terminal!r}")
-        solvers = ("auto", "qrqp", "osqp", "sqp", "ipopt")
+        solvers = ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt")
         if self.solver not in solvers:
             raise ConfigError(f"mpc.solver must be one of {', '.join(solvers)}, got {self.solver!r}")
