@@ -15,8 +15,10 @@ import os
 import shutil
 import sys
 import tempfile
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -41,18 +43,26 @@ class RunResult:
     metrics: pd.DataFrame
     """One row per controller, the columns of :class:`bench.metrics.Metrics`."""
     trajectories: tuple[Trajectory, ...]
+    designs: Mapping[str, Mapping[str, Any]]
+    """Each controller's resolved design (:attr:`controllers.Controller.design`)."""
     out: Path | None
     """The run directory, or ``None`` if nothing was written."""
 
 
-def simulate_all(config: RunConfig, *, progress: bool = False) -> tuple[Plant, list[Trajectory]]:
-    """Build the plant and each controller and run every closed loop."""
+def simulate_all(
+    config: RunConfig, *, progress: bool = False
+) -> tuple[Plant, list[Trajectory], dict[str, Mapping[str, Any]]]:
+    """Build the plant and each controller and run every closed loop.
+
+    Returns the plant, one trajectory per controller and each controller's resolved design.
+    """
     plant = config.build_plant()
-    trajectories = []
+    trajectories, designs = [], {}
     for name in tqdm(config.controllers, desc="controllers", disable=not progress, file=sys.stderr):
         controller = make_controller(name, plant, config.settings[name], config.spec)
         trajectories.append(simulate(plant, controller, config.steps))
-    return plant, trajectories
+        designs[name] = controller.design
+    return plant, trajectories, designs
 
 
 def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFrame:
@@ -101,6 +111,7 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         config = {
             "plant": result.plant.describe(),
             **result.config.to_dict(),
+            "designs": result.designs,
             "provenance": provenance.collect(
                 seed=result.config.seed, threads=result.config.threads, command=command
             ),
@@ -136,10 +147,10 @@ def run(
         Show a progress bar on stderr.
     """
     with threadpool_limits(limits=config.threads):
-        plant, trajectories = simulate_all(config, progress=progress)
+        plant, trajectories, designs = simulate_all(config, progress=progress)
     angle = plant.angle_outputs[0]
     rows = [dataclasses.asdict(evaluate(tr, plant.name, angle=angle)) for tr in trajectories]
-    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), out)
+    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), designs, out)
     if out is not None:
         write_run(result, out, command=command)
     return result

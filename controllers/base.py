@@ -12,8 +12,9 @@ interaction only. That asymmetry is the point of the comparison.
 from __future__ import annotations
 
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -48,6 +49,9 @@ class Controller(Protocol):
     status: str
     """Outcome of the latest :meth:`make_step`: :data:`STATUS_OK`, or what went wrong and which
     documented fallback produced the command (e.g. ``"fallback: solver failed (...)"``)."""
+    design: Mapping[str, Any]
+    """The resolved design as JSON-serialisable values (poles, weights, gains, solver), recorded
+    with every result so that a number in a report traces back to the exact controller."""
 
     def reset(self) -> None:
         """Forget per-episode state (warm starts, filters) before a new episode."""

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from controllers.base import STATUS_OK, Feedforward
@@ -17,10 +20,11 @@ def design_point(plant: Plant, *, discrete: bool) -> Linearisation:
 class StateFeedback:
     """``u = u_ss(r) - K (x - x_ss(r))`` with a fixed gain ``K`` (n_u, n_x)."""
 
-    def __init__(self, name: str, plant: Plant, gain: np.ndarray) -> None:
+    def __init__(self, name: str, plant: Plant, gain: np.ndarray, design: Mapping[str, Any]) -> None:
         self.name = name
         self.status = STATUS_OK
         self.gain = np.atleast_2d(np.asarray(gain, dtype=float))
+        self.design = {**design, "gain": self.gain.tolist()}
         self._ff = Feedforward(plant)
 
     def reset(self) -> None:

@@ -43,5 +43,12 @@ def make(plant: Plant, settings: LQRSettings, spec: Specification) -> StateFeedb
     Q, R = weights(plant, settings.Q, settings.R)
     lin = design_point(plant, discrete=settings.discrete)
     design = control.dlqr if settings.discrete else control.lqr
-    gain, _, _ = design(lin.A, lin.B, Q, R)
-    return StateFeedback("lqr", plant, gain)
+    gain, _, poles = design(lin.A, lin.B, Q, R)
+    method = "dlqr on the discrete update" if settings.discrete else "lqr on the continuous linearisation"
+    summary = {"method": method, "Q": np.diag(Q).tolist(), "R": np.diag(R).tolist()}
+    # dlqr's closed-loop eigenvalues are discrete; also give them as continuous poles ln(z) / dt.
+    cont = np.log(poles.astype(complex)) / plant.dt if settings.discrete else poles
+    summary["closed_loop_poles"] = [
+        float(p.real) if abs(p.imag) < 1e-12 else f"{p.real:.6g}{p.imag:+.6g}j" for p in cont
+    ]
+    return StateFeedback("lqr", plant, gain, summary)

@@ -308,8 +308,11 @@ class MPC:
 
     name = "mpc"
 
-    def __init__(self, plant: Plant, backend: CondensedQP | ShootingNLP, gain: np.ndarray, formulation: str):
-        self.formulation = formulation
+    def __init__(
+        self, plant: Plant, backend: CondensedQP | ShootingNLP, gain: np.ndarray, design: dict[str, Any]
+    ) -> None:
+        self.design = {**design, "fallback_gain": np.atleast_2d(gain).tolist()}
+        self.formulation: str = design["formulation"]
         self.status = STATUS_OK
         self.plan: np.ndarray | None = None
         self.backend = backend
@@ -376,7 +379,16 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
     model = plant.symbolic()
     solver = resolve_solver(settings.solver, plant, model)
     U, params, cost = shooting_cost(model, settings.horizon, Q, R, P)
+    design = {
+        "horizon": settings.horizon,
+        "Q": np.diag(Q).tolist(),
+        "R": np.diag(R).tolist(),
+        "terminal": settings.terminal,
+    }
     if solver in QP_SOLVERS:
-        return MPC(plant, CondensedQP(U, params, cost, plant.bounds, solver), gain, f"condensed QP, {solver}")
-    method = "sqpmethod + qrqp" if solver == "sqp" else solver
-    return MPC(plant, ShootingNLP(U, params, cost, plant.bounds, solver), gain, f"shooting NLP, {method}")
+        backend: CondensedQP | ShootingNLP = CondensedQP(U, params, cost, plant.bounds, solver)
+        design["formulation"] = f"condensed QP, {solver}"
+    else:
+        backend = ShootingNLP(U, params, cost, plant.bounds, solver)
+        design["formulation"] = "shooting NLP, " + ("sqpmethod + qrqp" if solver == "sqp" else solver)
+    return MPC(plant, backend, gain, design)

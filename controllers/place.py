@@ -28,4 +28,4 @@ def make(plant: Plant, settings: PlaceSettings, spec: Specification) -> StateFee
         raise ConfigError(f"place.poles needs {plant.n_x} poles for {plant.name!r}, got {len(poles)}")
     lin = design_point(plant, discrete=False)
     gain = control.place(lin.A, lin.B, np.asarray(poles))
-    return StateFeedback("place", plant, gain)
+    return StateFeedback("place", plant, gain, {"poles": list(poles)})

@@ -39,6 +39,8 @@ class Report:
     """The figures, in report order."""
     settings: tuple[Item, ...]
     """One line of settings per controller."""
+    designs: tuple[Item, ...]
+    """One line of resolved design per controller that recorded one (gains, poles, solver)."""
     provenance: tuple[Item, ...]
     """Where and how the results were made (without the command and the package versions)."""
     command: str
@@ -59,6 +61,11 @@ def build_report(run: Run, figures: tuple[FigureFile, ...], title: str | None) -
         rows=metric_rows(run.metrics),
         figures=figures,
         settings=tuple(Item(name, _settings(config["controllers"][name])) for name in run.controllers),
+        designs=tuple(
+            Item(name, _settings(config["designs"][name]))
+            for name in run.controllers
+            if name in config.get("designs", {})
+        ),
         provenance=tuple(Item(key, _text(provenance[key])) for key in fields),
         command=provenance["command"],
         packages=tuple(
@@ -106,6 +113,8 @@ def _text(value: Any) -> str:
         return "true" if value else "false"
     if isinstance(value, int | float):
         return repr(value)
+    if isinstance(value, list) and any(isinstance(v, list) for v in value):
+        return json.dumps(value)  # a matrix: keep its rows apart
     if isinstance(value, list):
         return ",".join(_text(v) for v in value)
     if isinstance(value, dict):

@@ -12,6 +12,7 @@ recomputing anything.
          "spec": {"K": float},
          "steps": int,
          "controllers": {name: {setting: value}},
+         "designs": {name: {quantity: value}},   (optional: the resolved design, e.g. gains)
          "provenance": {"created": iso-time str, "git_revision": str, "python": str,
                         "platform": str, "threads": int, "seed": int,
                         "packages": {name: version}, "command": str}}
