@@ -92,4 +92,5 @@ def make_plant(name: str) -> Plant:
     plant = factory()
     if not isinstance(plant, Plant):
         raise ConfigError(f"factory of plant {name!r} returned {type(plant).__name__}, not a Plant")
-    return plant
+    # Results are labelled by the name the plant was asked for, also when one factory serves several.
+    return plant if plant.name == name else plant.replace(name=name)

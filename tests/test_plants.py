@@ -168,3 +168,37 @@ def test_with_params_builds_a_perturbed_copy_and_checks_names():
 def test_unknown_plant_lists_valid_names():
     with pytest.raises(ConfigError, match="valid: first_order, pendulum, second_order"):
         make_plant("cartpole")
+
+
+def test_plants_of_installed_packages_load_through_the_entry_point_group(monkeypatch):
+    from importlib.metadata import EntryPoint
+
+    from plants import ENTRY_POINT_GROUP, registry
+
+    ep = EntryPoint(name="ep_plant", value="plants.second_order:make", group=ENTRY_POINT_GROUP)
+    seen = []
+
+    def fake_entry_points(*, group):
+        seen.append(group)
+        return [ep]
+
+    monkeypatch.setattr(registry, "entry_points", fake_entry_points)
+    monkeypatch.setattr(registry, "_entry_points_loaded", False)
+    monkeypatch.setattr(registry, "_REGISTRY", dict(registry._REGISTRY))
+    assert "ep_plant" in list_plants() and seen == [ENTRY_POINT_GROUP]
+    plant = make_plant("ep_plant")
+    assert plant.name == "ep_plant" and plant.params == {"wn": 1.0, "zeta": 0.5}
+
+
+def test_registering_twice_needs_overwrite():
+    from plants import register_plant, unregister_plant
+
+    register_plant("twice", "plants.first_order:make")
+    try:
+        with pytest.raises(ConfigError, match="already registered"):
+            register_plant("twice", "plants.first_order:make")
+        register_plant("twice", "plants.pendulum:make", overwrite=True)
+        plant = make_plant("twice")
+        assert plant.name == "twice" and plant.params["g"] == 10.0  # the pendulum, by its new name
+    finally:
+        unregister_plant("twice")
