@@ -47,23 +47,49 @@ def _parser() -> argparse.ArgumentParser:
         metavar="KEY=VALUE",
         help="override a setting, e.g. K=2, plant.dt=0.01, lqr.Q=10,1, mpc.horizon=20 (repeatable)",
     )
+    run.add_argument(
+        "--preset", default=None, help="paper preset (see `bench list`): sets K, horizon, TD3 policy"
+    )
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    train = sub.add_parser("train", help="train the TD3 agent for a preset and store it")
+    train.add_argument("--plant", required=True, help="plant name (see `bench list`)")
+    train.add_argument("--preset", required=True, help="preset name, e.g. table1-1 (see `bench list`)")
+    train.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    train.add_argument("--steps", type=int, default=None, help="environment steps (default: the preset's)")
+    train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
+    train.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
+    train.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
+    )
+    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
 
 def _list() -> int:
-    from bench.config import FALLBACK_DEFAULTS, PLANT_DEFAULTS
+    from bench.config import FALLBACK_STEPS, PLANT_STEPS, default_k
     from controllers import CONTROLLERS
+    from controllers.td3.presets import DEFAULT_PRESETS, presets
     from plants import list_plants, make_plant
 
     print("plants:")
     for name in list_plants():
-        plant, d = make_plant(name), PLANT_DEFAULTS.get(name, FALLBACK_DEFAULTS)
-        print(f"  {name:<14} {plant.description}  [default K={d.K:g}, steps={d.steps}]")
+        plant, steps = make_plant(name), PLANT_STEPS.get(name, FALLBACK_STEPS)
+        preset = DEFAULT_PRESETS.get(name, "none")
+        print(f"  {name:<14} {plant.description}  [K={default_k(name):g}, steps={steps}, preset={preset}]")
     print("controllers:")
     for entry in CONTROLLERS.values():
         kind = "model-based" if entry.model_based else "model-free"
         print(f"  {entry.name:<14} {entry.description} ({kind})")
+    print("presets (the paper's Tables I-III: K, lambda1, lambda2, w1, w2 -> published Tr [s], SSE [%]):")
+    for p in presets().values():
+        weights = f"({p.K:g}, {p.lambda1:g}, {p.lambda2:g}, {p.w1:g}, {p.w2:g})"
+        tr, sse = p.published.get("Tr"), p.published.get("SSE")
+        print(f"  {p.name:<10} {p.plant:<13} {weights:<26} Tr={tr:g}  SSE={sse:g}")
     return 0
 
 
@@ -102,7 +128,9 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.config import resolve
     from bench.runner import default_out_dir, run
 
-    config = resolve(args.plant, args.controllers, steps=args.steps, overrides=args.overrides)
+    config = resolve(
+        args.plant, args.controllers, steps=args.steps, preset=args.preset, overrides=args.overrides
+    )
     out = args.out if args.out is not None else default_out_dir(config.plant)
     command = shlex.join(["bench", *argv])
     progress = not args.no_progress and sys.stderr.isatty()
@@ -117,6 +145,29 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.training import resolve_training, train_and_store
+
+    request = resolve_training(
+        args.plant,
+        args.preset,
+        seed=args.seed,
+        steps=args.steps,
+        threads=args.threads,
+        store=args.store,
+        overrides=args.overrides,
+    )
+    progress = not args.no_progress and sys.stderr.isatty()
+    where, meta = train_and_store(request, command=shlex.join(["bench", *argv]), progress=progress)
+    print(
+        f"trained {meta['steps']} steps, {meta['episodes']} episodes in {meta['training_seconds']:.1f} s "
+        f"({meta['steps_per_second']:.0f} steps/s, {request.settings.threads} thread(s)); "
+        f"mean return of the last 10 episodes: {meta['final_return_mean10']}"
+    )
+    print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bench`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -127,6 +178,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         if args.command == "list":
             return _list()
+        if args.command == "train":
+            return _train(args, argv)
         return _run(args, argv)
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)

@@ -22,29 +22,25 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from controllers import Specification, get_controller
+from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
 
-
-@dataclass(frozen=True)
-class PlantDefaults:
-    """What a run uses for a plant unless told otherwise."""
-
-    K: float
-    """Specification ``e' + K e = 0`` (1/s)."""
-    steps: int
-    """Test horizon in samples."""
-
-
-PLANT_DEFAULTS: Mapping[str, PlantDefaults] = types.MappingProxyType(
-    {
-        # The paper's reference entries: Table I-1, Table II-2 and Table III-3.
-        "first_order": PlantDefaults(K=4.0, steps=200),
-        "second_order": PlantDefaults(K=1.0, steps=400),
-        "pendulum": PlantDefaults(K=2.0, steps=200),
-    }
+PLANT_STEPS: Mapping[str, int] = types.MappingProxyType(
+    {"first_order": 200, "second_order": 400, "pendulum": 200}
 )
-FALLBACK_DEFAULTS = PlantDefaults(K=1.0, steps=200)
-"""Defaults for a plant registered by a user."""
+"""Closed-loop horizon in samples of a run without ``--preset`` (long enough to settle at the
+default K); with a preset, the preset's episode length (the paper's test condition)."""
+FALLBACK_STEPS = 200
+"""Horizon for a plant registered by a user."""
+FALLBACK_K = 1.0
+"""K for a plant without a default preset."""
+
+
+def default_k(plant: str) -> float:
+    """K of the plant's default preset (Table I-1, II-2, III-3), or :data:`FALLBACK_K`."""
+    preset = default_preset(plant)
+    return FALLBACK_K if preset is None else preset.K
+
 
 _PLANT_FIELDS = ("dt", "x0", "y_ref", "u_low", "u_high", "integrator")
 
@@ -61,6 +57,8 @@ class RunConfig:
     """Closed-loop horizon in samples."""
     spec: Specification
     """The response specification (K) the controllers are designed for."""
+    preset: str | None = None
+    """Paper preset named with ``--preset``: it sets K, the horizon and the TD3 policy."""
     seed: int = 0
     """Root seed; the classical controllers here are deterministic, learned ones split it."""
     threads: int = 1
@@ -74,14 +72,12 @@ class RunConfig:
 
     def build_plant(self) -> Plant:
         """The plant with the overrides applied (validated)."""
-        plant = make_plant(self.plant)
-        fields = {k: v for k, v in self.plant_overrides.items() if k in _PLANT_FIELDS}
-        params = {k: v for k, v in self.plant_overrides.items() if k not in _PLANT_FIELDS}
-        return plant.replace(**fields).with_params(**params)
+        return apply_plant_overrides(make_plant(self.plant), self.plant_overrides)
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serialisable form (settings as field dicts)."""
         return {
+            "preset": self.preset,
             "steps": self.steps,
             "spec": dataclasses.asdict(self.spec),
             "seed": self.seed,
@@ -89,6 +85,13 @@ class RunConfig:
             "plant_overrides": dict(self.plant_overrides),
             "controllers": {n: dataclasses.asdict(s) for n, s in self.settings.items()},
         }
+
+
+def apply_plant_overrides(plant: Plant, overrides: Mapping[str, Any]) -> Plant:
+    """A validated copy of ``plant`` with fields (``dt``, ``x0``, ...) and named parameters changed."""
+    fields = {k: v for k, v in overrides.items() if k in _PLANT_FIELDS}
+    params = {k: v for k, v in overrides.items() if k not in _PLANT_FIELDS}
+    return plant.replace(**fields).with_params(**params)
 
 
 def parse_controllers(text: str) -> tuple[str, ...]:
@@ -103,7 +106,7 @@ def parse_controllers(text: str) -> tuple[str, ...]:
     return names
 
 
-def _float(text: str, key: str) -> float:
+def parse_float(text: str, key: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -138,28 +141,39 @@ def parse_value(text: str, hint: Any, key: str) -> Any:
         parts = [p for p in text.split(",") if p.strip()]
         if not parts:
             raise ConfigError(f"{key} needs at least one value, got {text!r}")
-        return tuple(_float(p, key) for p in parts)
-    parsers = {float: _float, int: _int, bool: _bool}
+        return tuple(parse_float(p, key) for p in parts)
+    parsers = {float: parse_float, int: _int, bool: _bool}
     if hint in parsers:
         return parsers[hint](text, key)
     return text.strip()
 
 
-def _split(assignment: str) -> tuple[str, str]:
+def _positive_int(text: str, key: str) -> int:
+    value = _int(text, key)
+    if value < 1:
+        raise ConfigError(f"{key} must be an integer >= 1, got {text!r}")
+    return value
+
+
+_RUN_KEYS = {"K": parse_float, "seed": _int, "threads": _positive_int}
+"""Run-level ``--set`` keys and their parsers."""
+
+
+def split_assignment(assignment: str) -> tuple[str, str]:
     key, sep, value = assignment.partition("=")
     if not sep or not key.strip():
         raise ConfigError(f"--set takes key=value, got {assignment!r}")
     return key.strip(), value
 
 
-def _plant_override(name: str, value: str, key: str) -> Any:
+def parse_plant_override(name: str, value: str, key: str) -> Any:
     if name == "integrator":
         return value.strip()
     if name == "dt":
-        return _float(value, key)
+        return parse_float(value, key)
     if name in _PLANT_FIELDS:
         return parse_value(value, tuple[float, ...], key)
-    return _float(value, key)
+    return parse_float(value, key)
 
 
 def _settings_override(current: Any, field_name: str, value: str, key: str) -> Any:
@@ -175,6 +189,7 @@ def resolve(
     controllers: str,
     *,
     steps: int | None = None,
+    preset: str | None = None,
     overrides: Sequence[str] = (),
 ) -> RunConfig:
     """Build a validated :class:`RunConfig` from command-line style inputs.
@@ -185,24 +200,23 @@ def resolve(
         On any unknown name or invalid value; the message says what is valid.
     """
     names = parse_controllers(controllers)
-    defaults = PLANT_DEFAULTS.get(plant, FALLBACK_DEFAULTS)
     make_plant(plant)  # unknown plant names fail here, listing the valid ones
-    K, seed, threads = defaults.K, 0, 1
-    plant_overrides: dict[str, Any] = {}
+    K, default_steps = default_k(plant), PLANT_STEPS.get(plant, FALLBACK_STEPS)
     settings = {n: get_controller(n).settings() for n in names}
+    if preset is not None:
+        chosen = get_preset(preset, plant)
+        K, default_steps = chosen.K, chosen.episode_steps
+        if "td3" in settings:
+            settings["td3"] = dataclasses.replace(settings["td3"], preset=preset)
+    run: dict[str, Any] = {"K": K, "seed": 0, "threads": 1}
+    plant_overrides: dict[str, Any] = {}
     for assignment in overrides:
-        key, value = _split(assignment)
+        key, value = split_assignment(assignment)
         head, _, tail = key.partition(".")
-        if key == "K":
-            K = _float(value, key)
-        elif key == "seed":
-            seed = _int(value, key)
-        elif key == "threads":
-            threads = _int(value, key)
-            if threads < 1:
-                raise ConfigError(f"threads must be an integer >= 1, got {value!r}")
+        if key in _RUN_KEYS:
+            run[key] = _RUN_KEYS[key](value, key)
         elif head == "plant" and tail:
-            plant_overrides[tail] = _plant_override(tail, value, key)
+            plant_overrides[tail] = parse_plant_override(tail, value, key)
         elif head in settings and tail:
             settings[head] = _settings_override(settings[head], tail, value, key)
         else:
@@ -210,9 +224,12 @@ def resolve(
                 ["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)]
             )
             raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
-    steps = defaults.steps if steps is None else steps
+    steps = default_steps if steps is None else steps
     if steps < 2:
         raise ConfigError(f"--steps must be an integer >= 2, got {steps}")
-    config = RunConfig(plant, names, steps, Specification(K=K), seed, threads, plant_overrides, settings)
+    spec = Specification(K=run["K"])
+    config = RunConfig(
+        plant, names, steps, spec, preset, run["seed"], run["threads"], plant_overrides, settings
+    )
     config.build_plant()  # validate the overrides now, before anything runs
     return config

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from controllers.base import Controller, Specification
-from controllers.settings import LQRSettings, MPCSettings, PlaceSettings
+from controllers.settings import LQRSettings, MPCSettings, PlaceSettings, TD3Settings
 from plants import ConfigError, Plant
 
 Factory = Callable[[Plant, Any, Specification], Controller]
@@ -63,6 +63,13 @@ CONTROLLERS: dict[str, ControllerEntry] = {
             MPCSettings,
             True,
             "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
+        ),
+        ControllerEntry(
+            "td3",
+            "controllers.td3.controller:make",
+            TD3Settings,
+            False,
+            "the paper's TD3 response-shaping agent, from the model store",
         ),
     )
 }

@@ -81,3 +81,15 @@ class MPCSettings:
         solvers = ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt")
         if self.solver not in solvers:
             raise ConfigError(f"mpc.solver must be one of {', '.join(solvers)}, got {self.solver!r}")
+
+
+@dataclass(frozen=True)
+class TD3Settings:
+    """The trained TD3 agent (model-free), loaded from the model store."""
+
+    preset: str | None = None
+    """Preset whose policy is evaluated (``--preset`` sets it); ``None``: the plant's default."""
+    seed: int = 0
+    """Training seed of the stored policy."""
+    store: str | None = None
+    """Model store directory; ``None``: the store shipped with the project (``models/``)."""

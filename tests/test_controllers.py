@@ -12,7 +12,14 @@ import pytest
 
 from bench.harness import simulate
 from bench.metrics import evaluate
-from controllers import LQRSettings, PlaceSettings, Specification, list_controllers, make_controller
+from controllers import (
+    CONTROLLERS,
+    LQRSettings,
+    PlaceSettings,
+    Specification,
+    list_controllers,
+    make_controller,
+)
 from plants import ConfigError, Plant, linearise, list_plants, make_plant, register_plant, unregister_plant
 from plants.ops import Ops
 
@@ -149,7 +156,7 @@ def user_plant():
     unregister_plant("test_tank")
 
 
-@pytest.mark.parametrize("name", list_controllers())
+@pytest.mark.parametrize("name", [n for n in list_controllers() if CONTROLLERS[n].model_based])
 def test_a_user_registered_plant_runs_with_every_classical_controller(user_plant, name):
     assert user_plant in list_plants()
     plant = make_plant(user_plant)

@@ -1,0 +1,98 @@
+"""The trained TD3 agent as a controller of the benchmark (model-free: it never sees the model).
+
+The policy is loaded from the model store and evaluated with deterministic actions. Each step it
+builds the paper's observation from the measured state and the reference with the same
+:class:`~controllers.td3.env.ErrorObserver` the training environment used, and scales its action
+from ``[-1, 1]`` to the input bounds. The plant is used only for its sizes, bounds and sample time
+(what a real deployment knows), never for its dynamics.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from controllers.base import STATUS_OK, Specification
+from controllers.settings import TD3Settings
+from controllers.td3.env import ErrorObserver, observation_space, scale_action
+from controllers.td3.presets import Preset, default_preset, get_preset
+from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
+from plants import ConfigError, Plant
+
+
+class TD3Controller:
+    """Deterministic evaluation of a stored policy."""
+
+    name = "td3"
+
+    def __init__(self, plant: Plant, model: Any, preset: Preset, metadata: dict[str, Any]) -> None:
+        self.status = STATUS_OK
+        self.model = model
+        self.design = {
+            "preset": preset.name,
+            "K": preset.K,
+            "reward": {
+                "lambda1": preset.lambda1,
+                "lambda2": preset.lambda2,
+                "w1": preset.w1,
+                "w2": preset.w2,
+            },
+            "trainer": metadata["trainer"],
+            "seed": metadata["seed"],
+            "config_hash": metadata.get("config_hash"),
+            "model_sha256": metadata["model_sha256"],
+            "training_steps": metadata.get("steps"),
+        }
+        self._plant = plant
+        self._observer = ErrorObserver(plant, preset.K)
+        self._fresh = True
+
+    def reset(self) -> None:
+        """Start a new episode: the next step initialises the error's finite difference."""
+        self._fresh = True
+
+    def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Commanded input (n_u,) from the policy's deterministic action."""
+        if self._fresh:
+            obs, self._fresh = self._observer.reset(x, r), False
+        else:
+            obs = self._observer.observe(x, r)
+        action, _ = self.model.predict(obs, deterministic=True)
+        return scale_action(self._plant, np.asarray(action, dtype=float))
+
+
+def resolve_preset(plant: Plant, name: str | None) -> Preset:
+    """The named preset of ``plant``, or the plant's default one."""
+    if name is not None:
+        return get_preset(name, plant.name)
+    preset = default_preset(plant.name)
+    if preset is None:
+        raise ConfigError(f"plant {plant.name!r} has no default TD3 preset; name one with --preset")
+    return preset
+
+
+def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Controller:
+    """Load the stored policy for ``plant`` and the preset of ``settings`` (or the plant's default).
+
+    The policy acts on the K it was trained with (the preset's); ``spec`` is not used.
+
+    Raises
+    ------
+    ModelStoreError
+        If no policy is stored (the message gives the ``bench train`` command that makes one), or the
+        stored one is corrupted, truncated or made for another observation or action size.
+    """
+    preset = resolve_preset(plant, settings.preset)
+    store = ModelStore(Path(settings.store)) if settings.store else ModelStore()
+    key = ModelKey(plant.name, preset.name, settings.seed)
+    model, meta = store.load(key)
+    expected = observation_space(plant).shape, (plant.n_u,)
+    found = model.observation_space.shape, model.action_space.shape
+    if found != expected:
+        raise ModelStoreError(
+            f"model in {store.directory(key)} takes observations and actions of shapes {found}, "
+            f"but {plant.name!r} gives {expected}: it was trained for another plant"
+        )
+    return TD3Controller(plant, model, preset, meta)

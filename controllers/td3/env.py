@@ -1,0 +1,433 @@
+"""The learning environment of the TD3 response-shaping controller: the paper's observation and reward.
+
+Any plant of :mod:`plants` becomes a Gymnasium environment whose agent acts in ``[-1, 1]`` per input,
+sees the observation of eq. (3) and is paid the reward of eq. (5) (the paper, Section III; the
+per-plant layouts are eqs. 7, 8 and 12 of Section IV). :class:`ErrorObserver` builds the observation
+and is also used by the trained controller at evaluation time, so training and the closed-loop harness
+share one definition of ``e``, ``e'`` and ``m``. The environment applies the plant's own
+:meth:`~plants.Plant.saturate` and :meth:`~plants.Plant.step`, the functions the harness applies, so a
+policy is trained on exactly the system it is tested on.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from numbers import Integral
+from typing import Any
+
+import gymnasium
+import numpy as np
+from gymnasium import spaces
+
+from controllers.base import Feedforward
+from plants import ConfigError, Plant, make_plant, wrap_angle
+
+ENV_ID = "ResponseShaping-v0"
+"""Gymnasium id under which :func:`register_env` registers :class:`ResponseShapingEnv`."""
+
+_ENTRY_POINT = "controllers.td3.env:ResponseShapingEnv"
+
+
+def _number(name: str, value: Any, *, positive: bool) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ConfigError(f"reward weight {name} must be a number, got {value!r}") from None
+    if not math.isfinite(v) or v < 0 or (positive and v == 0):
+        raise ConfigError(
+            f"reward weight {name} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}"
+        )
+    return v
+
+
+@dataclass(frozen=True)
+class RewardWeights:
+    """Parameters of eq. (5), ``r = -(w1 |m| + lambda1 |e|^2 + lambda2 |e'|^2 + w2 |u|^2)``, m = e' + K e."""
+
+    K: float = 1.0
+    """Desired error-decay rate of ``e' + K e = 0`` in 1/s; finite and > 0."""
+    lambda1: float = 0.0
+    """Weight of the squared tracking error ``|e|^2``; finite and >= 0."""
+    lambda2: float = 0.0
+    """Weight of the squared error rate ``|e'|^2``; finite and >= 0."""
+    w1: float = 1.0
+    """Weight of the error-dynamics residual ``|m|`` (eq. 4's performance index); finite and >= 0."""
+    w2: float = 0.001
+    """Weight of the control effort ``|u|^2`` (applied input, plant units); finite and >= 0."""
+
+    def __post_init__(self) -> None:
+        for name in ("K", "lambda1", "lambda2", "w1", "w2"):
+            object.__setattr__(self, name, _number(name, getattr(self, name), positive=name == "K"))
+
+
+def _bounds(values: Sequence[float] | None, what: str) -> tuple[float, ...] | None:
+    if values is None:
+        return None
+    try:
+        out = tuple(float(v) for v in values)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} must be a sequence of numbers (one per state), got {values!r}") from None
+    if not all(math.isfinite(v) for v in out):
+        raise ConfigError(f"{what} must be finite, got {out}")
+    return out
+
+
+@dataclass(frozen=True)
+class EnvSettings:
+    """Episode length and initial-state distribution of :class:`ResponseShapingEnv`."""
+
+    episode_steps: int = 1000
+    """Steps per episode before truncation (the paper: 1000 on the linear plants, 200 on the pendulum)."""
+    random_init: bool = False
+    """False: every episode starts at ``plant.x0`` (the paper's linear plants); True: uniform in
+    ``[init_low, init_high]`` (the paper's pendulum)."""
+    init_low: tuple[float, ...] | None = None
+    """Lower corner of the initial-state box, one per state; ``None``: ``-init_high``."""
+    init_high: tuple[float, ...] | None = None
+    """Upper corner; ``None``: pi on angle states and 1.0 on the others (Pendulum-v1's reset range)."""
+
+    def __post_init__(self) -> None:
+        steps = self.episode_steps
+        if isinstance(steps, bool) or not isinstance(steps, Integral) or steps < 1:
+            raise ConfigError(f"episode_steps must be an integer >= 1, got {steps!r}")
+        object.__setattr__(self, "episode_steps", int(steps))
+        if not isinstance(self.random_init, bool | np.bool_):
+            raise ConfigError(f"random_init must be True or False, got {self.random_init!r}")
+        object.__setattr__(self, "random_init", bool(self.random_init))
+        low, high = _bounds(self.init_low, "init_low"), _bounds(self.init_high, "init_high")
+        if not self.random_init and (low is not None or high is not None):
+            raise ConfigError("init_low / init_high are only used with random_init=True; set it or drop them")
+        if low is not None and high is not None:
+            if len(low) != len(high) or any(lo > hi for lo, hi in zip(low, high, strict=True)):
+                raise ConfigError(f"need init_low <= init_high entry by entry, got {low} and {high}")
+        object.__setattr__(self, "init_low", low)
+        object.__setattr__(self, "init_high", high)
+
+
+def initial_state_box(plant: Plant, settings: EnvSettings) -> tuple[np.ndarray, np.ndarray]:
+    """The box ``(low, high)``, each of shape (n_x,), that random initial states are drawn from.
+
+    Resolves the defaults of :class:`EnvSettings` for ``plant`` and checks the sizes.
+
+    Raises
+    ------
+    ConfigError
+        If a given bound has the wrong number of entries or the resolved box is empty.
+    """
+    default = np.where(plant.angle_states, np.pi, 1.0)
+    high = default if settings.init_high is None else np.asarray(settings.init_high)
+    low = -high if settings.init_low is None else np.asarray(settings.init_low)
+    for name, bound in (("init_low", low), ("init_high", high)):
+        if bound.shape != (plant.n_x,):
+            raise ConfigError(
+                f"{name} needs one entry per state {plant.state_names} of {plant.name!r}: {bound.tolist()}"
+            )
+    if np.any(low > high):
+        raise ConfigError(
+            f"initial-state box of {plant.name!r} is empty: low={low.tolist()}, high={high.tolist()}"
+        )
+    return low, high
+
+
+def _features_size(plant: Plant) -> int:
+    return plant.n_x + sum(plant.angle_states)  # angle states take two entries, cos and sin
+
+
+def observation_space(plant: Plant) -> spaces.Box:
+    """The unbounded float32 Box of :class:`ErrorObserver`'s observations for ``plant``.
+
+    Unbounded because ``m`` contains a finite-difference derivative with no a-priori limit.
+    """
+    return spaces.Box(
+        -np.inf, np.inf, shape=(2 * _features_size(plant) + 2 * plant.n_y + 1,), dtype=np.float32
+    )
+
+
+def scale_action(plant: Plant, action: np.ndarray) -> np.ndarray:
+    """Map a normalised action in ``[-1, 1]`` affinely onto ``[u_low, u_high]``.
+
+    Parameters
+    ----------
+    plant : Plant
+    action : ndarray, shape (..., n_u)
+        Normalised action; values outside ``[-1, 1]`` are mapped outside the bounds (not clipped:
+        saturation is :meth:`plants.Plant.saturate`'s job).
+
+    Returns
+    -------
+    ndarray, shape (..., n_u)
+        Commanded input in plant units.
+    """
+    low, high = plant.bounds
+    return low + (np.asarray(action, dtype=float) + 1.0) * (0.5 * (high - low))
+
+
+def reward(weights: RewardWeights, e: np.ndarray, e_dot: np.ndarray, m: np.ndarray, u: np.ndarray) -> float:
+    """Eq. (5): ``-(w1 |m| + lambda1 |e|^2 + lambda2 |e'|^2 + w2 |u|^2)`` with L2 norms.
+
+    Parameters
+    ----------
+    weights : RewardWeights
+    e, e_dot, m : ndarray, shape (n_y,)
+        Tracking error, its rate (1/s) and ``e' + K e``.
+    u : ndarray, shape (n_u,)
+        Applied input in plant units.
+
+    Returns
+    -------
+    float
+        The reward (<= 0).
+    """
+    w = weights
+    return -(
+        w.w1 * math.sqrt(float(np.vdot(m, m)))
+        + w.lambda1 * float(np.vdot(e, e))
+        + w.lambda2 * float(np.vdot(e_dot, e_dot))
+        + w.w2 * float(np.vdot(u, u))
+    )
+
+
+class ErrorObserver:
+    """Builds the paper's observation from ``(x, r)`` and keeps ``e_{k-1}`` for the finite difference.
+
+    The observation (eq. 3 generalised) is ``[phi(x), phi(x_tg), m, m_tg, K]`` of size
+    :attr:`observation_size`, where ``phi`` replaces each angle state ``th`` in place by
+    ``[cos th, sin th]`` and passes other states through; ``x_tg`` is the steady state whose output is
+    ``r``, ``m = e' + K e`` and ``m_tg = 0`` (n_y zeros). This gives eq. (7) on ``first_order``
+    (``[x, x_tg, m, 0, K]``), eq. (8) on ``second_order`` and eq. (12) on ``pendulum``.
+
+    ``e = r - y`` is wrapped to the shortest signed angle on angle outputs (:meth:`plants.Plant.error`)
+    and ``e' = (e_k - e_{k-1}) / dt``, with the difference wrapped too on angle outputs so that an
+    error crossing +-pi does not produce a spurious spike. :meth:`reset` sets ``e_{k-1} := e_0``: the
+    first observation has ``e' = 0`` (there is no earlier sample to difference against, and a zero
+    rate is what a plant at rest before the episode would show).
+
+    Parameters
+    ----------
+    plant : Plant
+        Must have as many inputs as outputs (the steady state is found with
+        :func:`plants.equilibrium`).
+    K : float
+        Desired error-decay rate in 1/s, finite and > 0.
+
+    Attributes
+    ----------
+    e, e_dot, m : ndarray, shape (n_y,)
+        Error, error rate (1/s) and ``e' + K e`` of the latest observation.
+    observation_size : int
+        Length of the observation vector.
+    """
+
+    def __init__(self, plant: Plant, K: float) -> None:
+        self.plant = plant
+        self.K = _number("K", K, positive=True)
+        # Computing the steady state builds and runs a CasADi root finder, so it is cached per reference.
+        self._steady = Feedforward(plant)
+        self._angle_outputs = np.asarray(plant.angle_outputs)
+        self._wrap = bool(self._angle_outputs.any())
+        n_f, n_y = _features_size(plant), plant.n_y
+        self._n_f = n_f
+        self._m_slice = slice(2 * n_f, 2 * n_f + n_y)
+        self.observation_size = 2 * n_f + 2 * n_y + 1
+        # Where each state lands in phi(x): raw states once, angle states as a cos, sin pair.
+        angles = np.asarray(plant.angle_states)
+        dst = np.cumsum(np.where(angles, 2, 1)) - np.where(angles, 2, 1)
+        self._raw_src, self._raw_dst = np.flatnonzero(~angles), dst[~angles]
+        self._ang_src, self._cos_dst = np.flatnonzero(angles), dst[angles]
+        self._template = np.zeros(self.observation_size, dtype=np.float32)
+        self._template[-1] = self.K
+        self._template_r: np.ndarray | None = None
+        self._e_prev: np.ndarray | None = None
+        self.e = self.e_dot = self.m = np.zeros(n_y)
+
+    def target(self, r: np.ndarray) -> np.ndarray:
+        """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
+        return self._steady.steady_state(self._reference(r))[0].copy()
+
+    def reset(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """First observation (float32, (observation_size,)) at ``x`` (n_x,) for ``r`` (n_y,); ``e' = 0``."""
+        r = self._reference(r)
+        self._e_prev = self.plant.error(r, self.plant.output(np.asarray(x, dtype=float)))
+        return self.observe(x, r)
+
+    def observe(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Observation (float32, (observation_size,), a new array) at ``x`` (n_x,) for ``r`` (n_y,).
+
+        Updates ``e_{k-1}``; raises ``RuntimeError`` before the first :meth:`reset`.
+        """
+        if self._e_prev is None:
+            raise RuntimeError("ErrorObserver.observe() called before reset()")
+        x, r = np.asarray(x, dtype=float), self._reference(r)
+        e = self.plant.error(r, self.plant.output(x))
+        de = e - self._e_prev
+        if self._wrap:
+            de = np.where(self._angle_outputs, wrap_angle(de), de)
+        self.e, self.e_dot = e, de / self.plant.dt
+        self.m = self.e_dot + self.K * e
+        self._e_prev = e
+        obs = self._template_for(r).copy()
+        self._write_features(obs, x)
+        obs[self._m_slice] = self.m
+        return obs
+
+    def _reference(self, r: np.ndarray) -> np.ndarray:
+        r = np.asarray(r, dtype=float)
+        if r.shape != (self.plant.n_y,):
+            raise ValueError(f"reference must have shape ({self.plant.n_y},), got {r.shape}")
+        return r
+
+    def _template_for(self, r: np.ndarray) -> np.ndarray:
+        # Everything but phi(x) and m depends on r only; rebuild it when the reference changes.
+        if self._template_r is None or not np.array_equal(r, self._template_r):
+            self._write_features(self._template, self.target(r), offset=self._n_f)
+            self._template_r = r.copy()
+        return self._template
+
+    def _write_features(self, out: np.ndarray, x: np.ndarray, offset: int = 0) -> None:
+        out[offset + self._raw_dst] = x[self._raw_src]
+        th = x[self._ang_src]
+        out[offset + self._cos_dst] = np.cos(th)
+        out[offset + self._cos_dst + 1] = np.sin(th)
+
+
+class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
+    """A plant driven by a normalised action and scored by the paper's reward, eq. (5).
+
+    One step from state ``x_k``: the action ``a_k`` in ``[-1, 1]^n_u`` is mapped by
+    :func:`scale_action`, saturated by the plant's :meth:`~plants.Plant.saturate` (out-of-range
+    actions are clipped, not rejected) and held for one sample, ``x_{k+1} = plant.step(x_k, u_k)``.
+    The observation and the reward are both computed at the *new* state: ``r_k`` uses ``e_{k+1}``,
+    ``e'_{k+1} = (e_{k+1} - e_k) / dt``, ``m_{k+1}`` and the applied ``u_k``, so the reward scores
+    the consequence of the action just taken (Gymnasium's Pendulum-v1 instead scores the state before
+    the step).
+
+    Episodes never terminate; they are truncated after ``settings.episode_steps`` steps.
+
+    Parameters
+    ----------
+    plant : str or Plant
+        A plant, or the name of a registered one (:func:`plants.make_plant`).
+    reward : RewardWeights, optional
+        ``K`` and the weights of eq. (5); the defaults of :class:`RewardWeights` if omitted.
+    settings : EnvSettings, optional
+        Episode length and initial-state distribution.
+    reference : sequence of float, shape (n_y,), optional
+        Constant output reference; the plant's ``y_ref`` if omitted.
+
+    Notes
+    -----
+    ``reset(options=...)`` accepts ``{"x0": (n_x,), "reference": (n_y,)}`` to set this episode's
+    initial state or reference. Infos carry copies of ``e``, ``e_dot``, ``m`` (n_y,) and, after a
+    step, the applied input ``u`` (n_u,).
+    """
+
+    def __init__(
+        self,
+        plant: str | Plant = "first_order",
+        reward: RewardWeights | None = None,
+        settings: EnvSettings | None = None,
+        reference: Sequence[float] | None = None,
+    ) -> None:
+        self.plant = make_plant(plant) if isinstance(plant, str) else plant
+        if not isinstance(self.plant, Plant):
+            raise ConfigError(f"plant must be a Plant or a registered name, got {type(plant).__name__}")
+        self.weights = RewardWeights() if reward is None else reward
+        self.settings = EnvSettings() if settings is None else settings
+        if not isinstance(self.weights, RewardWeights) or not isinstance(self.settings, EnvSettings):
+            raise ConfigError(
+                f"reward must be RewardWeights and settings EnvSettings, got "
+                f"{type(self.weights).__name__} and {type(self.settings).__name__}"
+            )
+        p = self.plant
+        self._box = initial_state_box(p, self.settings) if self.settings.random_init else None
+        ref = p.y_ref if reference is None else reference
+        self._default_reference = self._vector(ref, p.n_y, "reference")
+        self.observer = ErrorObserver(p, self.weights.K)
+        self.observer.target(self._default_reference)  # an unreachable reference fails here, not mid-training
+        self.observation_space = observation_space(p)
+        self.action_space = spaces.Box(-1.0, 1.0, shape=(p.n_u,), dtype=np.float32)
+        self._reference = self._default_reference
+        self._x = np.asarray(p.x0, dtype=float)
+        self._k = 0
+
+    @property
+    def state(self) -> np.ndarray:
+        """Current plant state, shape (n_x,) (a copy)."""
+        return self._x.copy()
+
+    @property
+    def reference(self) -> np.ndarray:
+        """This episode's output reference, shape (n_y,) (a copy)."""
+        return self._reference.copy()
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        """Start an episode at ``plant.x0``, a uniform draw from the box, or ``options["x0"]``."""
+        super().reset(seed=seed)
+        options = {} if options is None else options
+        unknown = sorted(set(options) - {"x0", "reference"})
+        if unknown:
+            raise ConfigError(f"unknown reset option(s) {unknown}; valid: 'x0', 'reference'")
+        p = self.plant
+        ref = options.get("reference")
+        self._reference = self._default_reference if ref is None else self._vector(ref, p.n_y, "reference")
+        if options.get("x0") is not None:
+            self._x = self._vector(options["x0"], p.n_x, "x0")
+        elif self._box is not None:
+            self._x = self.np_random.uniform(*self._box)
+        else:
+            self._x = np.asarray(p.x0, dtype=float)
+        self._k = 0
+        obs = self.observer.reset(self._x, self._reference)
+        return obs, self._info()
+
+    def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
+        """Apply ``action`` (n_u,) in ``[-1, 1]`` for one sample; see the class docstring for timing."""
+        a = np.asarray(action, dtype=float).reshape(-1)
+        if a.shape != (self.plant.n_u,) or not np.all(np.isfinite(a)):
+            raise ValueError(f"action must be {self.plant.n_u} finite number(s), got {action!r}")
+        u = self.plant.saturate(scale_action(self.plant, a))
+        self._x = self.plant.step(self._x, u)
+        self._k += 1
+        obs = self.observer.observe(self._x, self._reference)
+        o = self.observer
+        r = reward(self.weights, o.e, o.e_dot, o.m, u)
+        return obs, r, False, self._k >= self.settings.episode_steps, self._info(u)
+
+    def _info(self, u: np.ndarray | None = None) -> dict[str, Any]:
+        # Copies: the observer keeps e as e_{k-1}, and Gymnasium forbids infos that share data.
+        o = self.observer
+        info: dict[str, Any] = {"e": o.e.copy(), "e_dot": o.e_dot.copy(), "m": o.m.copy()}
+        if u is not None:
+            info["u"] = u
+        return info
+
+    @staticmethod
+    def _vector(values: Any, n: int, what: str) -> np.ndarray:
+        v = np.array(values, dtype=float)  # a copy: the caller's array may change later
+        if v.shape != (n,) or not np.all(np.isfinite(v)):
+            raise ConfigError(f"{what} must be {n} finite number(s), got {np.asarray(values).tolist()}")
+        return v
+
+
+def register_env() -> None:
+    """Register :data:`ENV_ID` with Gymnasium by import string; calling it again does nothing.
+
+    Raises
+    ------
+    ConfigError
+        If :data:`ENV_ID` is already registered with a different entry point.
+    """
+    existing = gymnasium.registry.get(ENV_ID)
+    if existing is None:
+        gymnasium.register(id=ENV_ID, entry_point=_ENTRY_POINT)
+    elif existing.entry_point != _ENTRY_POINT:
+        raise ConfigError(f"{ENV_ID} is already registered with entry point {existing.entry_point!r}")
+
+
+# Importing this module makes ``gymnasium.make(ENV_ID, plant=...)`` work (Gymnasium 1.x has no plugin
+# entry points); the entry point is an import string, so nothing heavy loads until an env is made.
+register_env()
