@@ -30,7 +30,7 @@ from bench import provenance
 from bench.config import RunConfig
 from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
-from controllers import make_controller
+from controllers import Learned, make_controller
 from plants import ConfigError, Plant
 
 
@@ -45,24 +45,33 @@ class RunResult:
     trajectories: tuple[Trajectory, ...]
     designs: Mapping[str, Mapping[str, Any]]
     """Each controller's resolved design (:attr:`controllers.Controller.design`)."""
+    training: pd.DataFrame
+    """Return per training episode of the learned controllers (may be empty)."""
     out: Path | None
     """The run directory, or ``None`` if nothing was written."""
 
 
 def simulate_all(
     config: RunConfig, *, progress: bool = False
-) -> tuple[Plant, list[Trajectory], dict[str, Mapping[str, Any]]]:
+) -> tuple[Plant, list[Trajectory], dict[str, Mapping[str, Any]], list[dict[str, Any]]]:
     """Build the plant and each controller and run every closed loop.
 
-    Returns the plant, one trajectory per controller and each controller's resolved design.
+    Returns the plant, one trajectory per controller, each controller's resolved design, and the
+    training curves of the learned controllers (rows of ``training_curves.csv``).
     """
     plant = config.build_plant()
-    trajectories, designs = [], {}
+    trajectories, designs, curves = [], {}, []
     for name in tqdm(config.controllers, desc="controllers", disable=not progress, file=sys.stderr):
         controller = make_controller(name, plant, config.settings[name], config.spec)
+        if "torch" in sys.modules:  # a learned controller loaded torch: fix its thread count too
+            import torch
+
+            torch.set_num_threads(config.threads)
         trajectories.append(simulate(plant, controller, config.steps))
         designs[name] = controller.design
-    return plant, trajectories, designs
+        if isinstance(controller, Learned):
+            curves += [{"controller": name, **row} for row in controller.training_curve()]
+    return plant, trajectories, designs, curves
 
 
 def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFrame:
@@ -121,6 +130,8 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         trajectory_table(result.plant, list(result.trajectories)).to_csv(
             tmp / "trajectories.csv", index=False
         )
+        if len(result.training):
+            result.training.to_csv(tmp / "training_curves.csv", index=False)
         reports.render(tmp)
         if out.exists():
             out.rmdir()
@@ -147,10 +158,11 @@ def run(
         Show a progress bar on stderr.
     """
     with threadpool_limits(limits=config.threads):
-        plant, trajectories, designs = simulate_all(config, progress=progress)
+        plant, trajectories, designs, curves = simulate_all(config, progress=progress)
     angle = plant.angle_outputs[0]
     rows = [dataclasses.asdict(evaluate(tr, plant.name, angle=angle)) for tr in trajectories]
-    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), designs, out)
+    training = pd.DataFrame(curves, columns=["controller", "episode", "steps", "return"])
+    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), designs, training, out)
     if out is not None:
         write_run(result, out, command=command)
     return result

@@ -1,6 +1,6 @@
-"""Controllers behind one interface: pole placement, LQR, MPC (and, later, the learned TD3 agent)."""
+"""Controllers behind one interface: pole placement, LQR, MPC and the learned TD3 agent."""
 
-from controllers.base import STATUS_OK, Controller, Feedforward, Specification
+from controllers.base import STATUS_OK, Controller, Feedforward, Learned, Specification
 from controllers.registry import (
     CONTROLLERS,
     ControllerEntry,
@@ -8,7 +8,7 @@ from controllers.registry import (
     list_controllers,
     make_controller,
 )
-from controllers.settings import LQRSettings, MPCSettings, PlaceSettings
+from controllers.settings import LQRSettings, MPCSettings, PlaceSettings, TD3Settings
 
 __all__ = [
     "CONTROLLERS",
@@ -17,9 +17,11 @@ __all__ = [
     "ControllerEntry",
     "Feedforward",
     "LQRSettings",
+    "Learned",
     "MPCSettings",
     "PlaceSettings",
     "Specification",
+    "TD3Settings",
     "get_controller",
     "list_controllers",
     "make_controller",

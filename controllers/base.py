@@ -64,6 +64,15 @@ class Controller(Protocol):
         ...
 
 
+@runtime_checkable
+class Learned(Protocol):
+    """A controller that was trained: it can show how its training went."""
+
+    def training_curve(self) -> list[dict[str, float]]:
+        """The return of each training episode, rows ``{"episode", "steps", "return"}``."""
+        ...
+
+
 class Feedforward:
     """Steady state ``(x_ss, u_ss)`` for a reference, cached while the reference does not change.
 

@@ -46,9 +46,14 @@ class FigureFile:
 
 
 def draw_figures(run: Run) -> tuple[FigureFile, ...]:
-    """The error, output and input figures of ``run``, in that order."""
+    """The error, output and input figures of ``run``, in that order, and the training curves of its
+    learned controllers if the run stored any."""
     output = run.config["plant"]["output_names"][0]
     inputs = run.config["plant"]["input_names"][0]
+    training: tuple[FigureFile, ...] = ()
+    if run.training is not None and len(run.training):
+        caption = "Return per training episode of the learned controllers (the paper's Figs. 2, 4 and 6)."
+        training = (FigureFile("training", caption, _training(run, run.training)),)
     return (
         FigureFile("error", f"Tracking error e = r − y of {output} per controller.", _error(run, output)),
         FigureFile(
@@ -60,7 +65,18 @@ def draw_figures(run: Run) -> tuple[FigureFile, ...]:
             "more than one bound range beyond the bounds are cut off at the frame.",
             _input(run, inputs),
         ),
+        *training,
     )
+
+
+def _training(run: Run, curves: pd.DataFrame) -> bytes:
+    fig, ax = _axes("Training", "episode return")
+    ax.set_xlabel("episode")
+    for name, rows in curves.groupby("controller", sort=False):
+        i = run.controllers.index(str(name)) if name in run.controllers else len(run.controllers)
+        ax.plot(_values(rows, "episode"), _values(rows, "return"), color=f"C{i % 10}", label=str(name))
+    fig.legend(loc="outside right upper")
+    return _png(fig)
 
 
 def _error(run: Run, output: str) -> bytes:

@@ -15,6 +15,8 @@ from reports.schema import (
     CONFIG_TYPES,
     METRIC_TABLE_COLUMNS,
     METRICS_FILE,
+    TRAINING_COLUMNS,
+    TRAINING_FILE,
     TRAJECTORIES_FILE,
     TRAJECTORY_COLUMNS,
     TRAJECTORY_TEXT,
@@ -43,6 +45,8 @@ class Run:
     ``plant``, ``controller`` and ``notes`` text (``notes`` ``""`` where empty)."""
     trajectories: pd.DataFrame
     """``trajectories.csv`` in long format; ``controller`` and ``status`` text, the rest numeric."""
+    training: pd.DataFrame | None = None
+    """``training_curves.csv`` (return per training episode of learned controllers), if present."""
 
     @property
     def controllers(self) -> tuple[str, ...]:
@@ -83,7 +87,10 @@ def read_run(run_dir: str | Path) -> Run:
     states = state_columns(config["plant"]["state_names"])
     trajectories = _read_table(path / TRAJECTORIES_FILE, TRAJECTORY_COLUMNS + states, TRAJECTORY_TEXT)
     _check_agreement(path, config, metrics, trajectories)
-    return Run(path=path, config=config, metrics=metrics, trajectories=trajectories)
+    training = None
+    if (path / TRAINING_FILE).exists():
+        training = _read_table(path / TRAINING_FILE, TRAINING_COLUMNS, ("controller",))
+    return Run(path=path, config=config, metrics=metrics, trajectories=trajectories, training=training)
 
 
 def _read_config(file: Path) -> dict[str, Any]:

@@ -32,6 +32,10 @@ recomputing anything.
     (wrapped for angles); ``status`` is ``"ok"`` or the text of a failure; ``step_ms`` is the
     controller's compute time of that step.
 
+``training_curves.csv`` (optional)
+    For learned controllers: the return of every training episode, columns
+    :data:`TRAINING_COLUMNS` (``steps`` counts environment steps at the end of the episode).
+
 Notes
 -----
 The trajectory columns hold one output and one input per row, so the schema describes
@@ -48,6 +52,9 @@ from types import MappingProxyType
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 TRAJECTORIES_FILE = "trajectories.csv"
+TRAINING_FILE = "training_curves.csv"
+TRAINING_COLUMNS: tuple[str, ...] = ("controller", "episode", "steps", "return")
+"""Every column of the optional ``training_curves.csv``."""
 
 
 @dataclass(frozen=True)

@@ -247,3 +247,21 @@ def test_reports_imports_nothing_from_the_other_packages() -> None:
             elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
                 imported.add(node.module.split(".")[0])
     assert not imported & {"bench", "plants", "controllers"}
+
+
+def test_stored_training_curves_add_a_training_figure(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run")
+    episodes = np.arange(1, 21)
+    curve = pd.DataFrame(
+        {"controller": "td3", "episode": episodes, "steps": episodes * 1000, "return": -100.0 / episodes}
+    )
+    curve.to_csv(run_dir / "training_curves.csv", index=False)
+    written = reports.render(run_dir)
+    assert run_dir / "figures" / "training.png" in written
+    facts = _HTMLFacts()
+    facts.feed((run_dir / "report.html").read_text(encoding="utf-8"))
+    assert len(facts.images) == 4
+    assert "figures/training.png" in (run_dir / "report.md").read_text(encoding="utf-8")
+    curve.drop(columns="return").to_csv(run_dir / "training_curves.csv", index=False)
+    with pytest.raises(ReportError, match="return"):
+        reports.render(run_dir)

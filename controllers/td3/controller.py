@@ -27,8 +27,16 @@ class TD3Controller:
 
     name = "td3"
 
-    def __init__(self, plant: Plant, model: Any, preset: Preset, metadata: dict[str, Any]) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        model: Any,
+        preset: Preset,
+        metadata: dict[str, Any],
+        curve: list[dict[str, float]],
+    ) -> None:
         self.status = STATUS_OK
+        self._curve = curve
         self.model = model
         self.design = {
             "preset": preset.name,
@@ -48,6 +56,10 @@ class TD3Controller:
         self._plant = plant
         self._observer = ErrorObserver(plant, preset.K)
         self._fresh = True
+
+    def training_curve(self) -> list[dict[str, float]]:
+        """Return per training episode, as stored beside the model."""
+        return list(self._curve)
 
     def reset(self) -> None:
         """Start a new episode: the next step initialises the error's finite difference."""
@@ -95,4 +107,5 @@ def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Control
             f"model in {store.directory(key)} takes observations and actions of shapes {found}, "
             f"but {plant.name!r} gives {expected}: it was trained for another plant"
         )
-    return TD3Controller(plant, model, preset, meta)
+    curve = store.curve(key).to_dict("records")
+    return TD3Controller(plant, model, preset, meta, curve)
