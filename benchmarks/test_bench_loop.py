@@ -24,7 +24,7 @@ def test_lqr_closed_loop_1000_steps(benchmark):
 
 
 def test_bench_run_end_to_end(benchmark, tmp_path):
-    """``bench run --plant first_order --controllers place,lqr,mpc`` in a new process, imports included."""
+    """``bench run --plant first_order --controllers td3,lqr,mpc`` in a new process, imports included."""
     counter = iter(range(1000))
 
     def run_once() -> subprocess.CompletedProcess[str]:
@@ -37,7 +37,7 @@ def test_bench_run_end_to_end(benchmark, tmp_path):
             "--plant",
             "first_order",
             "--controllers",
-            "place,lqr,mpc",
+            "td3,lqr,mpc",
             "--out",
             str(out),
             "--no-progress",
