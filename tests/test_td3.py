@@ -87,26 +87,16 @@ def test_a_short_real_training_beats_the_untrained_policy():
     assert after > before + 0.2 * abs(before), (before, after)
 
 
+def _train_cli(preset: str, store, *extra: str) -> int:
+    plant = get_preset(preset).plant
+    args = ["train", "--plant", plant, "--preset", preset, "--store", str(store), "--no-progress", *extra]
+    return main(args)
+
+
 @pytest.fixture(scope="module")
 def store(tmp_path_factory):
     root = tmp_path_factory.mktemp("store")
-    assert (
-        main(
-            [
-                "train",
-                "--plant",
-                "first_order",
-                "--preset",
-                "table1-3",
-                "--steps",
-                str(SHORT),
-                "--store",
-                str(root),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    assert _train_cli("table1-3", root, "--steps", str(SHORT)) == 0
     return ModelStore(root)
 
 
@@ -208,21 +198,7 @@ def test_full_training_of_table1_1_meets_the_papers_rise_time(tmp_path):
     from bench.config import resolve
     from bench.runner import run
 
-    assert (
-        main(
-            [
-                "train",
-                "--plant",
-                "first_order",
-                "--preset",
-                "table1-1",
-                "--store",
-                str(tmp_path),
-                "--no-progress",
-            ]
-        )
-        == 0
-    )
+    assert _train_cli("table1-1", tmp_path) == 0
     config = resolve("first_order", "td3", preset="table1-1", overrides=[f"td3.store={tmp_path}"])
     m = run(config).metrics.iloc[0]
     assert m.Tr == pytest.approx(0.55, rel=0.2) and m.SSE <= 1.0
