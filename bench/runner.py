@@ -60,13 +60,14 @@ def simulate_all(
     training curves of the learned controllers (rows of ``training_curves.csv``).
     """
     plant = config.build_plant()
-    trajectories, designs, curves = [], {}, []
-    for name in tqdm(config.controllers, desc="controllers", disable=not progress, file=sys.stderr):
-        controller = make_controller(name, plant, config.settings[name], config.spec)
-        if "torch" in sys.modules:  # a learned controller loaded torch: fix its thread count too
-            import torch
+    controllers = [make_controller(n, plant, config.settings[n], config.spec) for n in config.controllers]
+    if "torch" in sys.modules:  # a learned controller loaded torch: its thread count changes its bits
+        import torch
 
-            torch.set_num_threads(config.threads)
+        torch.set_num_threads(config.threads)
+    trajectories, designs, curves = [], {}, []
+    for controller in tqdm(controllers, desc="controllers", disable=not progress, file=sys.stderr):
+        name = controller.name
         trajectories.append(simulate(plant, controller, config.steps))
         designs[name] = controller.design
         if isinstance(controller, Learned):
