@@ -91,5 +91,11 @@ class TD3Settings:
     """Preset whose policy is evaluated (``--preset`` sets it); ``None``: the plant's default."""
     seed: int = 0
     """Training seed of the stored policy."""
+    trainer: str = "sb3"
+    """Which trainer made the stored policy: ``sb3`` (the reference) or ``population``."""
     store: str | None = None
     """Model store directory; ``None``: the store shipped with the project (``models/``)."""
+
+    def __post_init__(self) -> None:
+        if self.trainer not in ("sb3", "population"):
+            raise ConfigError(f"td3.trainer must be 'sb3' or 'population', got {self.trainer!r}")

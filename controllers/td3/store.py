@@ -42,11 +42,12 @@ class ModelKey:
     preset: str
     seed: int = 0
     trainer: str = "sb3"
-    """Which trainer made it (``sb3``, the reference)."""
+    """Which trainer made it (``sb3``, the reference, or ``population``)."""
 
     def train_command(self) -> str:
         """The command that makes this model."""
-        return f"bench train --plant {self.plant} --preset {self.preset} --seed {self.seed}"
+        command = f"bench train --plant {self.plant} --preset {self.preset} --seed {self.seed}"
+        return command if self.trainer == "sb3" else f"{command} --trainer {self.trainer}"
 
 
 def sha256(path: Path) -> str:
