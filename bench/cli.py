@@ -67,6 +67,23 @@ def _parser() -> argparse.ArgumentParser:
         help="override a hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    sweep = sub.add_parser("sweep", help="train what is missing for presets x seeds, evaluate, summarise")
+    chosen = sweep.add_mutually_exclusive_group(required=True)
+    chosen.add_argument("--presets", default=None, help="comma-separated presets, e.g. table1-1,table1-3")
+    chosen.add_argument("--table", default=None, help="I, II, III or all")
+    sweep.add_argument("--seeds", default="0,1,2,3,4", help="comma-separated seeds (default 0,1,2,3,4)")
+    sweep.add_argument("--trainer", default="population", help="population (default) or sb3")
+    sweep.add_argument("--executor", default="local", help="local processes (default) or ray")
+    sweep.add_argument(
+        "--address", default=None, help="address of a running Ray cluster (with --executor ray)"
+    )
+    sweep.add_argument("--controllers", default="td3,place,lqr,mpc", help="controllers evaluated per preset")
+    sweep.add_argument(
+        "--steps", type=int, default=None, help="training steps per agent (default: the preset's)"
+    )
+    sweep.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
+    sweep.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<time>-sweep)")
+    sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return parser
 
 
@@ -168,6 +185,33 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.runner import default_out_dir
+    from bench.sweep import evaluate, make_plan, train_missing, write_sweep
+    from plants import ConfigError
+
+    plan = make_plan(
+        presets_arg=args.presets,
+        table=args.table,
+        seeds=args.seeds,
+        trainer=args.trainer,
+        controllers=args.controllers,
+        store=args.store,
+        steps=args.steps,
+    )
+    out = args.out if args.out is not None else default_out_dir("sweep")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    progress = not args.no_progress and sys.stderr.isatty()
+    trained = train_missing(plan, executor=args.executor, address=args.address, progress=progress)
+    total = len(plan.keys())
+    print(f"{total} agents: {len(trained)} trained now, {total - len(trained)} found stored")
+    results = evaluate(plan)
+    write_sweep(plan, results, out, command=shlex.join(["bench", *argv]))
+    print(f"wrote {out}/ (results.csv, summary.csv, config.json)")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bench`` console script; returns the exit status."""
     argv = list(sys.argv[1:] if argv is None else argv)
@@ -180,6 +224,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _list()
         if args.command == "train":
             return _train(args, argv)
+        if args.command == "sweep":
+            return _sweep(args, argv)
         return _run(args, argv)
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)

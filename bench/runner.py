@@ -8,6 +8,7 @@ destination and renamed into place at the end, so an interrupted or failed run l
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime as dt
 import json
@@ -15,7 +16,7 @@ import os
 import shutil
 import sys
 import tempfile
-from collections.abc import Mapping
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -107,17 +108,39 @@ def default_out_dir(plant: str, root: Path = Path("runs")) -> Path:
     return out
 
 
-def _write_json(path: Path, data: object) -> None:
+def write_json(path: Path, data: object) -> None:
+    """``data`` as indented JSON with sorted keys (stable text for identical content)."""
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
-def write_run(result: RunResult, out: Path, *, command: str) -> Path:
-    """Write a run directory at ``out`` atomically (temporary folder, then rename)."""
+@contextlib.contextmanager
+def atomic_directory(out: Path) -> Iterator[Path]:
+    """Yield a temporary folder beside ``out`` and rename it to ``out`` if the block succeeds.
+
+    A failure (or an interrupt) removes the temporary folder, so ``out`` is either complete or absent.
+
+    Raises
+    ------
+    ConfigError
+        If ``out`` exists and is not an empty directory.
+    """
     if out.exists() and (not out.is_dir() or any(out.iterdir())):
         raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:
+        yield tmp
+        if out.exists():
+            out.rmdir()
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def write_run(result: RunResult, out: Path, *, command: str) -> Path:
+    """Write a run directory at ``out`` atomically (see :func:`atomic_directory`)."""
+    with atomic_directory(out) as tmp:
         config = {
             "plant": result.plant.describe(),
             **result.config.to_dict(),
@@ -126,7 +149,7 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
                 seed=result.config.seed, threads=result.config.threads, command=command
             ),
         }
-        _write_json(tmp / "config.json", config)
+        write_json(tmp / "config.json", config)
         result.metrics.to_csv(tmp / "metrics.csv", index=False)
         trajectory_table(result.plant, list(result.trajectories)).to_csv(
             tmp / "trajectories.csv", index=False
@@ -134,12 +157,6 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         if len(result.training):
             result.training.to_csv(tmp / "training_curves.csv", index=False)
         reports.render(tmp)
-        if out.exists():
-            out.rmdir()
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     return out
 
 

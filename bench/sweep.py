@@ -1,0 +1,264 @@
+"""``bench sweep``: train what is missing for presets x seeds, evaluate everything, summarise across seeds.
+
+Each agent is identified by its :class:`~controllers.td3.store.ModelKey` and verified by the hash of
+its training configuration: an agent whose stored metadata carries the expected hash is never
+trained again, so an interrupted sweep resumes where it stopped (every agent is stored atomically as
+soon as its training ends). Training runs as tasks on an executor: local processes (the default) or
+Ray (optional extra). Evaluation goes through the same harness and metrics as ``bench run``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+from tqdm import tqdm
+
+from bench.config import parse_controllers, resolve
+from bench.runner import run
+from controllers.td3.presets import get_preset, list_presets, presets
+from controllers.td3.settings import TrainSettings
+from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
+from plants import ConfigError
+
+TRAINERS = ("population", "sb3")
+EXECUTORS = ("local", "ray")
+TABLES = {"I": "I", "II": "II", "III": "III", "1": "I", "2": "II", "3": "III"}
+SUMMARY_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE")
+
+
+@dataclass(frozen=True)
+class SweepPlan:
+    """A resolved ``bench sweep``."""
+
+    presets: tuple[str, ...]
+    seeds: tuple[int, ...]
+    trainer: str
+    controllers: tuple[str, ...]
+    """Controllers evaluated per preset and seed (``td3`` and classical baselines at the preset's K)."""
+    store: ModelStore
+    steps: int | None = None
+    """Training steps per agent; ``None``: each preset's full length."""
+
+    def keys(self) -> list[ModelKey]:
+        """Every agent of the sweep, preset-major."""
+        return [ModelKey(get_preset(p).plant, p, s, self.trainer) for p in self.presets for s in self.seeds]
+
+
+def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
+    """Presets from ``--presets a,b`` or ``--table I|II|III|all`` (exactly one of them)."""
+    if (names is None) == (table is None):
+        raise ConfigError("give exactly one of --presets a,b,... or --table I|II|III|all")
+    if names is not None:
+        chosen = tuple(n.strip() for n in names.split(",") if n.strip())
+        if not chosen:
+            raise ConfigError(f"the preset list is empty; valid: {', '.join(presets())}")
+        for name in chosen:
+            get_preset(name)
+        return chosen
+    assert table is not None
+    if table == "all":
+        return tuple(presets())
+    if table not in TABLES:
+        raise ConfigError(f"unknown table {table!r}; valid: I, II, III, all")
+    return tuple(n for n in list_presets() if presets()[n].table == TABLES[table])
+
+
+def parse_seeds(text: str) -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``; seeds are distinct integers >= 0."""
+    try:
+        seeds = tuple(int(s) for s in text.split(",") if s.strip())
+    except ValueError:
+        raise ConfigError(f"--seeds takes comma-separated integers, got {text!r}") from None
+    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
+        raise ConfigError(f"--seeds needs distinct integers >= 0, got {text!r}")
+    return seeds
+
+
+def make_plan(
+    *,
+    presets_arg: str | None,
+    table: str | None,
+    seeds: str,
+    trainer: str,
+    controllers: str,
+    store: Path | None = None,
+    steps: int | None = None,
+) -> SweepPlan:
+    """Validate the command-line inputs of a sweep."""
+    if trainer not in TRAINERS:
+        raise ConfigError(f"unknown trainer {trainer!r}; valid: {', '.join(TRAINERS)}")
+    names = parse_controllers(controllers)
+    if steps is not None and steps < 1:
+        raise ConfigError(f"--steps must be an integer >= 1, got {steps}")
+    root = ModelStore(store) if store else ModelStore()
+    return SweepPlan(select_presets(presets_arg, table), parse_seeds(seeds), trainer, names, root, steps)
+
+
+def expected_hash(key: ModelKey, steps: int | None) -> str:
+    """The configuration hash an agent of ``key`` trained now would carry."""
+    from controllers.td3.store import config_hash
+    from controllers.td3.train import training_config
+    from plants import make_plant
+
+    preset = get_preset(key.preset)
+    config = training_config(make_plant(key.plant), preset, TrainSettings(key.preset, key.seed, steps))
+    return config_hash({**config, "trainer": key.trainer})
+
+
+def missing(plan: SweepPlan) -> list[ModelKey]:
+    """Agents without a verified stored model of the expected configuration."""
+    todo = []
+    for key in plan.keys():
+        try:
+            done = plan.store.metadata(key).get("config_hash") == expected_hash(key, plan.steps)
+        except ModelStoreError:
+            done = False
+        if not done:
+            todo.append(key)
+    return todo
+
+
+def train_task(keys: Sequence[ModelKey], trainer: str, steps: int | None, store_root: str) -> int:
+    """Train and store the agents of ``keys`` (one task); returns the agent-steps trained."""
+    from bench.training import resolve_training, train_and_store
+
+    total = 0
+    for key in keys:
+        request = resolve_training(key.plant, key.preset, seed=key.seed, steps=steps, store=Path(store_root))
+        _, meta = train_and_store(request, command=f"bench sweep ({trainer})", progress=False)
+        total += int(meta["steps"])  # type: ignore[call-overload]
+    return total
+
+
+def _tasks(todo: list[ModelKey]) -> list[list[ModelKey]]:
+    return [[key] for key in todo]
+
+
+def _run_local(tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None]) -> None:
+    with ProcessPoolExecutor(max_workers=2) as pool:
+        pending: set[Future[int]] = set()
+        sizes: dict[Future[int], int] = {}
+        for task in tasks:
+            future = pool.submit(train_task, task, plan.trainer, plan.steps, str(plan.store.root))
+            pending.add(future)
+            sizes[future] = len(task)
+        while pending:
+            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for future in finished:
+                done(sizes[future], future.result())
+
+
+def _run_ray(
+    tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None], address: str | None
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--executor ray needs Ray: pip install -c constraints.txt -e '.[ray]'") from None
+    started = not ray.is_initialized()
+    if started:
+        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": 2}
+        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
+    try:
+        remote = ray.remote(train_task)
+        refs = {remote.remote(t, plan.trainer, plan.steps, str(plan.store.root)): len(t) for t in tasks}
+        pending = list(refs)
+        while pending:
+            ready, pending = ray.wait(pending, num_returns=1)
+            for ref in ready:
+                done(refs[ref], ray.get(ref))
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def train_missing(
+    plan: SweepPlan, *, executor: str = "local", address: str | None = None, progress: bool = False
+) -> list[ModelKey]:
+    """Train every missing agent; one progress bar with agents done / total and agent-steps/s."""
+    if executor not in EXECUTORS:
+        raise ConfigError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
+    todo = missing(plan)
+    total = len(plan.keys())
+    bar = tqdm(
+        total=total,
+        initial=total - len(todo),
+        unit="agent",
+        desc="sweep",
+        disable=not progress,
+        file=sys.stderr,
+    )
+    start, steps = time.perf_counter(), [0]
+
+    def done(agents: int, agent_steps: int) -> None:
+        steps[0] += agent_steps
+        bar.update(agents)
+        bar.set_postfix(agent_steps_s=f"{steps[0] / (time.perf_counter() - start):.0f}")
+
+    try:
+        if todo and executor == "local":
+            _run_local(_tasks(todo), plan, done)
+        elif todo:
+            _run_ray(_tasks(todo), plan, done, address)
+    finally:
+        bar.close()
+    return todo
+
+
+def evaluate(plan: SweepPlan) -> pd.DataFrame:
+    """One row per preset x seed x controller, through the harness (the classical rows use the
+    preset's K and repeat across seeds: they are deterministic)."""
+    frames = []
+    names = ",".join(plan.controllers)
+    for key in plan.keys():
+        td3 = [f"td3.seed={key.seed}", f"td3.trainer={key.trainer}", f"td3.store={plan.store.root}"]
+        overrides = td3 if "td3" in plan.controllers else []
+        metrics = run(resolve(key.plant, names, preset=key.preset, overrides=overrides)).metrics
+        frames.append(metrics.assign(preset=key.preset, seed=key.seed, trainer=key.trainer))
+    columns = ["preset", "seed", "trainer"]
+    table = pd.concat(frames, ignore_index=True)
+    return table[columns + [c for c in table.columns if c not in columns]]
+
+
+def paper_rows(names: Iterable[str]) -> pd.DataFrame:
+    """The published figures of the presets, as ``preset, metric, paper`` rows."""
+    rows = [{"preset": n, "metric": m, "paper": v} for n in names for m, v in get_preset(n).published.items()]
+    return pd.DataFrame(rows, columns=["preset", "metric", "paper"])
+
+
+def to_dict(plan: SweepPlan) -> dict[str, Any]:
+    """The plan as JSON-serialisable settings, for provenance."""
+    data = dataclasses.asdict(plan)
+    data["store"] = str(plan.store.root)
+    return data
+
+
+def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> pd.DataFrame:
+    """Median and IQM with 95 % bootstrap intervals across seeds, per preset, controller and metric,
+    beside the paper's published value where it gives one (for the TD3 rows)."""
+    from bench.stats import summarise
+
+    table = summarise(results, SUMMARY_METRICS, ("preset", "controller"), seed=seed)
+    paper = paper_rows(plan.presets).assign(controller="td3")
+    return table.merge(paper, on=["preset", "controller", "metric"], how="left")
+
+
+def write_sweep(plan: SweepPlan, results: pd.DataFrame, out: Path, *, command: str) -> Path:
+    """``results.csv`` (tidy), ``summary.csv`` and ``config.json`` (plan and provenance), atomically."""
+    from bench import provenance
+    from bench.runner import atomic_directory, write_json
+
+    with atomic_directory(out) as tmp:
+        results.to_csv(tmp / "results.csv", index=False)
+        summary_table(plan, results).to_csv(tmp / "summary.csv", index=False)
+        meta = provenance.collect(seed=min(plan.seeds), threads=1, command=command)
+        write_json(tmp / "config.json", {"sweep": to_dict(plan), "provenance": meta})
+    return out

@@ -1,0 +1,150 @@
+"""Sweeps: selection, resumption, executors (local processes and Ray), seeded interval estimates."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pandas as pd
+import pytest
+from scipy import stats
+
+from bench.cli import main
+from bench.stats import interval, iqm, summarise
+from bench.sweep import make_plan, missing, parse_seeds, select_presets, train_missing
+
+STEPS = "1100"
+
+
+def test_selecting_presets_by_table_or_name():
+    assert select_presets(None, "II") == tuple(f"table2-{i}" for i in range(1, 8))
+    assert len(select_presets(None, "all")) == 20
+    assert select_presets("table1-1, table3-3", None) == ("table1-1", "table3-3")
+    with pytest.raises(ValueError, match="exactly one"):
+        select_presets("table1-1", "I")
+    with pytest.raises(ValueError, match="valid: I, II, III, all"):
+        select_presets(None, "IV")
+    with pytest.raises(ValueError, match="unknown preset"):
+        select_presets("table1-9", None)
+    with pytest.raises(ValueError, match="distinct integers"):
+        parse_seeds("0,0")
+
+
+def test_iqm_and_intervals_against_independent_answers():
+    x = np.arange(1.0, 9.0)  # middle 50 %: 3, 4, 5, 6
+    assert iqm(x) == pytest.approx(4.5)
+    rng = np.random.default_rng(1)
+    sample = rng.normal(size=1001)
+    est, low, high = interval(sample, "median", seed=0)
+    # Asymptotic standard error of the median of N(0, 1): sqrt(pi / 2) / sqrt(n).
+    width = 2 * stats.norm.ppf(0.975) * math.sqrt(math.pi / 2 / sample.size)
+    assert est == pytest.approx(np.median(sample)) and low < est < high
+    assert high - low == pytest.approx(width, rel=0.25)
+    assert interval(sample, "median", seed=0) == (est, low, high)  # seeded: reproducible
+    assert interval([2.0, 2.0, 2.0], "iqm") == (2.0, 2.0, 2.0)
+    assert math.isnan(interval([1.0], "median")[1]) and math.isnan(interval([], "median")[0])
+
+
+def test_summary_has_one_row_per_group_and_metric():
+    results = pd.DataFrame({"preset": ["a"] * 5, "controller": ["td3"] * 5, "Tr": [1.0, 2, 3, 4, 100]})
+    table = summarise(results, ["Tr"], ["preset", "controller"])
+    assert len(table) == 1 and table.loc[0, "median"] == 3.0 and table.loc[0, "n"] == 5
+    assert table.loc[0, "iqm"] == pytest.approx(3.0)  # the outlier is trimmed
+
+
+def _sweep(tmp_path, *extra: str) -> int:
+    args = [
+        "sweep",
+        "--presets",
+        "table1-1",
+        "--seeds",
+        "0,1",
+        "--trainer",
+        "sb3",
+        "--steps",
+        STEPS,
+        "--store",
+        str(tmp_path / "store"),
+        "--controllers",
+        "td3,place",
+        "--no-progress",
+        *extra,
+    ]
+    return main(args)
+
+
+def test_local_sweep_writes_tidy_results_and_resumes_without_retraining(tmp_path, capsys):
+    assert _sweep(tmp_path, "--out", str(tmp_path / "a")) == 0
+    results = pd.read_csv(tmp_path / "a" / "results.csv")
+    assert len(results) == 2 * 2 and set(results["controller"]) == {"td3", "place"}
+    assert list(results.columns[:3]) == ["preset", "seed", "trainer"]
+    summary = pd.read_csv(tmp_path / "a" / "summary.csv")
+    tr = summary[(summary.controller == "td3") & (summary.metric == "Tr")].iloc[0]
+    assert tr["paper"] == 0.55 and tr["n"] == 2 and tr["median_low"] <= tr["median"] <= tr["median_high"]
+    plan = make_plan(
+        presets_arg="table1-1",
+        table=None,
+        seeds="0,1",
+        trainer="sb3",
+        controllers="td3",
+        store=tmp_path / "store",
+        steps=int(STEPS),
+    )
+    assert missing(plan) == []
+    assert _sweep(tmp_path, "--out", str(tmp_path / "b")) == 0
+    assert "0 trained now, 2 found stored" in capsys.readouterr().out
+    # A changed configuration is not the stored one: it would be trained again.
+    assert (
+        len(
+            missing(
+                make_plan(
+                    presets_arg="table1-1",
+                    table=None,
+                    seeds="0",
+                    trainer="sb3",
+                    controllers="td3",
+                    store=tmp_path / "store",
+                    steps=1200,
+                )
+            )
+        )
+        == 1
+    )
+
+
+def test_ray_executor_runs_the_same_tiny_sweep(tmp_path):
+    pytest.importorskip("ray")
+    plan = make_plan(
+        presets_arg="table1-3",
+        table=None,
+        seeds="5",
+        trainer="sb3",
+        controllers="td3",
+        store=tmp_path / "store",
+        steps=int(STEPS),
+    )
+    assert train_missing(plan, executor="ray") == plan.keys()
+    assert missing(plan) == []
+    assert plan.store.metadata(plan.keys()[0])["steps"] == int(STEPS)
+
+
+def test_bad_sweep_input_exits_2(tmp_path, capsys):
+    assert main(["sweep", "--table", "IV", "--no-progress"]) == 2
+    assert main(["sweep", "--presets", "table1-1", "--trainer", "dqn", "--no-progress"]) == 2
+    assert (
+        main(
+            [
+                "sweep",
+                "--presets",
+                "table1-1",
+                "--executor",
+                "slurm",
+                "--store",
+                str(tmp_path),
+                "--no-progress",
+            ]
+        )
+        == 2
+    )
+    err = capsys.readouterr().err
+    assert "valid: I, II, III, all" in err and "valid: population, sb3" in err and "valid: local, ray" in err
