@@ -203,3 +203,24 @@ def test_full_training_of_table1_1_meets_the_papers_rise_time(tmp_path):
     m = run(config).metrics.iloc[0]
     assert m.Tr == pytest.approx(0.55, rel=0.2) and m.SSE <= 1.0
     assert math.isfinite(m.Ts)
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--plant", "first_order", "--preset", "table9-1"], "valid: table1-1"),
+        (["--plant", "pendulum", "--preset", "table1-1"], "is for plant 'first_order'"),
+        (["--plant", "first_order", "--preset", "table1-1", "--steps", "0"], "--steps must be"),
+        (["--plant", "first_order", "--preset", "table1-1", "--threads", "0"], "threads must be"),
+        (["--plant", "first_order", "--preset", "table1-1", "--set", "actor_lr=-1"], "actor_lr must be"),
+        (
+            ["--plant", "first_order", "--preset", "table1-1", "--set", "colour=red"],
+            "unknown training setting",
+        ),
+    ],
+)
+def test_bad_training_input_exits_2_and_stores_nothing(tmp_path, capsys, args, message):
+    assert main(["train", *args, "--store", str(tmp_path), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert list(tmp_path.iterdir()) == []
