@@ -127,19 +127,38 @@ def missing(plan: SweepPlan) -> list[ModelKey]:
 
 
 def train_task(keys: Sequence[ModelKey], trainer: str, steps: int | None, store_root: str) -> int:
-    """Train and store the agents of ``keys`` (one task); returns the agent-steps trained."""
-    from bench.training import resolve_training, train_and_store
+    """Train and store the agents of ``keys`` (one task); returns the agent-steps trained.
 
-    total = 0
-    for key in keys:
-        request = resolve_training(key.plant, key.preset, seed=key.seed, steps=steps, store=Path(store_root))
-        _, meta = train_and_store(request, command=f"bench sweep ({trainer})", progress=False)
-        total += int(meta["steps"])  # type: ignore[call-overload]
-    return total
+    With the SB3 trainer the agents are trained one after another; with the population trainer all
+    of them at once, in batched groups.
+    """
+    from bench.training import resolve_training, store_agent, train_and_store
+
+    store, command = ModelStore(Path(store_root)), f"bench sweep --trainer {trainer}"
+    if trainer == "sb3":
+        total = 0
+        for key in keys:
+            request = resolve_training(key.plant, key.preset, seed=key.seed, steps=steps, store=store.root)
+            _, meta = train_and_store(request, command=command, progress=False)
+            total += int(meta["steps"])  # type: ignore[call-overload]
+        return total
+    from controllers.td3.population import train_population
+    from plants import make_plant
+
+    agents = train_population([(make_plant(k.plant), k.preset, k.seed) for k in keys], total_steps=steps)
+    for key, agent in zip(keys, agents, strict=True):
+        store_agent(store, key, agent, threads=1, command=command)
+    return sum(agent.steps for agent in agents)
 
 
-def _tasks(todo: list[ModelKey]) -> list[list[ModelKey]]:
-    return [[key] for key in todo]
+def _tasks(todo: list[ModelKey], trainer: str) -> list[list[ModelKey]]:
+    """SB3: one task per agent. Population: one task per plant, its agents trained together."""
+    if trainer == "sb3":
+        return [[key] for key in todo]
+    by_plant: dict[str, list[ModelKey]] = {}
+    for key in todo:
+        by_plant.setdefault(key.plant, []).append(key)
+    return list(by_plant.values())
 
 
 def _run_local(tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None]) -> None:
@@ -205,9 +224,9 @@ def train_missing(
 
     try:
         if todo and executor == "local":
-            _run_local(_tasks(todo), plan, done)
+            _run_local(_tasks(todo, plan.trainer), plan, done)
         elif todo:
-            _run_ray(_tasks(todo), plan, done, address)
+            _run_ray(_tasks(todo, plan.trainer), plan, done, address)
     finally:
         bar.close()
     return todo

@@ -7,6 +7,7 @@ import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from bench import provenance
 from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
@@ -14,6 +15,9 @@ from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from controllers.td3.store import ModelKey, ModelStore
 from plants import ConfigError, Plant, make_plant
+
+if TYPE_CHECKING:
+    from controllers.td3.train import TrainedAgent
 
 
 @dataclass(frozen=True)
@@ -57,22 +61,30 @@ def resolve_training(
     return TrainRequest(resolved, settings, ModelStore(store) if store else ModelStore())
 
 
-def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> tuple[Path, dict[str, object]]:
-    """Train, then store the model with its metadata and training curve; returns where and what."""
-    from controllers.td3.train import train
-
-    agent = train(request.plant, request.settings, progress=progress)
-    s = request.settings
+def store_agent(
+    store: ModelStore, key: ModelKey, agent: TrainedAgent, *, threads: int, command: str
+) -> tuple[Path, dict[str, object]]:
+    """Store a trained agent with its metadata (configuration hash, seed, threads, versions, training
+    time and throughput) and training curve; returns where and the metadata."""
     metadata: dict[str, object] = {
         "config_hash": agent.config_hash,
         "config": agent.config,
-        "threads": s.threads,
+        "threads": threads,
         "steps": agent.steps,
         "episodes": len(agent.curve),
         "training_seconds": agent.seconds,
         "steps_per_second": agent.steps_per_second,
         "final_return_mean10": float(agent.curve["return"].tail(10).mean()) if len(agent.curve) else None,
-        "provenance": provenance.collect(seed=s.seed, threads=s.threads, command=command),
+        "provenance": provenance.collect(seed=key.seed, threads=threads, command=command),
     }
+    return store.save(key, agent.model, metadata, agent.curve), metadata
+
+
+def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> tuple[Path, dict[str, object]]:
+    """Train with the reference (SB3) trainer, then store the agent (see :func:`store_agent`)."""
+    from controllers.td3.train import train
+
+    agent = train(request.plant, request.settings, progress=progress)
+    s = request.settings
     key = ModelKey(request.plant.name, s.preset, s.seed)
-    return request.store.save(key, agent.model, metadata, agent.curve), metadata
+    return store_agent(request.store, key, agent, threads=s.threads, command=command)
