@@ -7,6 +7,11 @@ and is also used by the trained controller at evaluation time, so training and t
 share one definition of ``e``, ``e'`` and ``m``. The environment applies the plant's own
 :meth:`~plants.Plant.saturate` and :meth:`~plants.Plant.step`, the functions the harness applies, so a
 policy is trained on exactly the system it is tested on.
+
+:class:`BatchErrorObserver` and :func:`batch_reward` are the same definitions on a batch of agents
+(states of shape (B, n_x), one K and one set of weights per agent); :class:`ErrorObserver` and
+:func:`reward` are their one-agent forms, so the population trainer
+(:mod:`controllers.td3.population`) and this environment compute identical observations and rewards.
 """
 
 from __future__ import annotations
@@ -181,12 +186,192 @@ def reward(weights: RewardWeights, e: np.ndarray, e_dot: np.ndarray, m: np.ndarr
         The reward (<= 0).
     """
     w = weights
-    return -(
-        w.w1 * math.sqrt(float(np.vdot(m, m)))
-        + w.lambda1 * float(np.vdot(e, e))
-        + w.lambda2 * float(np.vdot(e_dot, e_dot))
-        + w.w2 * float(np.vdot(u, u))
-    )
+    return float(_eq5(w.w1, w.lambda1, w.lambda2, w.w2, e, e_dot, m, u))
+
+
+@dataclass(frozen=True)
+class StackedRewardWeights:
+    """The :class:`RewardWeights` of a batch of B agents, one array of shape (B,) per parameter."""
+
+    K: np.ndarray
+    """Desired error-decay rates (1/s)."""
+    lambda1: np.ndarray
+    """Weights of ``|e|^2``."""
+    lambda2: np.ndarray
+    """Weights of ``|e'|^2``."""
+    w1: np.ndarray
+    """Weights of ``|m|``."""
+    w2: np.ndarray
+    """Weights of ``|u|^2``."""
+
+    @classmethod
+    def stack(cls, weights: Sequence[RewardWeights]) -> StackedRewardWeights:
+        """Stack validated weights, one per agent, in order."""
+        if not weights or not all(isinstance(w, RewardWeights) for w in weights):
+            raise ConfigError("need a non-empty sequence of RewardWeights to stack")
+        names = ("K", "lambda1", "lambda2", "w1", "w2")
+        return cls(**{n: np.array([getattr(w, n) for w in weights]) for n in names})
+
+
+def batch_reward(
+    weights: StackedRewardWeights, e: np.ndarray, e_dot: np.ndarray, m: np.ndarray, u: np.ndarray
+) -> np.ndarray:
+    """Eq. (5) for a batch of agents, each with its own weights: the batched form of :func:`reward`.
+
+    Parameters
+    ----------
+    weights : StackedRewardWeights
+        Weights of B agents, arrays of shape (B,).
+    e, e_dot, m : ndarray, shape (B, n_y)
+    u : ndarray, shape (B, n_u)
+        Applied inputs in plant units.
+
+    Returns
+    -------
+    ndarray, shape (B,)
+        The rewards (<= 0); row ``b`` equals ``reward`` of agent ``b``'s weights on row ``b``.
+    """
+    w = weights
+    return np.asarray(_eq5(w.w1, w.lambda1, w.lambda2, w.w2, e, e_dot, m, u))
+
+
+def _eq5(w1: Any, lambda1: Any, lambda2: Any, w2: Any, e: Any, e_dot: Any, m: Any, u: Any) -> Any:
+    # The one definition of eq. (5); weights broadcast against the leading (batch) axes of the vectors.
+    def sq(v: Any) -> Any:
+        v = np.asarray(v, dtype=float)
+        return np.sum(v * v, axis=-1)
+
+    return -(w1 * np.sqrt(sq(m)) + lambda1 * sq(e) + lambda2 * sq(e_dot) + w2 * sq(u))
+
+
+class BatchErrorObserver:
+    """The observation of :class:`ErrorObserver` for a batch of B agents on one plant, each with its K.
+
+    The batch axis leads: states (B, n_x), observations (B, observation_size). The reference (n_y,)
+    is shared by the batch. Every quantity is computed element by element exactly as a single
+    :class:`ErrorObserver` computes it (which delegates here with B = 1), so row ``b`` is
+    bit-identical to the observation of agent ``b`` alone.
+
+    Parameters
+    ----------
+    plant : Plant
+        Must have as many inputs as outputs (the steady state is found with
+        :func:`plants.equilibrium`).
+    K : array_like, shape (B,)
+        Desired error-decay rate of each agent in 1/s, finite and > 0.
+
+    Attributes
+    ----------
+    e, e_dot, m : ndarray, shape (B, n_y)
+        Error, error rate (1/s) and ``e' + K e`` of the latest observation.
+    observation_size : int
+        Length of each observation vector.
+    """
+
+    def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray) -> None:
+        self.plant = plant
+        ks = [_number("K", k, positive=True) for k in np.asarray(K, dtype=object).reshape(-1)]
+        if not ks:
+            raise ConfigError("BatchErrorObserver needs at least one K")
+        self.K = np.array(ks)
+        # Computing the steady state builds and runs a CasADi root finder, so it is cached per reference.
+        self._steady = Feedforward(plant)
+        self._angle_outputs = np.asarray(plant.angle_outputs)
+        self._wrap = bool(self._angle_outputs.any())
+        n_f, n_y = _features_size(plant), plant.n_y
+        self._n_f = n_f
+        self._m_slice = slice(2 * n_f, 2 * n_f + n_y)
+        self.observation_size = 2 * n_f + 2 * n_y + 1
+        # Where each state lands in phi(x): raw states once, angle states as a cos, sin pair.
+        angles = np.asarray(plant.angle_states)
+        dst = np.cumsum(np.where(angles, 2, 1)) - np.where(angles, 2, 1)
+        self._raw_src, self._raw_dst = np.flatnonzero(~angles), dst[~angles]
+        self._ang_src, self._cos_dst = np.flatnonzero(angles), dst[angles]
+        self._template = np.zeros((len(ks), self.observation_size), dtype=np.float32)
+        self._template[:, -1] = self.K
+        self._template_r: np.ndarray | None = None
+        self._e_prev: np.ndarray | None = None
+        self.e = self.e_dot = self.m = np.zeros((len(ks), n_y))
+
+    @property
+    def batch_size(self) -> int:
+        """Number of agents B."""
+        return len(self.K)
+
+    def target(self, r: np.ndarray) -> np.ndarray:
+        """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
+        return self._steady.steady_state(self._reference(r))[0].copy()
+
+    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """First observations at ``x`` (B, n_x) for ``r`` (n_y,), with ``e' = 0``; see :meth:`observe`."""
+        r = self._reference(r)
+        self._e_prev = self.plant.error(r, self.plant.output(self._states(x)))
+        return self.observe(x, r, out)
+
+    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Observations at ``x`` (B, n_x) for ``r`` (n_y,); updates ``e_{k-1}``.
+
+        Parameters
+        ----------
+        x : ndarray, shape (B, n_x)
+        r : ndarray, shape (n_y,)
+        out : ndarray, shape (B, observation_size), optional
+            Where to write the observations (any float dtype and strides, e.g. a view into a replay
+            row); a new float32 array if omitted.
+
+        Returns
+        -------
+        ndarray, shape (B, observation_size)
+            ``out``, or the new float32 array.
+
+        Raises
+        ------
+        RuntimeError
+            Before the first :meth:`reset`.
+        """
+        if self._e_prev is None:
+            raise RuntimeError("ErrorObserver.observe() called before reset()")
+        x, r = self._states(x), self._reference(r)
+        e = self.plant.error(r, self.plant.output(x))
+        de = e - self._e_prev
+        if self._wrap:
+            de = np.where(self._angle_outputs, wrap_angle(de), de)
+        self.e, self.e_dot = e, de / self.plant.dt
+        self.m = self.e_dot + self.K[:, None] * e
+        self._e_prev = e
+        template = self._template_for(r)
+        if out is None:
+            out = template.copy()
+        else:
+            out[...] = template
+        self._write_features(out, x)
+        out[:, self._m_slice] = self.m
+        return out
+
+    def _states(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.batch_size, self.plant.n_x):
+            raise ValueError(f"states must have shape ({self.batch_size}, {self.plant.n_x}), got {x.shape}")
+        return x
+
+    def _reference(self, r: np.ndarray) -> np.ndarray:
+        r = np.asarray(r, dtype=float)
+        if r.shape != (self.plant.n_y,):
+            raise ValueError(f"reference must have shape ({self.plant.n_y},), got {r.shape}")
+        return r
+
+    def _template_for(self, r: np.ndarray) -> np.ndarray:
+        # Everything but phi(x) and m depends on r only; rebuild it when the reference changes.
+        if self._template_r is None or not np.array_equal(r, self._template_r):
+            self._write_features(self._template, self.target(r)[None, :], offset=self._n_f)
+            self._template_r = r.copy()
+        return self._template
+
+    def _write_features(self, out: np.ndarray, x: np.ndarray, offset: int = 0) -> None:
+        out[:, offset + self._raw_dst] = x[:, self._raw_src]
+        th = x[:, self._ang_src]
+        out[:, offset + self._cos_dst] = np.cos(th)
+        out[:, offset + self._cos_dst + 1] = np.sin(th)
 
 
 class ErrorObserver:
@@ -203,6 +388,9 @@ class ErrorObserver:
     error crossing +-pi does not produce a spurious spike. :meth:`reset` sets ``e_{k-1} := e_0``: the
     first observation has ``e' = 0`` (there is no earlier sample to difference against, and a zero
     rate is what a plant at rest before the episode would show).
+
+    The computation is :class:`BatchErrorObserver`'s with a batch of one, so the population trainer
+    and this single-agent view share one definition.
 
     Parameters
     ----------
@@ -223,73 +411,44 @@ class ErrorObserver:
     def __init__(self, plant: Plant, K: float) -> None:
         self.plant = plant
         self.K = _number("K", K, positive=True)
-        # Computing the steady state builds and runs a CasADi root finder, so it is cached per reference.
-        self._steady = Feedforward(plant)
-        self._angle_outputs = np.asarray(plant.angle_outputs)
-        self._wrap = bool(self._angle_outputs.any())
-        n_f, n_y = _features_size(plant), plant.n_y
-        self._n_f = n_f
-        self._m_slice = slice(2 * n_f, 2 * n_f + n_y)
-        self.observation_size = 2 * n_f + 2 * n_y + 1
-        # Where each state lands in phi(x): raw states once, angle states as a cos, sin pair.
-        angles = np.asarray(plant.angle_states)
-        dst = np.cumsum(np.where(angles, 2, 1)) - np.where(angles, 2, 1)
-        self._raw_src, self._raw_dst = np.flatnonzero(~angles), dst[~angles]
-        self._ang_src, self._cos_dst = np.flatnonzero(angles), dst[angles]
-        self._template = np.zeros(self.observation_size, dtype=np.float32)
-        self._template[-1] = self.K
-        self._template_r: np.ndarray | None = None
-        self._e_prev: np.ndarray | None = None
-        self.e = self.e_dot = self.m = np.zeros(n_y)
+        self._batch = BatchErrorObserver(plant, [self.K])
+        self.observation_size = self._batch.observation_size
+
+    @property
+    def e(self) -> np.ndarray:
+        """Tracking error of the latest observation, shape (n_y,)."""
+        return self._batch.e[0]
+
+    @property
+    def e_dot(self) -> np.ndarray:
+        """Error rate (1/s) of the latest observation, shape (n_y,)."""
+        return self._batch.e_dot[0]
+
+    @property
+    def m(self) -> np.ndarray:
+        """``e' + K e`` of the latest observation, shape (n_y,)."""
+        return self._batch.m[0]
 
     def target(self, r: np.ndarray) -> np.ndarray:
         """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
-        return self._steady.steady_state(self._reference(r))[0].copy()
+        return self._batch.target(r)
 
     def reset(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
         """First observation (float32, (observation_size,)) at ``x`` (n_x,) for ``r`` (n_y,); ``e' = 0``."""
-        r = self._reference(r)
-        self._e_prev = self.plant.error(r, self.plant.output(np.asarray(x, dtype=float)))
-        return self.observe(x, r)
+        return self._batch.reset(self._state(x), r)[0]
 
     def observe(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
         """Observation (float32, (observation_size,), a new array) at ``x`` (n_x,) for ``r`` (n_y,).
 
         Updates ``e_{k-1}``; raises ``RuntimeError`` before the first :meth:`reset`.
         """
-        if self._e_prev is None:
-            raise RuntimeError("ErrorObserver.observe() called before reset()")
-        x, r = np.asarray(x, dtype=float), self._reference(r)
-        e = self.plant.error(r, self.plant.output(x))
-        de = e - self._e_prev
-        if self._wrap:
-            de = np.where(self._angle_outputs, wrap_angle(de), de)
-        self.e, self.e_dot = e, de / self.plant.dt
-        self.m = self.e_dot + self.K * e
-        self._e_prev = e
-        obs = self._template_for(r).copy()
-        self._write_features(obs, x)
-        obs[self._m_slice] = self.m
-        return obs
+        return self._batch.observe(self._state(x), r)[0]
 
-    def _reference(self, r: np.ndarray) -> np.ndarray:
-        r = np.asarray(r, dtype=float)
-        if r.shape != (self.plant.n_y,):
-            raise ValueError(f"reference must have shape ({self.plant.n_y},), got {r.shape}")
-        return r
-
-    def _template_for(self, r: np.ndarray) -> np.ndarray:
-        # Everything but phi(x) and m depends on r only; rebuild it when the reference changes.
-        if self._template_r is None or not np.array_equal(r, self._template_r):
-            self._write_features(self._template, self.target(r), offset=self._n_f)
-            self._template_r = r.copy()
-        return self._template
-
-    def _write_features(self, out: np.ndarray, x: np.ndarray, offset: int = 0) -> None:
-        out[offset + self._raw_dst] = x[self._raw_src]
-        th = x[self._ang_src]
-        out[offset + self._cos_dst] = np.cos(th)
-        out[offset + self._cos_dst + 1] = np.sin(th)
+    def _state(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if x.shape != (self.plant.n_x,):
+            raise ValueError(f"state must have shape ({self.plant.n_x},), got {x.shape}")
+        return x[None, :]
 
 
 class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):

@@ -1,0 +1,358 @@
+"""Train a population of TD3 agents in one process: P agents, one batched update for all.
+
+The paper's method is a sweep over reward weights and seeds; :func:`train_population` trains such a
+sweep at once. Agents on one plant (with one episode length, initial-state rule and step budget)
+form a *group*: their plants are stepped together through ``plant.step(x, plant.saturate(u))`` on
+states of shape (P, n_x), observed and rewarded by :class:`~controllers.td3.env.BatchErrorObserver`
+and :func:`~controllers.td3.env.batch_reward` (the definitions the SB3 environment uses), and
+their networks are stacked (:mod:`controllers.td3.batched`) so that one gradient step of the whole
+group is a few dozen batched kernels. Each agent keeps its own preset (K and reward weights), its
+own seed, replay buffer, networks and optimiser moments: nothing is shared but the kernels.
+
+The algorithm is SB3's TD3 (``controllers.td3.train`` builds the reference) with the same
+hyperparameters, step for step: ``learning_starts`` steps of uniform random actions (plus exploration
+noise, as SB3 adds it), then ``gradient_steps`` updates after every environment step; truncation at
+the preset's episode length is a timeout, bootstrapped; both targets are updated with the actor every
+``policy_delay``-th critic update. Deliberate deviations from SB3:
+
+- Random numbers come from one numpy generator (actions, exploration noise, initial states) and one
+  torch generator (minibatch indices, target smoothing noise) per group, seeded through
+  ``numpy.random.SeedSequence`` from the group's seeds in order. SB3's streams (global numpy/torch
+  state per agent) cannot be reproduced, so an agent's trajectory depends on its group, not only on
+  its seed. The initial weights are SB3's: each agent's networks start from
+  ``build_model(..., seed)``, bit for bit.
+- Gradients are written out by hand (:mod:`controllers.td3.batched`), so they equal autograd's up
+  to float32 summation order (about 1e-7 relative); Adam's square root is numpy's (correctly
+  rounded) where torch's differs by 1 ulp on a few entries; with one thread, subnormal floats are
+  flushed to zero during training. Together: one update of an agent matches SB3's on the same
+  minibatch and noise to ~1e-8 (``tests/test_population.py``).
+- The acting policy's tanh output is used as the action; SB3 passes it through its unscale/scale
+  pair (the identity on ``[-1, 1]`` up to float32 rounding) before adding the noise.
+- The exported SB3 model carries the trained actor, critics and targets but fresh optimiser states
+  and no replay buffer: it is for evaluation, not for resuming training.
+- ``build_model`` seeds SB3's global generators (Python, numpy, torch) with each agent's seed, as
+  SB3's trainer does; training itself draws from the group's generators only.
+
+Seeded training on the CPU with a fixed thread count is bit-reproducible.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import torch
+from tqdm import tqdm
+
+from controllers.td3.env import (
+    BatchErrorObserver,
+    EnvSettings,
+    StackedRewardWeights,
+    batch_reward,
+    initial_state_box,
+    scale_action,
+)
+from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
+from controllers.td3.presets import Preset, get_preset
+from controllers.td3.sb3 import SplitLRTD3
+from controllers.td3.settings import TD3Hyperparameters, TrainSettings
+from controllers.td3.store import config_hash
+from controllers.td3.train import TrainedAgent, build_model, make_env, reward_weights, training_config
+from plants import ConfigError, Plant, make_plant
+
+AgentSpec = tuple[Plant, str, int]
+"""``(plant, preset name, seed)`` of one agent of a population."""
+
+TRAINER = "population"
+"""The ``trainer`` recorded in configurations and model-store keys of agents trained here."""
+
+
+@dataclass(frozen=True)
+class PopulationAgent(TrainedAgent):
+    """A :class:`~controllers.td3.train.TrainedAgent` of this trainer, with the group it learnt in.
+
+    Its ``config`` is :func:`~controllers.td3.train.training_config` with ``"trainer":
+    "population"``, so its hash depends on the agent's own settings only. The group's seeds, in
+    order, seed the random streams of all its members, so ``group`` is also part of what made the
+    agent: record it beside the hash (for example in the stored metadata).
+    """
+
+    group: tuple[tuple[str, str, int], ...] = ()
+    """``(plant, preset, seed)`` of every agent of the group, in training order."""
+    index: int = 0
+    """This agent's position in ``group``."""
+
+
+@dataclass(frozen=True)
+class _Member:
+    index: int
+    """Position in the specification list."""
+    plant: Plant
+    preset: Preset
+    seed: int
+
+
+def _member(index: int, spec: AgentSpec) -> _Member:
+    try:
+        plant, preset_name, seed = spec
+    except (TypeError, ValueError):
+        raise ConfigError(f"agent {index}: expected (plant, preset, seed), got {spec!r}") from None
+    if not isinstance(plant, Plant):
+        raise ConfigError(f"agent {index}: plant must be a Plant, got {type(plant).__name__}")
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**32:
+        raise ConfigError(f"agent {index}: seed must be an integer in [0, 2**32), got {seed!r}")
+    return _Member(index, plant, get_preset(preset_name, plant.name), int(seed))
+
+
+def _groups(specs: Sequence[AgentSpec], total_steps: int | None) -> list[list[_Member]]:
+    """Members grouped by what must be common to step together: plant, episode rule, step budget."""
+    groups: list[tuple[tuple[object, ...], list[_Member]]] = []
+    for i, spec in enumerate(specs):
+        m = _member(i, spec)
+        p = m.preset
+        key = (m.plant, p.episode_steps, p.random_init, total_steps or p.total_steps)
+        for k, members in groups:
+            if k == key:
+                members.append(m)
+                break
+        else:
+            groups.append((key, [m]))
+    return [members for _, members in groups]
+
+
+class _Plants:
+    """The environments of a group: states (P, n_x), stepped and observed in batch."""
+
+    def __init__(self, plant: Plant, presets: Sequence[Preset], rng: np.random.Generator) -> None:
+        self.plant, self.rng, p0 = plant, rng, presets[0]
+        self.weights = StackedRewardWeights.stack([reward_weights(p) for p in presets])
+        self.observer = BatchErrorObserver(plant, self.weights.K)
+        self.episode_steps = p0.episode_steps
+        settings = EnvSettings(episode_steps=p0.episode_steps, random_init=p0.random_init)  # as make_env
+        self.box = initial_state_box(plant, settings) if settings.random_init else None
+        self.reference = np.asarray(plant.y_ref, dtype=float)
+        self.x = np.empty((len(presets), plant.n_x))
+
+    def reset(self, out: np.ndarray) -> None:
+        """Start new episodes; write the first observations into ``out`` (P, observation_size)."""
+        if self.box is None:
+            self.x = np.tile(np.asarray(self.plant.x0, dtype=float), (len(self.x), 1))
+        else:
+            self.x = self.rng.uniform(*self.box, size=self.x.shape)
+        self.observer.reset(self.x, self.reference, out=out)
+
+    def step(self, action: np.ndarray, out: np.ndarray) -> np.ndarray:
+        """Apply normalised actions (P, n_u); observations into ``out``; returns the rewards (P,)."""
+        u = self.plant.saturate(scale_action(self.plant, action))
+        self.x = self.plant.step(self.x, u)
+        o = self.observer
+        o.observe(self.x, self.reference, out=out)
+        return batch_reward(self.weights, o.e, o.e_dot, o.m, u)
+
+
+@contextmanager
+def _flushed_denormals(flush: bool) -> Iterator[None]:
+    # Adam's moments of units whose gradient vanished decay through the subnormal range, where every
+    # arithmetic instruction takes a slow microcode path (~15 % of the training time); flushing them
+    # to zero changes no value above 1.2e-38. The flag is per thread and torch's worker threads copy
+    # it only when they are created, so with more than one thread flushing would make the bits depend
+    # on the process's history: it is used single-threaded only. Torch's default (off) is restored.
+    torch.set_flush_denormal(flush)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _generators(members: Sequence[_Member]) -> tuple[np.random.Generator, torch.Generator]:
+    env_seq, learner_seq = np.random.SeedSequence([m.seed for m in members]).spawn(2)
+    gen = torch.Generator().manual_seed(int(learner_seq.generate_state(1, np.uint64)[0]))
+    return np.random.default_rng(env_seq), gen
+
+
+@dataclass
+class _GroupRun:
+    """What training one group produced."""
+
+    learner: PopulationTD3
+    returns: list[np.ndarray]
+    """Per finished episode, the returns of all agents (P,)."""
+    episode_ends: list[int]
+    """Per finished episode, the group's step count at its end."""
+    seconds: float
+
+
+def _train_group(
+    members: Sequence[_Member], hyper: TD3Hyperparameters, steps: int, init: Sequence[SplitLRTD3], bar: tqdm
+) -> _GroupRun:
+    plant = members[0].plant
+    rng, gen = _generators(members)
+    envs = _Plants(plant, [m.preset for m in members], rng)
+    P, n_u = len(members), plant.n_u
+    layout = ReplayLayout(envs.observer.observation_size, n_u)
+    learner = PopulationTD3(P, layout, hyper, gen)
+    for p, model in enumerate(init):
+        learner.load_sb3(p, model)
+    row = np.zeros((P, layout.width), dtype=np.float32)  # the transition being assembled
+    row_t = torch.from_numpy(row)
+    obs, next_obs = row[:, layout.obs], row[:, layout.next_obs]
+    envs.reset(out=obs)
+    sigma, returns, ends = hyper.exploration_noise, [], []
+    episode_return, k = np.zeros(P), 0
+    start = time.perf_counter()
+    with torch.inference_mode(), _flushed_denormals(torch.get_num_threads() == 1):
+        for t in range(1, steps + 1):
+            if t <= hyper.learning_starts:  # SB3 samples the action space while num_timesteps < it
+                action = rng.uniform(-1.0, 1.0, size=(P, n_u)).astype(np.float32)
+            else:
+                action = learner.act(row_t[:, layout.obs])
+            action = np.clip(action + rng.normal(0.0, sigma, size=(P, n_u)), -1.0, 1.0)
+            reward = envs.step(action, out=next_obs)
+            row[:, layout.action], row[:, layout.reward] = action, reward[:, None]
+            learner.replay.add(row_t)
+            episode_return += row[:, layout.reward.start]  # the float32 reward, as SB3's log sums it
+            k += 1
+            if k == envs.episode_steps:  # a timeout: stored as non-terminal, next_obs kept
+                returns.append(episode_return.copy())
+                ends.append(t)
+                bar.set_postfix(episodes=len(ends), mean_return=f"{episode_return.mean():.4g}")
+                episode_return[:], k = 0.0, 0
+                envs.reset(out=obs)
+            else:
+                obs[:] = next_obs
+            if t > hyper.learning_starts:
+                for _ in range(hyper.gradient_steps):
+                    learner.update()
+            bar.update(P)
+    return _GroupRun(learner, returns, ends, time.perf_counter() - start)
+
+
+def _records(
+    members: Sequence[_Member],
+    run: _GroupRun,
+    models: Sequence[SplitLRTD3],
+    hyper: TD3Hyperparameters,
+    total_steps: int | None,
+    threads: int,
+    steps: int,
+) -> list[PopulationAgent]:
+    out = []
+    group = tuple((m.plant.name, m.preset.name, m.seed) for m in members)
+    for p, (m, model) in enumerate(zip(members, models, strict=True)):
+        run.learner.export_sb3(p, model)
+        model.num_timesteps, model._n_updates = steps, run.learner.updates
+        settings = TrainSettings(m.preset.name, m.seed, total_steps, threads, hyper)
+        config = training_config(m.plant, m.preset, settings) | {"trainer": TRAINER}
+        curve = pd.DataFrame(
+            {
+                "episode": np.arange(1, len(run.episode_ends) + 1),
+                "steps": run.episode_ends,
+                "return": [float(r[p]) for r in run.returns],
+            },
+            columns=["episode", "steps", "return"],
+        )
+        out.append(PopulationAgent(model, curve, config, config_hash(config), run.seconds, steps, group, p))
+    return out
+
+
+def train_population(
+    specs: Sequence[AgentSpec],
+    hyper: TD3Hyperparameters | None = None,
+    *,
+    total_steps: int | None = None,
+    threads: int = 1,
+    progress: bool = False,
+) -> list[PopulationAgent]:
+    """Train one TD3 agent per specification, all in this process, in batched groups.
+
+    Parameters
+    ----------
+    specs : sequence of (Plant, str, int)
+        ``(plant, preset name, seed)`` per agent. Agents whose plant, episode rule and step budget
+        agree are trained together as one group; groups are trained one after another.
+    hyper : TD3Hyperparameters, optional
+        Hyperparameters of every agent; the paper's (the defaults) if omitted.
+    total_steps : int, optional
+        Environment steps per agent; ``None``: each preset's ``episodes * episode_steps``.
+    threads : int
+        ``torch.set_num_threads`` during training (the previous count is restored afterwards);
+        fixed, since the count changes the bits.
+    progress : bool
+        Show a progress bar per group on stderr (agent-steps/s, episodes, mean return).
+
+    Returns
+    -------
+    list of PopulationAgent
+        In the order of ``specs``: the SB3 model (store it under ``ModelKey(plant, preset, seed,
+        trainer="population")``), the training curve, the configuration (``"trainer":
+        "population"``), its hash and the agent's group. ``seconds`` is the wall time of the whole
+        group, so ``steps_per_second`` is per agent; the group's aggregate rate is that times its size.
+    """
+    hyper = TD3Hyperparameters() if hyper is None else hyper
+    if not specs:
+        raise ConfigError("train_population needs at least one (plant, preset, seed)")
+    if total_steps is not None and total_steps < 1:
+        raise ConfigError(f"total_steps must be an integer >= 1, got {total_steps}")
+    if threads < 1:
+        raise ConfigError(f"threads must be an integer >= 1, got {threads}")
+    by_index: dict[int, PopulationAgent] = {}
+    previous_threads = torch.get_num_threads()
+    torch.set_num_threads(threads)
+    try:
+        for members in _groups(specs, total_steps):
+            records = _group(members, hyper, total_steps, threads, progress)
+            by_index.update((m.index, r) for m, r in zip(members, records, strict=True))
+    finally:
+        torch.set_num_threads(previous_threads)
+    return [by_index[i] for i in range(len(specs))]
+
+
+def _group(
+    members: Sequence[_Member],
+    hyper: TD3Hyperparameters,
+    total_steps: int | None,
+    threads: int,
+    progress: bool,
+) -> list[PopulationAgent]:
+    steps = total_steps or members[0].preset.total_steps
+    # SB3's own constructor gives each agent its initial weights, and later holds the trained ones.
+    models = [build_model(make_env(m.plant, m.preset), hyper, m.seed) for m in members]
+    desc = f"{members[0].plant.name} x{len(members)}"
+    bar = tqdm(
+        total=steps * len(members),
+        unit="agent-step",
+        unit_scale=True,
+        desc=desc,
+        disable=not progress,
+        file=sys.stderr,
+    )
+    with bar:
+        run = _train_group(members, hyper, steps, models, bar)
+    return _records(members, run, models, hyper, total_steps, threads, steps)
+
+
+def measure_throughput(
+    population: int,
+    steps: int = 2000,
+    *,
+    plant: str = "first_order",
+    preset: str = "table1-1",
+    threads: int = 1,
+    learning_starts: int = 128,
+) -> float:
+    """Aggregate training throughput in agent-steps/s, one gradient step per environment step.
+
+    Trains ``population`` agents (seeds 0 ... P-1) for ``steps`` steps with ``learning_starts``
+    small, so that nearly every step carries a gradient step, and divides ``P * steps`` by the wall
+    time of the training loop (model building and export excluded, as in SB3's ``learn`` timing).
+    """
+    hyper = TD3Hyperparameters(learning_starts=learning_starts)
+    system = make_plant(plant)
+    specs = [(system, preset, seed) for seed in range(population)]
+    agents = train_population(specs, hyper, total_steps=steps, threads=threads)
+    return population * steps / agents[0].seconds

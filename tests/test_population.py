@@ -1,0 +1,261 @@
+"""The population TD3 trainer: batched networks and updates against independent computations, seeded
+reproducibility, export to the model store, and a short training against the SB3 reference."""
+
+from __future__ import annotations
+
+import statistics
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+from stable_baselines3.common.logger import Logger
+
+from controllers.td3.batched import MLPStack, Workspace, backward, forward
+from controllers.td3.population import TRAINER, train_population
+from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
+from controllers.td3.presets import get_preset
+from controllers.td3.settings import TD3Hyperparameters, TrainSettings
+from controllers.td3.store import ModelKey, ModelStore, config_hash
+from controllers.td3.train import build_model, make_env, train, training_config
+from plants import ConfigError, make_plant
+
+HYPER = TD3Hyperparameters()
+
+
+def _sequential(n_in: int, n_out: int) -> torch.nn.Sequential:
+    layers: list[torch.nn.Module] = []
+    for i, o in zip((n_in, *HYPER.hidden), (*HYPER.hidden, n_out), strict=True):
+        layers += [torch.nn.Linear(i, o), torch.nn.ReLU()]
+    return torch.nn.Sequential(*layers[:-1])  # no ReLU after the output layer
+
+
+@pytest.mark.parametrize("n_out", [1, 2])  # one output takes a special path in the batched code
+def test_batched_mlp_forward_and_backward_equal_separate_sequentials(n_out):
+    torch.manual_seed(0)
+    n_in, count, samples = 7, 3, 11
+    nets = [_sequential(n_in, n_out) for _ in range(count)]
+    stack, grads = (
+        MLPStack(count, (n_in, *HYPER.hidden, n_out)),
+        MLPStack(count, (n_in, *HYPER.hidden, n_out)),
+    )
+    for g, net in enumerate(nets):
+        stack.set_linear(g, [m for m in net if isinstance(m, torch.nn.Linear)])
+    x, upstream = torch.randn(count, samples, n_in), torch.randn(count, samples, n_out)
+    ws = Workspace(count, samples, stack.sizes)
+    with torch.no_grad():
+        out = forward(stack.layers, x, ws).clone()
+        grad_x = torch.empty(count, samples, 2)
+        backward(stack.layers, x, ws, upstream, grads.layers, slice(3, 5), grad_x)
+    for g, net in enumerate(nets):
+        xg = x[g].clone().requires_grad_(True)
+        y = net(xg)
+        torch.testing.assert_close(out[g], y, rtol=1e-6, atol=1e-6)
+        (y * upstream[g]).sum().backward()
+        expected = [(m.weight.grad, m.bias.grad) for m in net if isinstance(m, torch.nn.Linear)]
+        for (w, b), (ew, eb) in zip(grads.linear_state(g), expected, strict=True):
+            torch.testing.assert_close(w, ew, rtol=1e-5, atol=1e-6)
+            torch.testing.assert_close(b, eb, rtol=1e-5, atol=1e-6)
+        assert xg.grad is not None
+        torch.testing.assert_close(grad_x[g], xg.grad[:, 3:5], rtol=1e-5, atol=1e-6)
+
+
+def _filled_pair(monkeypatch, agents: int, agent: int):
+    """A learner of ``agents`` agents and the SB3 model of agent ``agent``, with the same weights,
+    replay data, minibatch indices and target smoothing noise."""
+    plant, preset = make_plant("pendulum"), get_preset("table3-2")
+    models = [build_model(make_env(plant, preset), HYPER, seed) for seed in range(agents)]
+    sb3, plant_obs = models[agent], make_env(plant, preset).observation_space.shape
+    sb3.set_logger(Logger(None, []))
+    buffer = sb3.replay_buffer
+    assert buffer is not None and plant_obs is not None
+    layout = ReplayLayout(plant_obs[0], 1)
+    learner = PopulationTD3(agents, layout, HYPER, torch.Generator().manual_seed(0))
+    for p, model in enumerate(models):
+        learner.load_sb3(p, model)
+    rng = np.random.default_rng(0)
+    data = rng.normal(size=(agents, 300, layout.width)).astype(np.float32)
+    data[..., layout.action] = rng.uniform(-1, 1, size=(agents, 300, 1))
+    for t in range(300):
+        learner.replay.add(torch.from_numpy(data[:, t].copy()))
+        d = data[agent, t]
+        buffer.add(
+            d[None, layout.obs],
+            d[None, layout.next_obs],
+            d[None, layout.action],
+            d[None, layout.reward.start],
+            np.array([False]),
+            [{}],
+        )
+    # Noise of std 0.4 so that the clip at 0.5 is exercised; SB3 draws it with Tensor.normal_(0, 0.2).
+    raw = torch.randn(agents, HYPER.batch_size, 1, generator=torch.Generator().manual_seed(1)) * 0.4
+    index = iter(
+        torch.randint(0, 300, (2, agents, HYPER.batch_size), generator=torch.Generator().manual_seed(2))
+    )
+    pending: list[torch.Tensor] = []
+
+    def ours(generator):
+        pending.append(next(index))
+        return learner.replay.gather(pending[-1])
+
+    monkeypatch.setattr(learner.replay, "sample", ours)
+    monkeypatch.setattr(learner, "_draw_noise", lambda out: out.copy_(raw))
+    monkeypatch.setattr(buffer, "sample", lambda n, env=None: buffer._get_samples(pending[-1][agent].numpy()))
+    monkeypatch.setattr(
+        torch.Tensor, "normal_", lambda self, mean=0.0, std=1.0: self.copy_(raw[agent] * std / 0.2)
+    )
+    return learner, sb3, plant, preset
+
+
+def _state(model) -> dict[str, torch.Tensor]:
+    return {name: t.detach().clone() for name, t in model.policy.state_dict().items()}
+
+
+def test_two_updates_equal_sb3s_on_the_same_minibatch_and_noise(monkeypatch):
+    agent = 1
+    learner, sb3, plant, preset = _filled_pair(monkeypatch, agents=3, agent=agent)
+    mirror = build_model(make_env(plant, preset), HYPER, 99)
+
+    def ours() -> dict[str, torch.Tensor]:
+        learner.export_sb3(agent, mirror)
+        return _state(mirror)
+
+    before = _state(sb3)
+    assert all(torch.equal(before[k], v) for k, v in ours().items())  # SB3's initial weights, bit for bit
+    for update in (1, 2):  # the second one also updates the actor and Polyak-averages the targets
+        learner.update()
+        sb3.train(gradient_steps=1, batch_size=HYPER.batch_size)
+        theirs, mine = _state(sb3), ours()
+        changed = {k for k in theirs if not torch.equal(theirs[k], before[k])}
+        assert len(changed) == (16 if update == 1 else 48)  # critics only, then every network
+        for name in theirs:
+            torch.testing.assert_close(mine[name], theirs[name], rtol=0, atol=1e-6, msg=name)
+
+
+def test_exported_agent_round_trips_through_the_store_and_predicts_the_batched_actor(tmp_path, monkeypatch):
+    learner, _, plant, preset = _filled_pair(monkeypatch, agents=3, agent=0)
+    for _ in range(2):  # critics, then actor and targets
+        learner.update()
+    agent, model = 2, build_model(make_env(plant, preset), HYPER, 2)
+    learner.export_sb3(agent, model)
+    store, key = ModelStore(tmp_path), ModelKey(plant.name, preset.name, 2, trainer=TRAINER)
+    store.save(key, model, {"config_hash": "x", "steps": 0}, _empty_curve())
+    loaded, meta = store.load(key)
+    assert meta["trainer"] == TRAINER
+    obs = torch.randn(3, 5, learner.layout.n_obs)
+    for row in range(5):
+        batched = learner.act(obs[:, row]).copy()
+        predicted, _ = loaded.predict(obs[agent, row].numpy(), deterministic=True)
+        # predict() maps [-1, 1] onto the action bounds, (a + 1) - 1 in float32: apply the same map.
+        np.testing.assert_array_equal(predicted, loaded.policy.unscale_action(batched[agent]))
+
+
+def _empty_curve() -> pd.DataFrame:
+    return pd.DataFrame(columns=["episode", "steps", "return"])
+
+
+def _weights(agent) -> list[np.ndarray]:
+    return [p.detach().numpy().copy() for p in agent.model.policy.parameters()]
+
+
+def test_seeded_population_training_is_bit_reproducible_and_groups_by_plant():
+    first, pendulum = make_plant("first_order"), make_plant("pendulum")
+    specs = [(first, "table1-1", 3), (pendulum, "table3-3", 3), (first, "table1-4", 4)]
+    hyper = TD3Hyperparameters(learning_starts=150)
+    runs = [train_population(specs, hyper, total_steps=400) for _ in range(2)]
+    for a, b in zip(*runs, strict=True):
+        assert all(np.array_equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
+        assert a.curve.equals(b.curve) and a.config_hash == b.config_hash
+    agents = runs[0]
+    assert [a.config["preset"]["name"] for a in agents] == ["table1-1", "table3-3", "table1-4"]
+    assert agents[2].group == (("first_order", "table1-1", 3), ("first_order", "table1-4", 4))
+    assert agents[2].index == 1 and agents[1].group == (("pendulum", "table3-3", 3),)
+    # The hash is that of the agent's own settings, so a sweep can tell which agents are up to date.
+    own = training_config(pendulum, get_preset("table3-3"), TrainSettings("table3-3", 3, 400, hyper=hyper))
+    assert agents[1].config == own | {"trainer": TRAINER}
+    assert agents[1].config_hash == config_hash(agents[1].config)
+    assert len(agents[1].curve) == 2 and len(agents[0].curve) == 0  # 200-step vs 1000-step episodes
+    assert agents[0].model._n_updates == 400 - 150
+    assert not np.array_equal(_weights(agents[0])[0], _weights(agents[2])[0])
+
+
+def test_invalid_specifications_are_refused():
+    plant = make_plant("first_order")
+    with pytest.raises(ConfigError, match="is for plant 'pendulum'"):
+        train_population([(plant, "table3-1", 0)])
+    with pytest.raises(ConfigError, match="seed must be an integer"):
+        train_population([(plant, "table1-1", -1)])
+    with pytest.raises(ConfigError, match="at least one"):
+        train_population([])
+
+
+def _episode_return(model, plant, preset) -> float:
+    env = make_env(plant, preset)
+    obs, _ = env.reset(seed=0)
+    total, done = 0.0, False
+    while not done:
+        action, _ = model.predict(obs, deterministic=True)
+        obs, r, terminated, truncated, _ = env.step(action)
+        total += float(r)
+        done = terminated or truncated
+    return total
+
+
+def test_a_short_population_training_learns_about_as_well_as_sb3():
+    """3 agents, 4000 steps (1000 random, then 3000 gradient steps), against one SB3 agent of the same
+    budget. Loose, because at this budget the outcome varies a lot with the seed (six SB3 seeds gave
+    evaluation returns from -4 to -33, six population agents from -8 to -41): each agent must beat
+    its untrained policy by 20 % of its return (the bar of the SB3 trainer's own short test), and the
+    population's median return must not be worse than twice the SB3 agent's (returns are < 0)."""
+    plant, preset, steps = make_plant("first_order"), get_preset("table1-1"), 4000
+    agents = train_population([(plant, preset.name, seed) for seed in range(3)], total_steps=steps)
+    reference = train(plant, TrainSettings(preset.name, seed=0, total_steps=steps)).model
+    sb3_return = _episode_return(reference, plant, preset)
+    returns = []
+    for seed, agent in enumerate(agents):
+        before = _episode_return(build_model(make_env(plant, preset), HYPER, seed), plant, preset)
+        returns.append(_episode_return(agent.model, plant, preset))
+        assert returns[-1] > before + 0.2 * abs(before), (seed, before, returns[-1])
+        assert agent.curve["return"].iloc[-1] > agent.curve["return"].iloc[0]
+    assert statistics.median(returns) >= 2.0 * sb3_return, (returns, sb3_return)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("preset", ["table1-1", "table1-3", "table2-2"])
+def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, preset):
+    """Full-length training of 5 seeds by each trainer (SB3: about 7 minutes per seed). Criterion per
+    metric (Tr, SSE): the population's median lies within [min, max] of the SB3 seeds, widened by one
+    sample (Tr) or 0.1 percentage points (SSE) because both metrics are quantised, and a two-sided
+    Mann-Whitney U test does not reject equal distributions at 1 %."""
+    from scipy.stats import mannwhitneyu
+
+    from bench.config import resolve
+    from bench.runner import run
+
+    seeds = range(5)
+    plant = make_plant(get_preset(preset).plant)
+    store = ModelStore(tmp_path)
+    for agent, seed in zip(train_population([(plant, preset, s) for s in seeds]), seeds, strict=True):
+        store.save(
+            ModelKey(plant.name, preset, seed, trainer=TRAINER), agent.model, _meta(agent), agent.curve
+        )
+    for seed in seeds:
+        reference = train(plant, TrainSettings(preset, seed=seed))
+        store.save(ModelKey(plant.name, preset, seed), reference.model, _meta(reference), reference.curve)
+
+    def metrics(seed: int, *trainer: str) -> tuple[float, float]:
+        overrides = [f"td3.store={tmp_path}", f"td3.seed={seed}", *trainer]
+        m = run(resolve(plant.name, "td3", preset=preset, overrides=overrides)).metrics.iloc[0]
+        return float(m.Tr), float(m.SSE)
+
+    ours = np.array([metrics(s, f"td3.trainer={TRAINER}") for s in seeds])
+    theirs = np.array([metrics(s) for s in seeds])
+    for column, name, slack in ((0, "Tr", plant.dt), (1, "SSE", 0.1)):
+        a, b = ours[:, column], theirs[:, column]
+        assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)), (name, a, b)
+        assert b.min() - slack <= np.median(a) <= b.max() + slack, (name, a, b)
+        assert mannwhitneyu(a, b, alternative="two-sided").pvalue >= 0.01, (name, a, b)
+
+
+def _meta(agent) -> dict[str, object]:
+    return {"config_hash": agent.config_hash, "config": agent.config, "steps": agent.steps}
