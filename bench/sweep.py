@@ -30,6 +30,8 @@ from plants import ConfigError
 
 TRAINERS = ("population", "sb3")
 EXECUTORS = ("local", "ray")
+WORKERS = 2
+"""Training processes of the local executor (and CPUs of a Ray instance it starts): the cores here."""
 TABLES = {"I": "I", "II": "II", "III": "III", "1": "I", "2": "II", "3": "III"}
 SUMMARY_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE")
 
@@ -151,18 +153,29 @@ def train_task(keys: Sequence[ModelKey], trainer: str, steps: int | None, store_
     return sum(agent.steps for agent in agents)
 
 
-def _tasks(todo: list[ModelKey], trainer: str) -> list[list[ModelKey]]:
-    """SB3: one task per agent. Population: one task per plant, its agents trained together."""
+def _tasks(todo: list[ModelKey], trainer: str, workers: int = WORKERS) -> list[list[ModelKey]]:
+    """SB3: one task per agent. Population: each plant's agents in ``workers`` balanced groups.
+
+    A population task trains its agents together, so one task per plant would leave workers idle
+    when there are fewer plants than workers (and the longest plant would set the wall time); splitting
+    each plant's agents ``workers`` ways keeps every worker busy at close to the best group size (the
+    throughput is flat from P = 16 to 128, ``benchmarks/test_bench_population.py``). Agents are split
+    in plan order, so the same missing set gives the same groups.
+    """
     if trainer == "sb3":
         return [[key] for key in todo]
     by_plant: dict[str, list[ModelKey]] = {}
     for key in todo:
         by_plant.setdefault(key.plant, []).append(key)
-    return list(by_plant.values())
+    tasks = []
+    for keys in by_plant.values():
+        parts = min(workers, len(keys))
+        tasks.extend(keys[i::parts] for i in range(parts))
+    return tasks
 
 
 def _run_local(tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None]) -> None:
-    with ProcessPoolExecutor(max_workers=2) as pool:
+    with ProcessPoolExecutor(max_workers=WORKERS) as pool:
         pending: set[Future[int]] = set()
         sizes: dict[Future[int], int] = {}
         for task in tasks:
@@ -184,7 +197,7 @@ def _run_ray(
         raise ConfigError("--executor ray needs Ray: pip install -c constraints.txt -e '.[ray]'") from None
     started = not ray.is_initialized()
     if started:
-        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": 2}
+        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": WORKERS}
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
     try:
         remote = ray.remote(train_task)

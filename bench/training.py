@@ -77,6 +77,11 @@ def store_agent(
         "final_return_mean10": float(agent.curve["return"].tail(10).mean()) if len(agent.curve) else None,
         "provenance": provenance.collect(seed=key.seed, threads=threads, command=command),
     }
+    group = getattr(agent, "group", None)
+    if group:
+        # The population trainer's random streams are seeded by its whole group, so the group is part
+        # of what made the agent; it is kept beside the hash, which depends on the agent's settings only.
+        metadata["group"] = [list(member) for member in group]
     return store.save(key, agent.model, metadata, agent.curve), metadata
 
 
