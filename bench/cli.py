@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import shlex
+import statistics
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -54,7 +55,12 @@ def _parser() -> argparse.ArgumentParser:
     train = sub.add_parser("train", help="train the TD3 agent for a preset and store it")
     train.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     train.add_argument("--preset", required=True, help="preset name, e.g. table1-1 (see `bench list`)")
-    train.add_argument("--seed", type=int, default=0, help="training seed (default 0)")
+    train.add_argument(
+        "--seed", default="0", help="training seed, or seeds a,b,... trained one by one (sb3) or together"
+    )
+    train.add_argument(
+        "--trainer", default="sb3", help="sb3 (the reference, default) or population (all seeds at once)"
+    )
     train.add_argument("--steps", type=int, default=None, help="environment steps (default: the preset's)")
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
     train.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
@@ -84,6 +90,14 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
     sweep.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<time>-sweep)")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    perf = sub.add_parser("perf", help="measure performance figures (training throughput)")
+    perf.add_argument("what", help="what to measure: training")
+    perf.add_argument("--population", type=int, default=64, help="agents trained together (default 64)")
+    perf.add_argument("--steps", type=int, default=2000, help="environment steps per agent and round")
+    perf.add_argument("--rounds", type=int, default=3, help="alternating rounds of both trainers (median)")
+    perf.add_argument("--threads", type=int, default=1, help="torch threads of both trainers (default 1)")
+    perf.add_argument("--plant", default="first_order", help="plant (default first_order)")
+    perf.add_argument("--preset", default="table1-1", help="preset (default table1-1)")
     return parser
 
 
@@ -163,25 +177,63 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.training import resolve_training, train_and_store
+    from bench.sweep import TRAINERS, parse_seeds
+    from bench.training import resolve_training, train_and_store, train_population_and_store
+    from plants import ConfigError
 
-    request = resolve_training(
-        args.plant,
-        args.preset,
-        seed=args.seed,
-        steps=args.steps,
-        threads=args.threads,
-        store=args.store,
-        overrides=args.overrides,
-    )
+    if args.trainer not in TRAINERS:
+        raise ConfigError(f"unknown trainer {args.trainer!r}; valid: {', '.join(TRAINERS)}")
+    requests = [
+        resolve_training(
+            args.plant,
+            args.preset,
+            seed=seed,
+            steps=args.steps,
+            threads=args.threads,
+            store=args.store,
+            overrides=args.overrides,
+        )
+        for seed in parse_seeds(args.seed, "--seed")
+    ]
     progress = not args.no_progress and sys.stderr.isatty()
-    where, meta = train_and_store(request, command=shlex.join(["bench", *argv]), progress=progress)
-    print(
-        f"trained {meta['steps']} steps, {meta['episodes']} episodes in {meta['training_seconds']:.1f} s "
-        f"({meta['steps_per_second']:.0f} steps/s, {request.settings.threads} thread(s)); "
-        f"mean return of the last 10 episodes: {meta['final_return_mean10']}"
+    command = shlex.join(["bench", *argv])
+    if args.trainer == "population":
+        stored = train_population_and_store(requests, command=command, progress=progress)
+    else:
+        stored = [train_and_store(r, command=command, progress=progress) for r in requests]
+    for request, (where, meta) in zip(requests, stored, strict=True):
+        print(
+            f"seed {request.settings.seed}: trained {meta['steps']} steps, {meta['episodes']} episodes in "
+            f"{meta['training_seconds']:.1f} s ({meta['steps_per_second']:.0f} steps/s per agent, "
+            f"{request.settings.threads} thread(s)); mean return of the last 10 episodes: "
+            f"{meta['final_return_mean10']}"
+        )
+        print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
+    return 0
+
+
+def _perf(args: argparse.Namespace) -> int:
+    from bench.training import measure_training
+    from plants import ConfigError
+
+    if args.what != "training":
+        raise ConfigError(f"unknown measurement {args.what!r}; valid: training")
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be an integer >= 1, got {args.threads}")
+    result = measure_training(
+        plant=args.plant,
+        preset=args.preset,
+        population=args.population,
+        steps=args.steps,
+        rounds=args.rounds,
+        threads=args.threads,
+        progress=print,
     )
-    print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
+    sb3 = statistics.median(result.sb3_steps_per_s)
+    population = statistics.median(result.population_steps_per_s)
+    print(f"sb3: {sb3:.0f} steps/s (median)")
+    print(f"population: {population:.0f} aggregate agent-steps/s (median, P={result.population})")
+    print(f"ratio: {result.ratio:.1f}")
     return 0
 
 
@@ -226,6 +278,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _train(args, argv)
         if args.command == "sweep":
             return _sweep(args, argv)
+        if args.command == "perf":
+            return _perf(args)
         return _run(args, argv)
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)

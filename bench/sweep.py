@@ -73,14 +73,14 @@ def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
     return tuple(n for n in list_presets() if presets()[n].table == TABLES[table])
 
 
-def parse_seeds(text: str) -> tuple[int, ...]:
-    """``"0,1,2"`` -> ``(0, 1, 2)``; seeds are distinct integers >= 0."""
+def parse_seeds(text: str, option: str = "--seeds") -> tuple[int, ...]:
+    """``"0,1,2"`` -> ``(0, 1, 2)``; seeds are distinct integers >= 0 (``option`` names them in errors)."""
     try:
         seeds = tuple(int(s) for s in text.split(",") if s.strip())
     except ValueError:
-        raise ConfigError(f"--seeds takes comma-separated integers, got {text!r}") from None
+        raise ConfigError(f"{option} takes comma-separated integers, got {text!r}") from None
     if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"--seeds needs distinct integers >= 0, got {text!r}")
+        raise ConfigError(f"{option} needs distinct integers >= 0, got {text!r}")
     return seeds
 
 
@@ -167,7 +167,7 @@ def _tasks(todo: list[ModelKey], trainer: str, workers: int = WORKERS) -> list[l
     by_plant: dict[str, list[ModelKey]] = {}
     for key in todo:
         by_plant.setdefault(key.plant, []).append(key)
-    tasks = []
+    tasks: list[list[ModelKey]] = []
     for keys in by_plant.values():
         parts = min(workers, len(keys))
         tasks.extend(keys[i::parts] for i in range(parts))

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
+import statistics
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -93,3 +94,98 @@ def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> t
     s = request.settings
     key = ModelKey(request.plant.name, s.preset, s.seed)
     return store_agent(request.store, key, agent, threads=s.threads, command=command)
+
+
+def train_population_and_store(
+    requests: Sequence[TrainRequest], *, command: str, progress: bool
+) -> list[tuple[Path, dict[str, object]]]:
+    """Train the agents of ``requests`` together with the population trainer, then store each.
+
+    The requests must agree on everything but the seed (one ``bench train`` invocation with several
+    seeds); they are trained as one population.
+    """
+    from controllers.td3.population import TRAINER, train_population
+
+    if not requests:
+        raise ConfigError("no agents to train")
+    first = requests[0].settings
+    specs = [(r.plant, r.settings.preset, r.settings.seed) for r in requests]
+    agents = train_population(
+        specs, first.hyper, total_steps=first.total_steps, threads=first.threads, progress=progress
+    )
+    return [
+        store_agent(
+            r.store,
+            ModelKey(r.plant.name, r.settings.preset, r.settings.seed, TRAINER),
+            agent,
+            threads=first.threads,
+            command=command,
+        )
+        for r, agent in zip(requests, agents, strict=True)
+    ]
+
+
+@dataclass(frozen=True)
+class Throughput:
+    """Training throughput of both trainers, measured side by side (``bench perf training``)."""
+
+    population: int
+    """Agents trained together by the population trainer."""
+    steps: int
+    """Environment steps per agent and round (one gradient step after each, past learning_starts)."""
+    sb3_steps_per_s: list[float]
+    """SB3 steps/s, one per round."""
+    population_steps_per_s: list[float]
+    """Population aggregate agent-steps/s, one per round."""
+
+    @property
+    def ratio(self) -> float:
+        """Median population aggregate rate over median SB3 rate."""
+        return statistics.median(self.population_steps_per_s) / statistics.median(self.sb3_steps_per_s)
+
+
+def measure_training(
+    *,
+    plant: str = "first_order",
+    preset: str = "table1-1",
+    population: int = 64,
+    steps: int = 2000,
+    rounds: int = 3,
+    threads: int = 1,
+    learning_starts: int = 128,
+    progress: Callable[[str], None] | None = None,
+) -> Throughput:
+    """SB3 and the population trainer on one preset, alternating round by round so that both see the
+    same load on a shared machine. Each rate is of the training loop only (models built and exported
+    outside the timing, as SB3's ``learn`` is timed), with ``learning_starts`` small so that nearly
+    every environment step carries one gradient step."""
+    from controllers.td3.population import train_population
+    from controllers.td3.train import train
+
+    for name, value in (("--population", population), ("--steps", steps), ("--rounds", rounds)):
+        if value < 1:
+            raise ConfigError(f"{name} must be an integer >= 1, got {value}")
+    if learning_starts >= steps:
+        raise ConfigError(f"--steps must exceed learning_starts ({learning_starts}), got {steps}")
+    system = make_plant(plant)
+    get_preset(preset, plant)
+    hyper = dataclasses.replace(TD3Hyperparameters(), learning_starts=learning_starts)
+    specs = [(system, preset, seed) for seed in range(population)]
+    result = Throughput(population, steps, [], [])
+    if progress is not None:
+        progress(
+            f"training throughput on {preset} ({plant}): SB3 (1 agent) and the population trainer "
+            f"({population} agents), {steps} steps each, one gradient step per environment step after "
+            f"{learning_starts} random steps, {threads} thread(s), {rounds} alternating round(s)"
+        )
+    for k in range(rounds):
+        sb3 = train(system, TrainSettings(preset, seed=0, total_steps=steps, threads=threads, hyper=hyper))
+        result.sb3_steps_per_s.append(sb3.steps_per_second)
+        agents = train_population(specs, hyper, total_steps=steps, threads=threads)
+        result.population_steps_per_s.append(population * agents[0].steps_per_second)
+        if progress is not None:
+            progress(
+                f"round {k + 1}/{rounds}: SB3 {result.sb3_steps_per_s[-1]:.0f} steps/s, population of "
+                f"{population} {result.population_steps_per_s[-1]:.0f} agent-steps/s"
+            )
+    return result

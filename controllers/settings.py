@@ -91,11 +91,12 @@ class TD3Settings:
     """Preset whose policy is evaluated (``--preset`` sets it); ``None``: the plant's default."""
     seed: int = 0
     """Training seed of the stored policy."""
-    trainer: str = "sb3"
-    """Which trainer made the stored policy: ``sb3`` (the reference) or ``population``."""
+    trainer: str = "auto"
+    """Which trainer made the stored policy: ``sb3`` (the reference), ``population``, or ``auto``:
+    the SB3 policy where the store holds one for this preset and seed, else the population one."""
     store: str | None = None
     """Model store directory; ``None``: the store shipped with the project (``models/``)."""
 
     def __post_init__(self) -> None:
-        if self.trainer not in ("sb3", "population"):
-            raise ConfigError(f"td3.trainer must be 'sb3' or 'population', got {self.trainer!r}")
+        if self.trainer not in ("auto", "sb3", "population"):
+            raise ConfigError(f"td3.trainer must be 'auto', 'sb3' or 'population', got {self.trainer!r}")

@@ -259,3 +259,53 @@ def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, pr
 
 def _meta(agent) -> dict[str, object]:
     return {"config_hash": agent.config_hash, "config": agent.config, "steps": agent.steps}
+
+
+def test_bench_train_population_stores_every_seed_where_bench_run_finds_it(tmp_path, capsys):
+    from bench.cli import main
+    from bench.metrics import TIMING_COLUMNS
+
+    store = tmp_path / "store"
+    args = ["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,1", "--steps", "1100"]
+    assert main([*args, "--trainer", "population", "--store", str(store), "--no-progress"]) == 0
+    assert capsys.readouterr().out.count("stored ") == 2
+    for seed in (0, 1):
+        meta = ModelStore(store).metadata(ModelKey("first_order", "table1-1", seed, trainer=TRAINER))
+        assert meta["trainer"] == TRAINER and meta["seed"] == seed and len(meta["group"]) == 2
+
+    def metrics(name: str, *extra: str) -> pd.DataFrame:
+        run = ["run", "--plant", "first_order", "--controllers", "td3", "--out", str(tmp_path / name)]
+        overrides = ["--set", f"td3.store={store}", "--set", "td3.seed=1", *extra]
+        assert main([*run, *overrides, "--no-progress"]) == 0
+        return pd.read_csv(tmp_path / name / "metrics.csv").drop(columns=list(TIMING_COLUMNS))
+
+    # With no SB3 policy stored, the default trainer ("auto") evaluates the population's.
+    pd.testing.assert_frame_equal(metrics("auto"), metrics("explicit", "--set", f"td3.trainer={TRAINER}"))
+
+
+def test_bench_perf_training_prints_both_rates_and_their_ratio_last(capsys):
+    from bench.cli import main
+
+    assert main(["perf", "training", "--population", "2", "--steps", "300", "--rounds", "1"]) == 0
+    lines = capsys.readouterr().out.strip().splitlines()
+    sb3 = float(next(x for x in lines if x.startswith("sb3:")).split()[1])
+    population = float(next(x for x in lines if x.startswith("population:")).split()[1])
+    assert lines[-1].startswith("ratio: ")
+    assert float(lines[-1].split()[1]) == pytest.approx(population / sb3, rel=0.01, abs=0.06)
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["train", "--plant", "first_order", "--preset", "table1-1", "--trainer", "dqn"], "unknown trainer"),
+        (["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,x"], "--seed takes"),
+        (["perf", "latency"], "valid: training"),
+        (["perf", "training", "--population", "0"], "--population must be"),
+        (["perf", "training", "--steps", "50"], "must exceed learning_starts"),
+    ],
+)
+def test_bad_train_and_perf_input_exits_2(tmp_path, capsys, args, message):
+    from bench.cli import main
+
+    assert main([*args, "--no-progress"] if args[0] == "train" else args) == 2
+    assert message in capsys.readouterr().err

@@ -11,7 +11,8 @@ from scipy import stats
 
 from bench.cli import main
 from bench.stats import interval, iqm, summarise
-from bench.sweep import make_plan, missing, parse_seeds, select_presets, train_missing
+from bench.sweep import _tasks, make_plan, missing, parse_seeds, select_presets, train_missing
+from controllers.td3.store import ModelKey
 
 STEPS = "1100"
 
@@ -110,6 +111,35 @@ def test_local_sweep_writes_tidy_results_and_resumes_without_retraining(tmp_path
         )
         == 1
     )
+
+
+def test_population_tasks_split_each_plant_across_the_workers():
+    keys = [ModelKey("first_order", p, s, "population") for p in ("table1-1", "table1-2") for s in range(3)]
+    keys += [ModelKey("pendulum", "table3-1", 0, "population")]
+    tasks = _tasks(keys, "population", workers=2)
+    assert [len(t) for t in tasks] == [3, 3, 1]
+    assert sorted(map(repr, (k for t in tasks for k in t))) == sorted(map(repr, keys))
+    assert all(len({k.plant for k in t}) == 1 for t in tasks)
+    assert _tasks(keys, "sb3") == [[k] for k in keys]
+
+
+def test_population_sweep_stores_what_the_next_sweep_finds(tmp_path):
+    """The hash the population trainer stores is the one a sweep expects, so nothing is retrained;
+    the stored metadata names the trainer and the group the agent was trained in."""
+    plan = make_plan(
+        presets_arg="table1-1,table1-3",
+        table=None,
+        seeds="0,1",
+        trainer="population",
+        controllers="td3",
+        store=tmp_path / "store",
+        steps=int(STEPS),
+    )
+    assert train_missing(plan) == plan.keys()
+    assert missing(plan) == []
+    meta = plan.store.metadata(plan.keys()[0])
+    assert meta["trainer"] == "population" and meta["steps"] == int(STEPS)
+    assert ["first_order", "table1-1", 0] in meta["group"] and len(meta["group"]) == 2
 
 
 def test_ray_executor_runs_the_same_tiny_sweep(tmp_path):

@@ -98,7 +98,11 @@ def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Control
     """
     preset = resolve_preset(plant, settings.preset)
     store = ModelStore(Path(settings.store)) if settings.store else ModelStore()
-    key = ModelKey(plant.name, preset.name, settings.seed, settings.trainer)
+    trainer = settings.trainer
+    if trainer == "auto":
+        reference = ModelKey(plant.name, preset.name, settings.seed, "sb3")
+        trainer = "sb3" if store.directory(reference).exists() else "population"
+    key = ModelKey(plant.name, preset.name, settings.seed, trainer)
     model, meta = store.load(key)
     expected = observation_space(plant).shape, (plant.n_u,)
     found = model.observation_space.shape, model.action_space.shape
