@@ -90,6 +90,31 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
     sweep.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<time>-sweep)")
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    reproduce = sub.add_parser(
+        "reproduce",
+        help="the paper's Tables I-III: TD3 from the store beside the paper and classical designs",
+    )
+    reproduce.add_argument("--table", required=True, help="I, II, III or all")
+    reproduce.add_argument("--seeds", default="0,1,2,3,4", help="comma-separated seeds (default 0,1,2,3,4)")
+    reproduce.add_argument(
+        "--trainer", default="population", help="whose stored agents (default population; sb3)"
+    )
+    reproduce.add_argument("--store", type=Path, default=None, help="model store (default: models/)")
+    reproduce.add_argument(
+        "--steps", type=int, default=None, help="training steps of agents trained now (default: the preset's)"
+    )
+    reproduce.add_argument(
+        "--out", type=Path, default=None, help="output directory (default: runs/<time>-reproduce)"
+    )
+    reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
+    report = sub.add_parser("report", help="render the reports of a run or reproduction folder again")
+    report.add_argument("dir", type=Path, help="a folder written by bench run or bench reproduce")
+    report.add_argument("--title", default=None, help="report title (default: from the contents)")
+    check = sub.add_parser("check", help="compare a run's metric table with a baseline (regressions: exit 1)")
+    check.add_argument("dir", type=Path, help="a run directory written by bench run (or a metrics CSV)")
+    check.add_argument("--baseline", type=Path, required=True, help="a baseline metric table")
+    check.add_argument("--tolerances", type=Path, default=None, help="JSON/TOML file of abs/rel tolerances")
+    check.add_argument("--controllers", default=None, help="compare only these controllers, e.g. lqr,mpc")
     perf = sub.add_parser("perf", help="measure performance figures (training throughput)")
     perf.add_argument("what", help="what to measure: training")
     perf.add_argument("--population", type=int, default=64, help="agents trained together (default 64)")
@@ -212,6 +237,65 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.reproduce import CLASSICAL, reproduce, write_reproduction
+    from bench.runner import default_out_dir
+    from bench.sweep import make_plan
+    from plants import ConfigError
+
+    plan = make_plan(
+        presets_arg=None,
+        table=args.table,
+        seeds=args.seeds,
+        trainer=args.trainer,
+        controllers=",".join(("td3", *CLASSICAL)),
+        store=args.store,
+        steps=args.steps,
+    )
+    out = args.out if args.out is not None else default_out_dir("reproduce")
+    if out.exists() and any(out.iterdir()):
+        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    progress = not args.no_progress and sys.stderr.isatty()
+    result = reproduce(plan, progress=progress)
+    write_reproduction(result, out, command=shlex.join(["bench", *argv]))
+    cmp = result.comparison
+    print(
+        f"{len(plan.keys())} agents: {result.trained} trained now, {len(plan.keys()) - result.trained} stored"
+    )
+    for table, rows in cmp.groupby("table", sort=False):
+        judged = rows[rows["verdict"] != "not judged"]
+        print(f"Table {table}: {(judged['verdict'] == 'match').sum()} of {len(judged)} judged metrics match")
+    columns = ["preset", "metric", "paper", "median", "low", "high", "verdict"]
+    print(cmp[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}", na_rep="—"))
+    print(f"wrote {out}/ (report.md, report.html, metrics.csv, comparison.csv, trajectories.csv.gz)")
+    return 0
+
+
+def _report(args: argparse.Namespace) -> int:
+    import reports
+    from plants import ConfigError
+
+    if not args.dir.is_dir():
+        raise ConfigError(f"{args.dir} is not a directory; give a folder written by bench run or reproduce")
+    try:
+        if reports.is_reproduction(args.dir):
+            written = reports.render_reproduction(args.dir, title=args.title)
+        else:
+            written = reports.render(args.dir, title=args.title)
+    except reports.ReportError as exc:
+        raise ConfigError(str(exc)) from None
+    print(f"rendered {len(written)} files in {args.dir}/: " + ", ".join(p.name for p in written[-2:]))
+    return 0
+
+
+def _check(args: argparse.Namespace) -> int:
+    from bench.check import check, format_report
+
+    result = check(args.dir, args.baseline, tolerances=args.tolerances, controllers=args.controllers)
+    print(format_report(result))
+    return 0 if result.ok else EXIT_FAILED
+
+
 def _perf(args: argparse.Namespace) -> int:
     from bench.training import measure_training
     from plants import ConfigError
@@ -280,6 +364,12 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _sweep(args, argv)
         if args.command == "perf":
             return _perf(args)
+        if args.command == "check":
+            return _check(args)
+        if args.command == "reproduce":
+            return _reproduce(args, argv)
+        if args.command == "report":
+            return _report(args)
         return _run(args, argv)
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)

@@ -17,5 +17,6 @@ Only single-input single-output runs are supported: the trajectory schema has on
 from reports.errors import ReportError
 from reports.reading import Run, read_run
 from reports.render import render
+from reports.reproduction import is_reproduction, render_reproduction
 
-__all__ = ["ReportError", "Run", "read_run", "render"]
+__all__ = ["ReportError", "Run", "is_reproduction", "read_run", "render", "render_reproduction"]

@@ -1,0 +1,300 @@
+"""Render a reproduction folder (``bench reproduce``) to figures, ``report.md`` and ``report.html``.
+
+Like :func:`reports.render` for a run, this reads only the stored files (``reproduction.json``,
+``comparison.csv``, ``metrics.csv``, ``trajectories.csv.gz``, ``training_curves.csv``) and recomputes
+no metric: the verdicts and intervals are the ones ``bench reproduce`` stored. The only choices made
+here are of presentation: which TD3 seed a trajectory figure shows (the one whose Tr is the median
+of the entry's seeds, the lowest seed on a tie, so the figure shows a typical agent rather than
+seed 0) and the percentile band of the training curves.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from matplotlib.figure import Figure
+
+from reports.atomic import write_atomic
+from reports.context import Item, _text
+from reports.errors import ReportError
+from reports.figures import FigureFile, _axes, _png, _values
+
+MARKER_FILE = "reproduction.json"
+TRAJECTORIES_FILE = "trajectories.csv.gz"
+_TABLE_FIGURES = {
+    "I": ("2", "3"),
+    "II": ("4", "5"),
+    "III": ("6", "8"),
+}
+"""The paper's figure numbers of each table's training curves and error trajectories."""
+
+
+@dataclass(frozen=True)
+class ComparisonRow:
+    """One published metric of one entry, as printed."""
+
+    preset: str
+    metric: str
+    paper: str
+    ours: str
+    """Median and its 95 % interval across seeds."""
+    seed_range: str
+    diff: str
+    tolerance: str
+    verdict: str
+    reason: str
+    classical: tuple[str, ...]
+    """The place, lqr and mpc values of the same metric, in that order."""
+    sort_keys: tuple[str, ...]
+    """Numeric sort keys of paper, ours, diff (for the sortable HTML table)."""
+
+
+@dataclass(frozen=True)
+class TableSection:
+    """One of the paper's tables."""
+
+    name: str
+    rows: tuple[ComparisonRow, ...]
+    matched: int
+    judged: int
+    figures: tuple[FigureFile, ...]
+
+
+@dataclass(frozen=True)
+class Reproduction:
+    """Everything the reproduction templates print."""
+
+    title: str
+    seeds: str
+    trainer: str
+    classical: tuple[str, ...]
+    tables: tuple[TableSection, ...]
+    tolerances: tuple[Item, ...]
+    unstated: tuple[str, ...]
+    provenance: tuple[Item, ...]
+    command: str
+    packages: tuple[Item, ...]
+
+
+def is_reproduction(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a reproduction (its marker file)."""
+    return (Path(folder) / MARKER_FILE).is_file()
+
+
+def render_reproduction(folder: str | Path, *, title: str | None = None) -> list[Path]:
+    """Write ``figures/*.png``, ``report.md`` and ``report.html`` of a reproduction folder.
+
+    Raises
+    ------
+    ReportError
+        If a stored file is missing or unreadable; nothing is written then.
+    """
+    from reports.render import _environment
+
+    path = Path(folder)
+    meta, comparison, metrics, trajectories, curves = _read(path)
+    classical = ("place", "lqr", "mpc")
+    sections = []
+    for table in sorted(comparison["table"].unique(), key=lambda t: ("I", "II", "III").index(t)):
+        rows = comparison[comparison["table"] == table]
+        figures = _figures(str(table), rows, metrics, trajectories, curves)
+        judged = rows[rows["verdict"].isin(["match", "differs", "not matched"])]
+        sections.append(
+            TableSection(
+                str(table),
+                tuple(_row(r, classical) for r in rows.itertuples(index=False)),
+                int((judged["verdict"] == "match").sum()),
+                len(judged),
+                figures,
+            )
+        )
+    plan, provenance = meta["plan"], meta["provenance"]
+    report = Reproduction(
+        title=title or _title([s.name for s in sections]),
+        seeds=", ".join(str(s) for s in plan["seeds"]),
+        trainer=str(plan["trainer"]),
+        classical=classical,
+        tables=tuple(sections),
+        tolerances=tuple(
+            Item(f"{cls} plants: {metric}", spec["text"])
+            for cls, table in meta["tolerances"].items()
+            for metric, spec in table.items()
+        ),
+        unstated=tuple(meta["unstated"]),
+        provenance=tuple(
+            Item(key, _text(provenance[key]))
+            for key in ("created", "git_revision", "python", "platform", "threads", "seed")
+        ),
+        command=provenance["command"],
+        packages=tuple(Item(n, _text(provenance["packages"][n])) for n in sorted(provenance["packages"])),
+    )
+    env = _environment()
+    markdown = env.get_template("reproduction.md.j2").render(report=report)
+    html = env.get_template("reproduction.html.j2").render(report=report)
+    written = [write_atomic(path / f.relpath, f.png) for s in sections for f in s.figures]
+    written.append(write_atomic(path / "report.md", markdown.encode("utf-8")))
+    written.append(write_atomic(path / "report.html", html.encode("utf-8")))
+    return written
+
+
+def _title(tables: list[str]) -> str:
+    if len(tables) == 1:
+        return f"Reproduction of the paper's Table {tables[0]}"
+    return "Reproduction of the paper's Tables " + ", ".join(tables)
+
+
+def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
+    try:
+        meta = json.loads((path / MARKER_FILE).read_text())
+        comparison = pd.read_csv(path / "comparison.csv", keep_default_na=False, na_values=[""])
+        metrics = pd.read_csv(
+            path / "metrics.csv", dtype={"notes": str}, keep_default_na=False, na_values=[""]
+        )
+        trajectories = pd.read_csv(path / TRAJECTORIES_FILE)
+        curves_file = path / "training_curves.csv"
+        curves = pd.read_csv(curves_file) if curves_file.stat().st_size > 1 else pd.DataFrame()
+    except (OSError, ValueError, json.JSONDecodeError) as exc:
+        raise ReportError(f"{path} is not a readable reproduction folder: {exc}") from None
+    for name in ("plan", "tolerances", "unstated", "provenance"):
+        if name not in meta:
+            raise ReportError(f"{path / MARKER_FILE} lacks {name!r}")
+    for column in ("reason", "tolerance", "verdict"):
+        comparison[column] = comparison[column].fillna("").astype(str)
+    return meta, comparison, metrics, trajectories, curves
+
+
+def _number(value: float) -> str:
+    return "—" if not math.isfinite(value) else f"{value:.4g}"
+
+
+def _key(value: float) -> str:
+    return "" if not math.isfinite(value) else repr(float(value))
+
+
+def _row(r: Any, classical: tuple[str, ...]) -> ComparisonRow:
+    ours = _number(r.median)
+    if math.isfinite(r.median) and r.n > 1:
+        ours += f" [{_number(r.low)}, {_number(r.high)}]"
+    seed_range = f"{_number(r.seed_min)}–{_number(r.seed_max)} ({r.n}/{r.seeds})"
+    return ComparisonRow(
+        preset=r.preset,
+        metric=r.metric if r.metric != "CE" else "CE (ours: CE_abs)",
+        paper=_number(r.paper),
+        ours=ours,
+        seed_range=seed_range,
+        diff=_number(r.diff),
+        tolerance=r.tolerance,
+        verdict=r.verdict,
+        reason=r.reason,
+        classical=tuple(_number(getattr(r, name)) for name in classical),
+        sort_keys=(_key(r.paper), _key(r.median), _key(r.diff)),
+    )
+
+
+def typical_seed(metrics: pd.DataFrame, preset: str) -> int | None:
+    """The TD3 seed of ``preset`` whose Tr is the median of its seeds (lowest seed on a tie)."""
+    rows = metrics[(metrics["preset"] == preset) & (metrics["controller"] == "td3")]
+    rows = rows[np.isfinite(rows["Tr"].to_numpy(dtype=float))]
+    if not len(rows):
+        return None
+    ordered = rows.sort_values(["Tr", "seed"], kind="stable")
+    return int(ordered["seed"].iloc[(len(ordered) - 1) // 2])
+
+
+def _figures(
+    table: str, rows: pd.DataFrame, metrics: pd.DataFrame, trajectories: pd.DataFrame, curves: pd.DataFrame
+) -> tuple[FigureFile, ...]:
+    presets = list(dict.fromkeys(rows["preset"]))
+    fig_train, fig_error = _TABLE_FIGURES.get(table, ("?", "?"))
+    out = []
+    if len(curves) and curves["preset"].isin(presets).any():
+        out.append(
+            FigureFile(
+                f"table{table}-training",
+                f"Table {table}: median return per training episode across seeds, band from the 25th to "
+                f"the 75th percentile (the paper's Fig. {fig_train}).",
+                _training(curves[curves["preset"].isin(presets)], presets),
+            )
+        )
+    chosen = {p: typical_seed(metrics, p) for p in presets}
+    out.append(
+        FigureFile(
+            f"table{table}-error",
+            f"Table {table}: tracking error of the TD3 agent of each entry, the seed with the median Tr "
+            f"(the paper's Fig. {fig_error}); the seed is in the legend.",
+            _trajectories(trajectories, chosen, "e", "error e = r − y"),
+        )
+    )
+    if rows["plant"].iloc[0] == "pendulum":
+        out.append(
+            FigureFile(
+                f"table{table}-response",
+                f"Table {table}: pendulum angle from 0 (upright) to the reference π (dashed), the same "
+                "agents (the paper's Fig. 7).",
+                _trajectories(trajectories, chosen, "y", "angle θ [rad]", reference=True),
+            )
+        )
+    return tuple(out)
+
+
+def _training(curves: pd.DataFrame, presets: list[str]) -> bytes:
+    fig, ax = _axes("Training", "episode return")
+    ax.set_xlabel("episode")
+    for i, name in enumerate(presets):
+        wide = curves[curves["preset"] == name].pivot_table(index="episode", columns="seed", values="return")
+        if wide.empty:
+            continue
+        q = np.nanpercentile(wide.to_numpy(dtype=float), [25, 50, 75], axis=1)
+        episodes = wide.index.to_numpy(dtype=float)
+        ax.plot(episodes, q[1], color=f"C{i % 10}", label=name)
+        ax.fill_between(episodes, q[0], q[2], color=f"C{i % 10}", alpha=0.2, linewidth=0)
+    ax.set_yscale("symlog")
+    _legend(fig)
+    return _png(fig)
+
+
+def _trajectories(
+    trajectories: pd.DataFrame,
+    chosen: dict[str, int | None],
+    column: str,
+    ylabel: str,
+    reference: bool = False,
+) -> bytes:
+    fig, ax = _axes("TD3 per entry", ylabel)
+    td3 = trajectories[trajectories["controller"] == "td3"]
+    horizon, view = 0.0, 0.0
+    for i, (name, seed) in enumerate(chosen.items()):
+        rows = td3[(td3["preset"] == name) & (td3["seed"] == (seed if seed is not None else 0))]
+        if not len(rows):
+            continue
+        horizon = max(horizon, float(rows["t"].max()))
+        view = max(view, _active_until(rows, column))
+        label = f"{name} (seed {seed})" if seed is not None else f"{name} (seed 0, Tr undefined)"
+        ax.plot(_values(rows, "t"), _values(rows, column), color=f"C{i % 10}", linewidth=1.3, label=label)
+        if reference and i == 0:
+            ax.plot(_values(rows, "t"), _values(rows, "r"), color="black", linestyle="--", label="reference")
+    if not reference:
+        ax.axhline(0.0, color="0.6", linewidth=0.8)
+    if horizon > 0:
+        # Show the transients, not 50 s of flat line: up to 1.5 times the last time any curve moved.
+        ax.set_xlim(0.0, min(horizon, max(1.5 * view, 0.1 * horizon)))
+    _legend(fig)
+    return _png(fig)
+
+
+def _active_until(rows: pd.DataFrame, column: str) -> float:
+    """The last time ``column`` is more than 2 % of its range away from its final value."""
+    t, v = _values(rows, "t"), _values(rows, column)
+    span = float(np.nanmax(v) - np.nanmin(v))
+    away = np.flatnonzero(np.abs(v - v[-1]) > 0.02 * span) if span > 0 else np.array([], dtype=int)
+    return float(t[away[-1]]) if len(away) else 0.0
+
+
+def _legend(fig: Figure) -> None:
+    fig.legend(loc="outside right upper", fontsize="small")
