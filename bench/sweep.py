@@ -269,8 +269,19 @@ def paper_rows(names: Iterable[str]) -> pd.DataFrame:
 def to_dict(plan: SweepPlan) -> dict[str, Any]:
     """The plan as JSON-serialisable settings, for provenance."""
     data = dataclasses.asdict(plan)
-    data["store"] = str(plan.store.root)
+    data["store"] = store_label(plan.store.root)
     return data
+
+
+def store_label(root: Path) -> str:
+    """A store's path as recorded: relative to the project for a store inside it (``models``), so
+    that shipped results name no path of the machine that made them; as given otherwise."""
+    from controllers.td3.store import DEFAULT_STORE
+
+    try:
+        return Path(root).resolve().relative_to(DEFAULT_STORE.parent).as_posix()
+    except ValueError:
+        return str(root)
 
 
 def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> pd.DataFrame:

@@ -93,7 +93,8 @@ class TD3Settings:
     """Training seed of the stored policy."""
     trainer: str = "auto"
     """Which trainer made the stored policy: ``sb3`` (the reference), ``population``, or ``auto``:
-    the SB3 policy where the store holds one for this preset and seed, else the population one."""
+    the one the store's ``defaults.json`` names for the preset, else SB3's where the store holds one
+    for this preset and seed, else the population one (:meth:`ModelStore.preferred_trainer`)."""
     store: str | None = None
     """Model store directory; ``None``: the store shipped with the project (``models/``)."""
 

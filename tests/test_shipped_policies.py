@@ -38,3 +38,44 @@ def test_linear_plant_policies_match_the_papers_rise_time_and_error(name):
 def test_pendulum_policy_swings_from_upright_to_hanging_within_the_papers_error():
     m = _evaluate("table3-3")
     assert m.SSE <= get_preset("table3-3").published["SSE"], m.to_dict()  # 14.01 % of pi
+
+
+def test_every_preset_ships_five_population_seeds_and_auto_takes_the_stored_default():
+    import json
+
+    from controllers.td3.presets import presets
+    from controllers.td3.store import DEFAULT_STORE, DEFAULTS_FILE, ModelKey, ModelStore
+
+    store = ModelStore()
+    for name, preset in presets().items():
+        for seed in range(5):
+            meta = store.metadata(ModelKey(preset.plant, name, seed, "population"))
+            assert meta["trainer"] == "population" and meta["steps"] == preset.total_steps
+    defaults = json.loads((DEFAULT_STORE / DEFAULTS_FILE).read_text())
+    for name, entry in defaults.items():
+        plant = get_preset(name).plant
+        assert store.preferred_trainer(plant, name, 0) == entry["trainer"]
+        # Both are stored for these presets, so the default is a real choice between two policies.
+        assert store.directory(ModelKey(plant, name, 0, "sb3")).exists()
+    assert store.preferred_trainer("first_order", "table1-2", 0) == "population"  # no SB3 policy
+
+
+def test_defaults_file_decides_which_trainer_auto_evaluates(tmp_path):
+    import json
+    import shutil
+
+    from controllers.td3.store import DEFAULT_STORE, DEFAULTS_FILE
+
+    source = DEFAULT_STORE / "first_order" / "table1-1"
+    shutil.copytree(source, tmp_path / "first_order" / "table1-1")
+
+    def tr_sse(*extra: str) -> tuple[float, float]:
+        overrides = [f"td3.store={tmp_path}", *extra]
+        m = run(resolve("first_order", "td3", preset="table1-1", overrides=overrides)).metrics.iloc[0]
+        return float(m.Tr_10_90), float(m.IAE)
+
+    sb3, population = tr_sse("td3.trainer=sb3"), tr_sse("td3.trainer=population")
+    assert sb3 != population
+    assert tr_sse() == sb3  # no defaults file: the reference
+    (tmp_path / DEFAULTS_FILE).write_text(json.dumps({"table1-1": {"trainer": "population"}}))
+    assert tr_sse() == population

@@ -100,8 +100,7 @@ def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Control
     store = ModelStore(Path(settings.store)) if settings.store else ModelStore()
     trainer = settings.trainer
     if trainer == "auto":
-        reference = ModelKey(plant.name, preset.name, settings.seed, "sb3")
-        trainer = "sb3" if store.directory(reference).exists() else "population"
+        trainer = store.preferred_trainer(plant.name, preset.name, settings.seed)
     key = ModelKey(plant.name, preset.name, settings.seed, trainer)
     model, meta = store.load(key)
     expected = observation_space(plant).shape, (plant.n_u,)

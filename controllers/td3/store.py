@@ -26,6 +26,9 @@ from plants import ConfigError
 DEFAULT_STORE = Path(__file__).resolve().parents[2] / "models"
 """The store shipped with the project (the policies of the default presets)."""
 MODEL_FILE, METADATA_FILE, CURVE_FILE = "model.zip", "metadata.json", "curve.csv"
+DEFAULTS_FILE = "defaults.json"
+"""At the store's root: ``{preset: {"trainer": ..., "why": ...}}``, the trainer whose policy
+``td3.trainer=auto`` evaluates for a preset where the store holds both (optional)."""
 FORMAT = 1
 """Version of the metadata layout."""
 
@@ -66,6 +69,26 @@ class ModelStore:
     """A directory of trained agents."""
 
     root: Path = DEFAULT_STORE
+
+    def preferred_trainer(self, plant: str, preset: str, seed: int) -> str:
+        """The trainer ``td3.trainer=auto`` takes for this agent: the one :data:`DEFAULTS_FILE` names
+        for the preset if its model is stored, else ``sb3`` (the reference) if stored, else
+        ``population``."""
+        defaults_file = self.root / DEFAULTS_FILE
+        if defaults_file.is_file():
+            try:
+                defaults = json.loads(defaults_file.read_text())
+                named = defaults.get(preset, {}).get("trainer") if isinstance(defaults, dict) else None
+            except (json.JSONDecodeError, AttributeError):
+                raise ModelStoreError(
+                    f"{defaults_file} is not a JSON object of {{preset: {{trainer}}}}"
+                ) from None
+            if (
+                named in ("sb3", "population")
+                and self.directory(ModelKey(plant, preset, seed, named)).exists()
+            ):
+                return str(named)
+        return "sb3" if self.directory(ModelKey(plant, preset, seed, "sb3")).exists() else "population"
 
     def directory(self, key: ModelKey) -> Path:
         """Where the model of ``key`` lives (whether or not it exists)."""
