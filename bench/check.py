@@ -1,0 +1,385 @@
+"""Regression checks: compare a metric table with a stored baseline under per-metric tolerances.
+
+``bench check DIR --baseline FILE`` reads ``DIR/metrics.csv`` (as ``bench run`` writes it; a CSV file
+may be named directly instead) and a baseline table of the same schema, pairs their rows by key
+(``plant, controller`` and, where the tables have them, ``preset`` and ``seed``) and compares every
+checked metric. A value passes if
+
+    ``|new - base| <= abs + rel * |base|``
+
+which is :func:`numpy.isclose` with ``atol=abs``, ``rtol=rel`` and the baseline as the reference
+(asymmetric: the allowance scales with the baseline). A metric that was NaN and is still NaN passes;
+NaN on one side only is a regression. A move beyond tolerance counts in either direction: the check
+detects a changed closed loop, not only a worse one, and an intended change is recorded by
+regenerating the baselines (``baselines/update.sh``).
+
+Why tolerances at all: on one machine, with the versions pinned in ``constraints.txt`` and a fixed
+thread count, two runs write identical tables except for the timing columns. Another CPU, BLAS build or
+thread count can shift floating-point results in the last bits, and such a shift can move a threshold
+crossing by one sample. The defaults (:data:`DEFAULT_TOLERANCES`; ``baselines/tolerances.json`` holds
+the same values with the same reasons, a test keeps them equal) are:
+
+- ``Tr``, ``Tr_10_90``, ``Ts``: abs 0.05 s, rel 1e-9. They are quantised to the sample time, and a
+  last-bit shift can move a threshold crossing by one sample (``dt = 0.05`` s); ``rel`` absorbs the
+  rounding of the sample times.
+- ``O``, ``SSE``: abs 0.1, rel 1e-3. Percent of the step: 0.1 percentage point near zero, 0.1 % of the
+  value otherwise.
+- ``CE_abs``, ``CE_sq``, ``IAE``: abs 1e-9, rel 1e-3. Sums over the horizon: 0.1 % of the value;
+  ``abs`` only keeps a zero comparable.
+- ``sat_frac``: abs 0.01, rel 0. A fraction of steps: 1 % of them (2 of 200) may change side of the
+  bound.
+- ``failed_steps``: abs 0, rel 0. A count: one more or one fewer failed solve is a change.
+
+The timing columns (``step_ms_median``, ``step_ms_p99``) measure the machine, not the loop: they are
+not checked unless a tolerances file lists them.
+
+A tolerances file (JSON, or TOML if its name ends in ``.toml``) maps metric names to
+``{"abs": ..., "rel": ..., "why": "..."}``; an omitted ``abs`` or ``rel`` is 0. The metrics it lists
+replace the defaults; the others keep them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import tomllib
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from bench.metrics import Metrics
+from plants import ConfigError
+
+KEY_COLUMNS = ("plant", "controller")
+"""Columns that identify a row in every metric table."""
+OPTIONAL_KEY_COLUMNS = ("preset", "seed")
+"""Columns that identify a row too where a table has them (reproduction tables)."""
+METRIC_COLUMNS = tuple(f.name for f in dataclasses.fields(Metrics) if f.name not in (*KEY_COLUMNS, "notes"))
+"""Every numeric column of ``metrics.csv``: what a tolerance may be given for."""
+TABLE_NAME = "metrics.csv"
+"""The metric table inside a run directory."""
+
+
+@dataclass(frozen=True)
+class Tolerance:
+    """How far one metric may move from its baseline: ``|new - base| <= abs + rel * |base|``."""
+
+    abs: float
+    """Absolute tolerance, in the metric's unit."""
+    rel: float
+    """Relative tolerance, a fraction of ``|base|``."""
+    why: str = ""
+    """The reason for these values."""
+
+
+_SAMPLE = Tolerance(
+    0.05,
+    1e-9,
+    "quantised to the sample time: a last-bit shift may move a threshold crossing by one sample "
+    "(dt = 0.05 s); rel absorbs the rounding of the sample times",
+)
+_PERCENT = Tolerance(
+    0.1, 1e-3, "percent of the step: 0.1 percentage point near zero, 0.1 % of the value otherwise"
+)
+_SUM = Tolerance(1e-9, 1e-3, "a sum over the horizon: 0.1 % of the value; abs only keeps a zero comparable")
+
+DEFAULT_TOLERANCES: Mapping[str, Tolerance] = {
+    "Tr": _SAMPLE,
+    "Tr_10_90": _SAMPLE,
+    "Ts": _SAMPLE,
+    "O": _PERCENT,
+    "SSE": _PERCENT,
+    "CE_abs": _SUM,
+    "CE_sq": _SUM,
+    "IAE": _SUM,
+    "sat_frac": Tolerance(
+        0.01, 0.0, "a fraction of steps: 1 % of them (2 of 200) may change side of the bound"
+    ),
+    "failed_steps": Tolerance(0.0, 0.0, "a count: one more or one fewer failed solve is a change"),
+}
+"""Tolerance per checked metric; the timing columns are left out on purpose (they measure the machine)."""
+
+
+@dataclass(frozen=True)
+class CheckResult:
+    """The comparison of a table with its baseline."""
+
+    comparisons: pd.DataFrame
+    """One row per table row and checked metric: the key columns, ``metric``, ``baseline``, ``new``,
+    ``diff`` (new - baseline), ``allowed`` (abs + rel * |baseline|), ``moved`` (the value differs,
+    NaN = NaN) and ``passed`` (within tolerance)."""
+    table: Path
+    """The metric table that was checked."""
+    baseline: Path
+    """The baseline it was checked against."""
+
+    @property
+    def regressions(self) -> pd.DataFrame:
+        """The comparisons beyond tolerance."""
+        return self.comparisons[~self.comparisons["passed"]]
+
+    @property
+    def ok(self) -> bool:
+        """Whether every value is within tolerance."""
+        return bool(self.comparisons["passed"].all())
+
+
+def _number(value: object, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+        raise ConfigError(f"{where} must be a finite number >= 0, got {value!r}")
+    return float(value)
+
+
+def _tolerance(name: str, entry: object, path: Path) -> Tolerance:
+    if name not in METRIC_COLUMNS:
+        raise ConfigError(f"{path}: unknown metric {name!r}; valid: {', '.join(METRIC_COLUMNS)}")
+    fields = {"abs", "rel", "why"}
+    if not isinstance(entry, dict) or not entry.keys() <= fields or not entry.keys() & {"abs", "rel"}:
+        raise ConfigError(
+            f'{path}: {name} must be an object like {{"abs": 0.05, "rel": 0.0}} '
+            f"(keys abs, rel, why), got {entry!r}"
+        )
+    why = entry.get("why", "")
+    if not isinstance(why, str):
+        raise ConfigError(f"{path}: {name}.why must be a string, got {why!r}")
+    return Tolerance(
+        _number(entry.get("abs", 0.0), f"{path}: {name}.abs"),
+        _number(entry.get("rel", 0.0), f"{path}: {name}.rel"),
+        why,
+    )
+
+
+def read_tolerances(path: Path) -> dict[str, Tolerance]:
+    """The tolerances listed in a JSON (or ``.toml``) file, by metric name.
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing or unreadable, names an unknown metric, or gives a negative or
+        non-finite tolerance.
+    """
+    if not path.is_file():
+        raise ConfigError(f"tolerances file {path} does not exist")
+    text = path.read_text()
+    try:
+        data: Any = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
+    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
+        raise ConfigError(f"cannot parse tolerances file {path}: {exc}") from exc
+    if not isinstance(data, dict):
+        raise ConfigError(f'{path}: expected an object of metrics, e.g. {{"Tr": {{"abs": 0.05}}}}')
+    return {name: _tolerance(name, entry, path) for name, entry in data.items()}
+
+
+def load_tolerances(path: Path | None = None) -> dict[str, Tolerance]:
+    """:data:`DEFAULT_TOLERANCES`, with the metrics listed in the file at ``path`` (if any) replaced."""
+    tolerances = dict(DEFAULT_TOLERANCES)
+    if path is not None:
+        tolerances.update(read_tolerances(path))
+    return tolerances
+
+
+def table_path(where: Path) -> Path:
+    """The metric table of a run directory (``where/metrics.csv``), or ``where`` if it is a file."""
+    if where.is_file():
+        return where
+    if not where.is_dir():
+        raise ConfigError(f"run directory {where} does not exist")
+    path = where / TABLE_NAME
+    if not path.is_file():
+        raise ConfigError(f"{where} holds no {TABLE_NAME}: expected a run directory written by `bench run`")
+    return path
+
+
+def load_table(path: Path, what: str = "table") -> pd.DataFrame:
+    """A metric table, its key columns as strings (``what`` names it in errors).
+
+    Raises
+    ------
+    ConfigError
+        If the file is missing, not a CSV table, or has no rows.
+    """
+    if not path.is_file():
+        raise ConfigError(f"{what} {path} does not exist")
+    try:
+        header = pd.read_csv(path, nrows=0).columns
+        keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in header]
+        table = pd.read_csv(path, dtype=dict.fromkeys(keys, str))
+    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"cannot read {what} {path} as a CSV table: {exc}") from exc
+    if table.empty:
+        raise ConfigError(f"{what} {path} has no rows")
+    table[keys] = table[keys].fillna("")
+    return table
+
+
+def _require_columns(table: pd.DataFrame, columns: Sequence[str], path: Path) -> None:
+    missing = [c for c in columns if c not in table.columns]
+    if missing:
+        raise ConfigError(
+            f"{path} lacks column(s) {', '.join(missing)}; it has: {', '.join(map(str, table.columns))}"
+        )
+    for c in columns:
+        if c not in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) and not pd.api.types.is_numeric_dtype(table[c]):
+            raise ConfigError(f"column {c} of {path} holds values that are not numbers")
+
+
+def key_columns(table: pd.DataFrame, baseline: pd.DataFrame, paths: tuple[Path, Path]) -> list[str]:
+    """The columns that pair rows: ``plant, controller`` and the optional keys both tables have.
+
+    Raises
+    ------
+    ConfigError
+        If only one of the tables has an optional key column (a reproduction table against a plain
+        baseline, or the reverse).
+    """
+    ours = [c for c in OPTIONAL_KEY_COLUMNS if c in table.columns]
+    theirs = [c for c in OPTIONAL_KEY_COLUMNS if c in baseline.columns]
+    if ours != theirs:
+        raise ConfigError(
+            f"the tables are keyed differently: {paths[0]} has key columns "
+            f"{', '.join([*KEY_COLUMNS, *ours])}, {paths[1]} has {', '.join([*KEY_COLUMNS, *theirs])}"
+        )
+    return [*KEY_COLUMNS, *ours]
+
+
+def parse_controllers(text: str) -> list[str]:
+    """``"lqr,mpc"`` -> ``["lqr", "mpc"]``; the list must not be empty."""
+    names = [n.strip() for n in text.split(",") if n.strip()]
+    if not names:
+        raise ConfigError("the controller list is empty; give names such as lqr,mpc")
+    return names
+
+
+def select_controllers(table: pd.DataFrame, names: Sequence[str], path: Path) -> pd.DataFrame:
+    """The rows of ``table`` whose controller is one of ``names``; each name must be present."""
+    present = list(dict.fromkeys(table["controller"]))
+    missing = [n for n in names if n not in present]
+    if missing:
+        raise ConfigError(f"controller(s) {', '.join(missing)} not in {path}; valid: {', '.join(present)}")
+    return table[table["controller"].isin(names)]
+
+
+def _describe(rows: pd.Index) -> str:
+    def one(key: object) -> str:
+        values = key if isinstance(key, tuple) else (key,)
+        return "/".join(map(str, values))
+
+    return ", ".join(one(k) for k in rows) or "nothing"
+
+
+def align(
+    table: pd.DataFrame, baseline: pd.DataFrame, keys: Sequence[str], paths: tuple[Path, Path]
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Both tables indexed by ``keys``, in the baseline's row order.
+
+    Raises
+    ------
+    ConfigError
+        If a key occurs twice in a table, or the tables do not hold the same rows.
+    """
+    indexed = []
+    for frame, path in zip((table, baseline), paths, strict=True):
+        frame = frame.set_index(list(keys))
+        if frame.index.has_duplicates:
+            twice = frame.index[frame.index.duplicated()].unique()
+            raise ConfigError(f"{path} holds row(s) {_describe(twice)} more than once")
+        indexed.append(frame)
+    ours, theirs = indexed
+    only_ours, only_theirs = ours.index.difference(theirs.index), theirs.index.difference(ours.index)
+    if len(only_ours) or len(only_theirs):
+        raise ConfigError(
+            f"the tables hold different rows ({'/'.join(keys)}): only in {paths[0]}: "
+            f"{_describe(only_ours)}; only in {paths[1]}: {_describe(only_theirs)}; "
+            f"the baseline has: {_describe(theirs.index)} (compare a subset with --controllers)"
+        )
+    return ours.loc[theirs.index], theirs
+
+
+def compare(table: pd.DataFrame, baseline: pd.DataFrame, tolerances: Mapping[str, Tolerance]) -> pd.DataFrame:
+    """Compare aligned tables (see :func:`align`) metric by metric.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per table row and metric, the columns of :attr:`CheckResult.comparisons`.
+    """
+    frames = []
+    for metric, tol in tolerances.items():
+        base = baseline[metric].to_numpy(dtype=float)
+        new = table[metric].to_numpy(dtype=float)
+        both_nan = np.isnan(base) & np.isnan(new)
+        frame = baseline.index.to_frame(index=False).assign(
+            metric=metric,
+            baseline=base,
+            new=new,
+            diff=new - base,
+            allowed=tol.abs + tol.rel * np.abs(base),
+            moved=~((new == base) | both_nan),
+            passed=np.isclose(new, base, rtol=tol.rel, atol=tol.abs, equal_nan=True),
+        )
+        frames.append(frame.set_index(np.arange(len(frame))))
+    # row by row, metrics in the tolerances' order within a row
+    return pd.concat(frames).sort_index(kind="stable").reset_index(drop=True)
+
+
+def check(
+    where: Path,
+    baseline: Path,
+    *,
+    tolerances: Path | None = None,
+    controllers: str | None = None,
+) -> CheckResult:
+    """Check the metric table of a run directory against a baseline.
+
+    Parameters
+    ----------
+    where : Path
+        A run directory (its ``metrics.csv`` is read) or a metric table.
+    baseline : Path
+        The baseline metric table.
+    tolerances : Path, optional
+        A tolerances file; ``None`` uses :data:`DEFAULT_TOLERANCES`.
+    controllers : str, optional
+        Comma-separated controllers: compare only their rows (each must be in both tables).
+
+    Raises
+    ------
+    ConfigError
+        On bad input: a missing or unreadable file, a missing column, different rows.
+    """
+    tol = load_tolerances(tolerances)
+    path = table_path(where)
+    paths = (path, baseline)
+    new, base = load_table(path, "table"), load_table(baseline, "baseline")
+    _require_columns(new, [*KEY_COLUMNS, *tol], path)
+    _require_columns(base, [*KEY_COLUMNS, *tol], baseline)
+    keys = key_columns(new, base, paths)
+    if controllers is not None:
+        names = parse_controllers(controllers)
+        new, base = select_controllers(new, names, path), select_controllers(base, names, baseline)
+    ours, theirs = align(new, base, keys, paths)
+    return CheckResult(compare(ours, theirs, tol), path, baseline)
+
+
+def format_report(result: CheckResult) -> str:
+    """The values that moved (beyond tolerance: ``REGRESSION``, within: ``within``) and a verdict line."""
+    table = result.comparisons
+    moved = table[table["moved"]]
+    lines = []
+    if len(moved):
+        shown = moved.drop(columns=["moved", "passed"]).assign(
+            status=np.where(moved["passed"], "within", "REGRESSION")
+        )
+        lines.append(shown.to_string(index=False, float_format=lambda v: f"{v:.6g}", na_rep="NaN"))
+    n_values, n_bad = len(table), len(result.regressions)
+    against = f"{result.table} against {result.baseline}"
+    if n_bad:
+        lines.append(f"REGRESSION: {n_bad} of {n_values} values moved beyond tolerance ({against})")
+    else:
+        lines.append(f"OK: {n_values} values within tolerance, {len(moved)} of them moved ({against})")
+    return "\n".join(lines)
