@@ -252,7 +252,7 @@ def write_reproduction(rep: Reproduction, out: Path, *, command: str) -> Path:
         rep.comparison.to_csv(tmp / "comparison.csv", index=False)
         # Seven significant digits (float32's precision, that of the figures) keep the file a few MB.
         rep.trajectories.to_csv(tmp / "trajectories.csv.gz", index=False, float_format="%.7g")
-        rep.curves.to_csv(tmp / "training_curves.csv", index=False)
+        rep.curves.to_csv(tmp / "training_curves.csv", index=False, float_format="%.7g")
         meta = {
             "kind": "reproduction",
             "plan": to_dict(rep.plan),

@@ -218,7 +218,7 @@ def _figures(
             FigureFile(
                 f"table{table}-training",
                 f"Table {table}: median return per training episode across seeds, band from the 25th to "
-                f"the 75th percentile (the paper's Fig. {fig_train}).",
+                f"the 75th percentile{_smoothing_note(curves, presets)} (the paper's Fig. {fig_train}).",
                 _training(curves[curves["preset"].isin(presets)], presets),
             )
         )
@@ -235,8 +235,8 @@ def _figures(
         out.append(
             FigureFile(
                 f"table{table}-response",
-                f"Table {table}: pendulum angle from 0 (upright) to the reference π (dashed), the same "
-                "agents (the paper's Fig. 7).",
+                f"Table {table}: pendulum angle from 0 (upright) to the reference π (dashed; −π, dotted, is "
+                "the same angle), the same agents (the paper's Fig. 7).",
                 _trajectories(trajectories, chosen, "y", "angle θ [rad]", reference=True),
             )
         )
@@ -251,12 +251,26 @@ def _training(curves: pd.DataFrame, presets: list[str]) -> bytes:
         if wide.empty:
             continue
         q = np.nanpercentile(wide.to_numpy(dtype=float), [25, 50, 75], axis=1)
+        window = _smoothing(len(wide))
+        if window > 1:  # episodes from random initial states: a moving median shows the trend
+            q = pd.DataFrame(q.T).rolling(window, center=True, min_periods=1).median().to_numpy().T
         episodes = wide.index.to_numpy(dtype=float)
         ax.plot(episodes, q[1], color=f"C{i % 10}", label=name)
         ax.fill_between(episodes, q[0], q[2], color=f"C{i % 10}", alpha=0.2, linewidth=0)
     ax.set_yscale("symlog")
     _legend(fig)
     return _png(fig)
+
+
+def _smoothing_note(curves: pd.DataFrame, presets: list[str]) -> str:
+    episodes = int(curves.loc[curves["preset"].isin(presets), "episode"].max())
+    window = _smoothing(episodes)
+    return f", moving median over {window} episodes" if window > 1 else ""
+
+
+def _smoothing(episodes: int) -> int:
+    """Moving-median window of the training figure: 1 % of the episodes (1 for 150 episodes)."""
+    return max(1, episodes // 100)
 
 
 def _trajectories(
@@ -278,7 +292,9 @@ def _trajectories(
         label = f"{name} (seed {seed})" if seed is not None else f"{name} (seed 0, Tr undefined)"
         ax.plot(_values(rows, "t"), _values(rows, column), color=f"C{i % 10}", linewidth=1.3, label=label)
         if reference and i == 0:
-            ax.plot(_values(rows, "t"), _values(rows, "r"), color="black", linestyle="--", label="reference")
+            t, r = _values(rows, "t"), _values(rows, "r")
+            ax.plot(t, r, color="black", linestyle="--", label="reference π")
+            ax.plot(t, r - 2 * np.pi, color="0.4", linestyle=":", label="−π (the same angle)")
     if not reference:
         ax.axhline(0.0, color="0.6", linewidth=0.8)
     if horizon > 0:
