@@ -174,3 +174,35 @@ def test_print_layout_fits_the_page_and_keeps_the_figures(visit: Visit) -> None:
     assert widest <= width + 0.5
     assert page.pdf(format="A4", print_background=True).startswith(b"%PDF-")
     assert visit.problems == []
+
+
+def test_shipped_reproduction_report_loads_offline_with_every_table_and_figure(browser: Browser) -> None:
+    """``results/reproduction/report.html``: one comparison table per paper table with the rows of
+    ``comparison.csv``, every figure of ``figures/`` loaded, no console errors, no network."""
+    folder = Path(__file__).resolve().parents[1] / "results" / "reproduction"
+    comparison = pd.read_csv(folder / "comparison.csv")
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    problems: list[str] = []
+
+    def offline(route: Route) -> None:
+        if not route.request.url.startswith("file:"):
+            problems.append(f"network request: {route.request.url}")
+            route.abort()
+        else:
+            route.continue_()
+
+    context.route("**/*", offline)
+    page = context.new_page()
+    page.on("console", lambda m: problems.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: problems.append(str(e)))
+    page.goto((folder / "report.html").as_uri(), wait_until="load")
+    images = page.evaluate("Array.from(document.images, i => i.complete && i.naturalWidth > 0)")
+    assert len(images) == len(list((folder / "figures").glob("*.png"))) and all(images)
+    for table, rows in comparison.groupby("table"):
+        entries = page.locator(f"#comparison-{table} tbody tr > th").all_text_contents()
+        assert [e.strip() for e in entries] == rows["preset"].tolist()
+    page.locator("#comparison-I thead th").nth(2).locator("button").click()  # sort by the paper's value
+    paper = [float(v) for v in page.locator("#comparison-I tbody tr > td:nth-of-type(2)").all_text_contents()]
+    assert paper == sorted(paper)
+    context.close()
+    assert problems == []
