@@ -10,6 +10,7 @@ Ray (optional extra). Evaluation goes through the same harness and metrics as ``
 from __future__ import annotations
 
 import dataclasses
+import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -128,14 +129,37 @@ def missing(plan: SweepPlan) -> list[ModelKey]:
     return todo
 
 
-def train_task(keys: Sequence[ModelKey], trainer: str, steps: int | None, store_root: str) -> int:
+class _Reporter:
+    """Forwards a worker's agent-steps to the sweep's progress bar through a queue, batched so that
+    at most a few messages a second cross the process boundary."""
+
+    def __init__(self, queue: Any, interval: float = 0.5) -> None:
+        self.queue, self.interval = queue, interval
+        self.pending, self.last = 0, time.perf_counter()
+
+    def __call__(self, agent_steps: int) -> None:
+        self.pending += agent_steps
+        if time.perf_counter() - self.last >= self.interval:
+            self.flush()
+
+    def flush(self) -> None:
+        if self.pending:
+            self.queue.put(self.pending)
+        self.pending, self.last = 0, time.perf_counter()
+
+
+def train_task(
+    keys: Sequence[ModelKey], trainer: str, steps: int | None, store_root: str, queue: Any = None
+) -> int:
     """Train and store the agents of ``keys`` (one task); returns the agent-steps trained.
 
     With the SB3 trainer the agents are trained one after another; with the population trainer all
-    of them at once, in batched groups.
+    of them at once, in batched groups. If ``queue`` is given (a ``multiprocessing`` queue), the
+    agent-steps are also put on it as training goes, for a live progress bar.
     """
     from bench.training import resolve_training, store_agent, train_and_store
 
+    report = _Reporter(queue) if queue is not None else None
     store, command = ModelStore(Path(store_root)), f"bench sweep --trainer {trainer}"
     if trainer == "sb3":
         total = 0
@@ -143,13 +167,19 @@ def train_task(keys: Sequence[ModelKey], trainer: str, steps: int | None, store_
             request = resolve_training(key.plant, key.preset, seed=key.seed, steps=steps, store=store.root)
             _, meta = train_and_store(request, command=command, progress=False)
             total += int(meta["steps"])  # type: ignore[call-overload]
+            if report is not None:
+                report(int(meta["steps"]))  # type: ignore[call-overload]
+                report.flush()
         return total
     from controllers.td3.population import train_population
     from plants import make_plant
 
-    agents = train_population([(make_plant(k.plant), k.preset, k.seed) for k in keys], total_steps=steps)
+    specs = [(make_plant(k.plant), k.preset, k.seed) for k in keys]
+    agents = train_population(specs, total_steps=steps, on_steps=report)
     for key, agent in zip(keys, agents, strict=True):
         store_agent(store, key, agent, threads=1, command=command)
+    if report is not None:
+        report.flush()
     return sum(agent.steps for agent in agents)
 
 
@@ -174,23 +204,37 @@ def _tasks(todo: list[ModelKey], trainer: str, workers: int = WORKERS) -> list[l
     return tasks
 
 
-def _run_local(tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None]) -> None:
-    with ProcessPoolExecutor(max_workers=WORKERS) as pool:
+def _run_local(
+    tasks: list[list[ModelKey]],
+    plan: SweepPlan,
+    agents_done: Callable[[int], None],
+    steps_done: Callable[[int], None],
+) -> None:
+    with multiprocessing.Manager() as manager, ProcessPoolExecutor(max_workers=WORKERS) as pool:
+        queue = manager.Queue()
         pending: set[Future[int]] = set()
         sizes: dict[Future[int], int] = {}
         for task in tasks:
-            future = pool.submit(train_task, task, plan.trainer, plan.steps, str(plan.store.root))
+            future = pool.submit(train_task, task, plan.trainer, plan.steps, str(plan.store.root), queue)
             pending.add(future)
             sizes[future] = len(task)
         while pending:
-            finished, pending = wait(pending, return_when=FIRST_COMPLETED)
+            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            while not queue.empty():
+                steps_done(queue.get())
             for future in finished:
-                done(sizes[future], future.result())
+                future.result()  # a failed task raises here
+                agents_done(sizes[future])
 
 
 def _run_ray(
-    tasks: list[list[ModelKey]], plan: SweepPlan, done: Callable[[int, int], None], address: str | None
+    tasks: list[list[ModelKey]],
+    plan: SweepPlan,
+    agents_done: Callable[[int], None],
+    steps_done: Callable[[int], None],
+    address: str | None,
 ) -> None:
+    # Ray tasks report when they finish (a queue across a cluster would need a Ray actor).
     try:
         import ray
     except ImportError:
@@ -206,7 +250,8 @@ def _run_ray(
         while pending:
             ready, pending = ray.wait(pending, num_returns=1)
             for ref in ready:
-                done(refs[ref], ray.get(ref))
+                steps_done(ray.get(ref))
+                agents_done(refs[ref])
     finally:
         if started:
             ray.shutdown()
@@ -230,16 +275,15 @@ def train_missing(
     )
     start, steps = time.perf_counter(), [0]
 
-    def done(agents: int, agent_steps: int) -> None:
+    def steps_done(agent_steps: int) -> None:
         steps[0] += agent_steps
-        bar.update(agents)
         bar.set_postfix(agent_steps_s=f"{steps[0] / (time.perf_counter() - start):.0f}")
 
     try:
         if todo and executor == "local":
-            _run_local(_tasks(todo, plan.trainer), plan, done)
+            _run_local(_tasks(todo, plan.trainer), plan, bar.update, steps_done)
         elif todo:
-            _run_ray(_tasks(todo, plan.trainer), plan, done, address)
+            _run_ray(_tasks(todo, plan.trainer), plan, bar.update, steps_done, address)
     finally:
         bar.close()
     return todo

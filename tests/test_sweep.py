@@ -142,6 +142,21 @@ def test_population_sweep_stores_what_the_next_sweep_finds(tmp_path):
     assert ["first_order", "table1-1", 0] in meta["group"] and len(meta["group"]) == 2
 
 
+@pytest.mark.parametrize("trainer", ["population", "sb3"])
+def test_a_task_reports_every_agent_step_it_trains_for_the_progress_bar(tmp_path, trainer):
+    import queue
+
+    from bench.sweep import train_task
+
+    keys = [ModelKey("first_order", "table1-1", s, trainer) for s in (0, 1)]
+    reports: queue.Queue[int] = queue.Queue()
+    total = train_task(keys, trainer, int(STEPS), str(tmp_path), reports)
+    sent = []
+    while not reports.empty():
+        sent.append(reports.get())
+    assert total == 2 * int(STEPS) and sum(sent) == total
+
+
 def test_ray_executor_runs_the_same_tiny_sweep(tmp_path):
     pytest.importorskip("ray")
     plan = make_plan(

@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -188,7 +188,12 @@ class _GroupRun:
 
 
 def _train_group(
-    members: Sequence[_Member], hyper: TD3Hyperparameters, steps: int, init: Sequence[SplitLRTD3], bar: tqdm
+    members: Sequence[_Member],
+    hyper: TD3Hyperparameters,
+    steps: int,
+    init: Sequence[SplitLRTD3],
+    bar: tqdm,
+    on_steps: Callable[[int], None] | None,
 ) -> _GroupRun:
     plant = members[0].plant
     rng, gen = _generators(members)
@@ -229,6 +234,8 @@ def _train_group(
                 for _ in range(hyper.gradient_steps):
                     learner.update()
             bar.update(P)
+            if on_steps is not None:
+                on_steps(P)
     return _GroupRun(learner, returns, ends, time.perf_counter() - start)
 
 
@@ -267,6 +274,7 @@ def train_population(
     total_steps: int | None = None,
     threads: int = 1,
     progress: bool = False,
+    on_steps: Callable[[int], None] | None = None,
 ) -> list[PopulationAgent]:
     """Train one TD3 agent per specification, all in this process, in batched groups.
 
@@ -284,6 +292,9 @@ def train_population(
         fixed, since the count changes the bits.
     progress : bool
         Show a progress bar per group on stderr (agent-steps/s, episodes, mean return).
+    on_steps : callable, optional
+        Called after every environment step of a group with the agent-steps it made (the group's
+        size), e.g. to report progress to another process; it should be cheap.
 
     Returns
     -------
@@ -305,7 +316,7 @@ def train_population(
     torch.set_num_threads(threads)
     try:
         for members in _groups(specs, total_steps):
-            records = _group(members, hyper, total_steps, threads, progress)
+            records = _group(members, hyper, total_steps, threads, progress, on_steps)
             by_index.update((m.index, r) for m, r in zip(members, records, strict=True))
     finally:
         torch.set_num_threads(previous_threads)
@@ -318,6 +329,7 @@ def _group(
     total_steps: int | None,
     threads: int,
     progress: bool,
+    on_steps: Callable[[int], None] | None,
 ) -> list[PopulationAgent]:
     steps = total_steps or members[0].preset.total_steps
     # SB3's own constructor gives each agent its initial weights, and later holds the trained ones.
@@ -332,7 +344,7 @@ def _group(
         file=sys.stderr,
     )
     with bar:
-        run = _train_group(members, hyper, steps, models, bar)
+        run = _train_group(members, hyper, steps, models, bar, on_steps)
     return _records(members, run, models, hyper, total_steps, threads, steps)
 
 
