@@ -68,15 +68,13 @@ def test_seeded_training_is_bit_reproducible():
 
 
 def _episode_return(model, plant, preset) -> float:
-    env = make_env(plant, preset)
-    obs, _ = env.reset(seed=0)
-    total, done = 0.0, False
-    while not done:
-        action, _ = model.predict(obs, deterministic=True)
-        obs, r, terminated, truncated, _ = env.step(action)
-        total += float(r)
-        done = terminated or truncated
-    return total
+    """Return of one deterministic episode (the presets used here start from the paper's fixed x0)."""
+    from stable_baselines3.common.evaluation import evaluate_policy
+    from stable_baselines3.common.monitor import Monitor
+
+    env = Monitor(make_env(plant, preset))
+    mean, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True)
+    return float(mean)
 
 
 def test_a_short_real_training_beats_the_untrained_policy():
