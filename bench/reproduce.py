@@ -1,8 +1,8 @@
 """``bench reproduce``: the paper's Tables I-III from the model store, beside the published values.
 
 For every entry of a table the TD3 agents of all seeds (trained with the population trainer where
-the store lacks them) and the classical controllers designed for the entry's K (pole placement at the
-matching poles, LQR and MPC with their documented default weights) are run under the paper's test
+the store lacks them) and the classical controllers (pole placement at the entry's K, LQR and MPC
+with their documented default weights, which do not depend on K) are run under the paper's test
 conditions (the preset's plant, initial state, reference and episode length) through the one harness.
 The published metrics are compared with the median across seeds under the tolerances of
 :data:`TOLERANCES`, and everything is written to an output folder from which ``bench report``
