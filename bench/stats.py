@@ -102,3 +102,32 @@ def summarise(
                 }
             )
     return pd.DataFrame(rows)
+
+
+def same_spread(
+    ours: Sequence[float], reference: Sequence[float], *, slack: float = 0.0, alpha: float = 0.01
+) -> tuple[bool, str]:
+    """Whether ``ours`` lies within the spread of ``reference``: the criterion by which the population
+    trainer is held equivalent to SB3 (per metric, over seeds).
+
+    Two conditions, both required: the median of ``ours`` lies in ``[min, max]`` of ``reference``
+    widened by ``slack`` (for metrics quantised to a sample, one sample), and a two-sided Mann-Whitney
+    U test (:func:`scipy.stats.mannwhitneyu`) does not reject equal distributions at ``alpha``.
+
+    Returns
+    -------
+    (bool, str)
+        The verdict and a one-line account of the numbers behind it.
+    """
+    a = np.asarray([v for v in ours if math.isfinite(v)], dtype=float)
+    b = np.asarray([v for v in reference if math.isfinite(v)], dtype=float)
+    if a.size == 0 or b.size == 0:
+        return False, "no finite values to compare"
+    median = float(np.median(a))
+    low, high = float(b.min()) - slack, float(b.max()) + slack
+    p = float(stats.mannwhitneyu(a, b, alternative="two-sided").pvalue)
+    ok = low <= median <= high and p >= alpha
+    return (
+        ok,
+        f"median {median:.4g} in [{low:.4g}, {high:.4g}]: {low <= median <= high}; Mann-Whitney p = {p:.3g}",
+    )

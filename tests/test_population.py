@@ -221,14 +221,13 @@ def test_a_short_population_training_learns_about_as_well_as_sb3():
 @pytest.mark.slow
 @pytest.mark.parametrize("preset", ["table1-1", "table1-3", "table2-2"])
 def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, preset):
-    """Full-length training of 5 seeds by each trainer (SB3: about 7 minutes per seed). Criterion per
-    metric (Tr, SSE): the population's median lies within [min, max] of the SB3 seeds, widened by one
-    sample (Tr) or 0.1 percentage points (SSE) because both metrics are quantised, and a two-sided
-    Mann-Whitney U test does not reject equal distributions at 1 %."""
-    from scipy.stats import mannwhitneyu
-
+    """Full-length training of 5 seeds by each trainer (SB3: about 7 minutes per seed), compared by
+    :func:`bench.stats.same_spread` per metric (Tr with one sample of slack, SSE with 0.1 point, as
+    both are quantised). ``test_shipped_population_agents_lie_within_sb3s_spread`` applies the same
+    criterion to the shipped agents of the same presets."""
     from bench.config import resolve
     from bench.runner import run
+    from bench.stats import same_spread
 
     seeds = range(5)
     plant = make_plant(get_preset(preset).plant)
@@ -241,18 +240,38 @@ def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, pr
         reference = train(plant, TrainSettings(preset, seed=seed))
         store.save(ModelKey(plant.name, preset, seed), reference.model, _meta(reference), reference.curve)
 
-    def metrics(seed: int, *trainer: str) -> tuple[float, float]:
-        overrides = [f"td3.store={tmp_path}", f"td3.seed={seed}", *trainer]
+    def metrics(seed: int, trainer: str) -> tuple[float, float]:
+        overrides = [f"td3.store={tmp_path}", f"td3.seed={seed}", f"td3.trainer={trainer}"]
         m = run(resolve(plant.name, "td3", preset=preset, overrides=overrides)).metrics.iloc[0]
         return float(m.Tr), float(m.SSE)
 
-    ours = np.array([metrics(s, f"td3.trainer={TRAINER}") for s in seeds])
-    theirs = np.array([metrics(s) for s in seeds])
+    ours = np.array([metrics(s, TRAINER) for s in seeds])
+    theirs = np.array([metrics(s, "sb3") for s in seeds])
     for column, name, slack in ((0, "Tr", plant.dt), (1, "SSE", 0.1)):
-        a, b = ours[:, column], theirs[:, column]
-        assert np.all(np.isfinite(a)) and np.all(np.isfinite(b)), (name, a, b)
-        assert b.min() - slack <= np.median(a) <= b.max() + slack, (name, a, b)
-        assert mannwhitneyu(a, b, alternative="two-sided").pvalue >= 0.01, (name, a, b)
+        ok, account = same_spread(ours[:, column], theirs[:, column], slack=slack)
+        assert ok, (name, account, ours[:, column], theirs[:, column])
+
+
+@pytest.mark.parametrize("preset", ["table1-1", "table1-3", "table2-2"])
+def test_shipped_population_agents_lie_within_sb3s_spread(preset):
+    """The shipped agents of both trainers (5 seeds each, ``bench sweep``), evaluated afresh under the
+    paper's test condition, meet the criterion of the slow test above."""
+    from bench.config import resolve
+    from bench.runner import run
+    from bench.stats import same_spread
+
+    plant = get_preset(preset).plant
+
+    def metrics(seed: int, trainer: str) -> tuple[float, float]:
+        overrides = [f"td3.seed={seed}", f"td3.trainer={trainer}"]
+        m = run(resolve(plant, "td3", preset=preset, overrides=overrides)).metrics.iloc[0]
+        return float(m.Tr), float(m.SSE)
+
+    ours = np.array([metrics(s, TRAINER) for s in range(5)])
+    theirs = np.array([metrics(s, "sb3") for s in range(5)])
+    for column, name, slack in ((0, "Tr", 0.05), (1, "SSE", 0.1)):
+        ok, account = same_spread(ours[:, column], theirs[:, column], slack=slack)
+        assert ok, (name, account, ours[:, column], theirs[:, column])
 
 
 def _meta(agent) -> dict[str, object]:

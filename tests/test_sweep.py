@@ -193,3 +193,18 @@ def test_bad_sweep_input_exits_2(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert "valid: I, II, III, all" in err and "valid: population, sb3" in err and "valid: local, ray" in err
+
+
+def test_same_spread_needs_the_median_in_range_and_no_rank_test_rejection():
+    from bench.stats import same_spread
+
+    assert same_spread([1.0, 2.0, 3.0], [3.0, 1.0, 2.0])[0]
+    low, high = [0.0, 1.0, 2.0, 3.0, 4.0], [10.0, 11.0, 12.0, 13.0, 14.0]
+    ok, account = same_spread(high, low)
+    assert not ok and "in [0, 4]: False" in account
+    # Widened so that the median (12) is inside, the samples are still fully separated: the exact
+    # two-sided Mann-Whitney p of 5 against 5 is 2 / C(10, 5) = 0.0079 < 0.01.
+    ok, account = same_spread(high, low, slack=10.0)
+    assert not ok and f"p = {2 / math.comb(10, 5):.3g}" in account
+    assert same_spread(high, low, slack=10.0, alpha=0.005)[0]
+    assert not same_spread([math.nan], low)[0]
