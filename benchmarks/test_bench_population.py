@@ -68,7 +68,7 @@ def test_population_throughput_by_size(benchmark, population, threads):
         rounds=ROUNDS,
         iterations=1,
     )
-    assert len(rates) == ROUNDS and min(rates) > 0
+    assert rates and min(rates) > 0  # one round under --benchmark-disable, ROUNDS otherwise
     print(
         f"\nP={population}, {threads} thread(s): {statistics.median(rates):.0f} agent-steps/s (loop, median)"
     )
