@@ -79,3 +79,17 @@ def test_defaults_file_decides_which_trainer_auto_evaluates(tmp_path):
     assert tr_sse() == sb3  # no defaults file: the reference
     (tmp_path / DEFAULTS_FILE).write_text(json.dumps({"table1-1": {"trainer": "population"}}))
     assert tr_sse() == population
+
+
+def test_a_malformed_defaults_file_is_reported_with_exit_2(tmp_path, capsys):
+    import shutil
+
+    from bench.cli import main
+    from controllers.td3.store import DEFAULT_STORE, DEFAULTS_FILE
+
+    shutil.copytree(DEFAULT_STORE / "first_order" / "table1-1", tmp_path / "first_order" / "table1-1")
+    args = ["run", "--plant", "first_order", "--controllers", "td3", "--set", f"td3.store={tmp_path}"]
+    for text in ('["not", "an object"', '["a list"]', '{"table1-1": "sb3"}'):
+        (tmp_path / DEFAULTS_FILE).write_text(text)
+        assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2, text
+        assert DEFAULTS_FILE in capsys.readouterr().err and not (tmp_path / "run").exists()

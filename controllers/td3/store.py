@@ -78,7 +78,7 @@ class ModelStore:
         if defaults_file.is_file():
             try:
                 defaults = json.loads(defaults_file.read_text())
-                named = defaults.get(preset, {}).get("trainer") if isinstance(defaults, dict) else None
+                named = defaults.get(preset, {}).get("trainer")  # AttributeError: not an object
             except (json.JSONDecodeError, AttributeError):
                 raise ModelStoreError(
                     f"{defaults_file} is not a JSON object of {{preset: {{trainer}}}}"
