@@ -151,5 +151,6 @@ def _values(rows: pd.DataFrame, column: str) -> np.ndarray:
 
 def _png(fig: Figure) -> bytes:
     buffer = io.BytesIO()
-    fig.savefig(buffer, format="png", metadata={"Software": None})
+    # "tight" with a small pad keeps the outside legend's frame inside the image.
+    fig.savefig(buffer, format="png", metadata={"Software": None}, bbox_inches="tight", pad_inches=0.08)
     return buffer.getvalue()
