@@ -239,9 +239,8 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.reproduce import CLASSICAL, reproduce, write_reproduction
-    from bench.runner import default_out_dir
+    from bench.runner import default_out_dir, require_fresh_out
     from bench.sweep import make_plan
-    from plants import ConfigError
 
     plan = make_plan(
         presets_arg=None,
@@ -253,8 +252,7 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
         steps=args.steps,
     )
     out = args.out if args.out is not None else default_out_dir("reproduce")
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    require_fresh_out(out)  # before the long part, not only when writing
     progress = not args.no_progress and sys.stderr.isatty()
     result = reproduce(plan, progress=progress)
     write_reproduction(result, out, command=shlex.join(["bench", *argv]))
@@ -322,9 +320,8 @@ def _perf(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.runner import default_out_dir
+    from bench.runner import default_out_dir, require_fresh_out
     from bench.sweep import evaluate, make_plan, train_missing, write_sweep
-    from plants import ConfigError
 
     plan = make_plan(
         presets_arg=args.presets,
@@ -336,8 +333,7 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
         steps=args.steps,
     )
     out = args.out if args.out is not None else default_out_dir("sweep")
-    if out.exists() and any(out.iterdir()):
-        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    require_fresh_out(out)  # before the long part, not only when writing
     progress = not args.no_progress and sys.stderr.isatty()
     trained = train_missing(plan, executor=args.executor, address=args.address, progress=progress)
     total = len(plan.keys())

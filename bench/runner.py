@@ -113,6 +113,13 @@ def write_json(path: Path, data: object) -> None:
     path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
+def require_fresh_out(out: Path) -> None:
+    """Raise ``ConfigError`` if ``out`` exists and is not an empty directory (a file included), so
+    that a long computation can refuse its output folder before it starts."""
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+
+
 @contextlib.contextmanager
 def atomic_directory(out: Path) -> Iterator[Path]:
     """Yield a temporary folder beside ``out`` and rename it to ``out`` if the block succeeds.
@@ -124,8 +131,7 @@ def atomic_directory(out: Path) -> Iterator[Path]:
     ConfigError
         If ``out`` exists and is not an empty directory.
     """
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
+    require_fresh_out(out)
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:

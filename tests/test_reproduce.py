@@ -121,3 +121,12 @@ def test_bad_reproduce_and_report_input_exits_2(args, message, capsys):
 def test_report_of_a_folder_without_results_exits_2(tmp_path, capsys):
     assert main(["report", str(tmp_path)]) == 2
     assert capsys.readouterr().err.startswith("bench: error:")
+
+
+@pytest.mark.parametrize("command", [["reproduce", "--table", "I"], ["sweep", "--table", "I"]])
+def test_an_output_path_that_is_a_file_is_refused_before_any_work(tmp_path, capsys, command):
+    taken = tmp_path / "taken"
+    taken.write_text("keep me")
+    assert main([*command, "--store", str(tmp_path / "store"), "--out", str(taken), "--no-progress"]) == 2
+    assert "already exists" in capsys.readouterr().err
+    assert taken.read_text() == "keep me" and not (tmp_path / "store").exists()
