@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import argparse
 import shlex
-import statistics
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -300,8 +299,6 @@ def _perf(args: argparse.Namespace) -> int:
 
     if args.what != "training":
         raise ConfigError(f"unknown measurement {args.what!r}; valid: training")
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be an integer >= 1, got {args.threads}")
     result = measure_training(
         plant=args.plant,
         preset=args.preset,
@@ -311,10 +308,9 @@ def _perf(args: argparse.Namespace) -> int:
         threads=args.threads,
         progress=print,
     )
-    sb3 = statistics.median(result.sb3_steps_per_s)
-    population = statistics.median(result.population_steps_per_s)
-    print(f"sb3: {sb3:.0f} steps/s (median)")
-    print(f"population: {population:.0f} aggregate agent-steps/s (median, P={result.population})")
+    print(f"sb3: {result.sb3_median:.0f} steps/s (median)")
+    rate, size = result.population_median, result.population
+    print(f"population: {rate:.0f} aggregate agent-steps/s (median, P={size})")
     print(f"ratio: {result.ratio:.1f}")
     return 0
 

@@ -139,9 +139,19 @@ class Throughput:
     """Population aggregate agent-steps/s, one per round."""
 
     @property
+    def sb3_median(self) -> float:
+        """Median SB3 steps/s over the rounds."""
+        return statistics.median(self.sb3_steps_per_s)
+
+    @property
+    def population_median(self) -> float:
+        """Median population aggregate agent-steps/s over the rounds."""
+        return statistics.median(self.population_steps_per_s)
+
+    @property
     def ratio(self) -> float:
         """Median population aggregate rate over median SB3 rate."""
-        return statistics.median(self.population_steps_per_s) / statistics.median(self.sb3_steps_per_s)
+        return self.population_median / self.sb3_median
 
 
 def measure_training(
@@ -162,7 +172,12 @@ def measure_training(
     from controllers.td3.population import train_population
     from controllers.td3.train import train
 
-    for name, value in (("--population", population), ("--steps", steps), ("--rounds", rounds)):
+    for name, value in (
+        ("--population", population),
+        ("--steps", steps),
+        ("--rounds", rounds),
+        ("--threads", threads),
+    ):
         if value < 1:
             raise ConfigError(f"{name} must be an integer >= 1, got {value}")
     if learning_starts >= steps:
