@@ -24,12 +24,13 @@ from tqdm import tqdm
 
 from bench.config import parse_controllers, resolve
 from bench.runner import run
+from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TrainSettings
 from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
 from plants import ConfigError
 
-TRAINERS = ("population", "sb3")
+TRAINERS = TD3_TRAINERS
 EXECUTORS = ("local", "ray")
 WORKERS = 2
 """Training processes of the local executor (and CPUs of a Ray instance it starts): the cores here."""

@@ -83,6 +83,10 @@ class MPCSettings:
             raise ConfigError(f"mpc.solver must be one of {', '.join(solvers)}, got {self.solver!r}")
 
 
+TD3_TRAINERS = ("population", "sb3")
+"""The trainers whose policies the model store holds (``sb3`` is the reference)."""
+
+
 @dataclass(frozen=True)
 class TD3Settings:
     """The trained TD3 agent (model-free), loaded from the model store."""
@@ -99,5 +103,6 @@ class TD3Settings:
     """Model store directory; ``None``: the store shipped with the project (``models/``)."""
 
     def __post_init__(self) -> None:
-        if self.trainer not in ("auto", "sb3", "population"):
-            raise ConfigError(f"td3.trainer must be 'auto', 'sb3' or 'population', got {self.trainer!r}")
+        if self.trainer != "auto" and self.trainer not in TD3_TRAINERS:
+            valid = ", ".join(("auto", *TD3_TRAINERS))
+            raise ConfigError(f"td3.trainer must be one of {valid}, got {self.trainer!r}")

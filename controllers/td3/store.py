@@ -21,6 +21,7 @@ from typing import Any
 
 import pandas as pd
 
+from controllers.settings import TD3_TRAINERS
 from plants import ConfigError
 
 DEFAULT_STORE = Path(__file__).resolve().parents[2] / "models"
@@ -83,10 +84,7 @@ class ModelStore:
                 raise ModelStoreError(
                     f"{defaults_file} is not a JSON object of {{preset: {{trainer}}}}"
                 ) from None
-            if (
-                named in ("sb3", "population")
-                and self.directory(ModelKey(plant, preset, seed, named)).exists()
-            ):
+            if named in TD3_TRAINERS and self.directory(ModelKey(plant, preset, seed, named)).exists():
                 return str(named)
         return "sb3" if self.directory(ModelKey(plant, preset, seed, "sb3")).exists() else "population"
 
