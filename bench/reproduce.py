@@ -132,8 +132,8 @@ def reproduce(plan: SweepPlan, *, progress: bool = False) -> Reproduction:
             (None, run(resolve(preset.plant, ",".join(CLASSICAL), preset=name)))
         ]
         for seed in plan.seeds:
-            td3 = [f"td3.seed={seed}", f"td3.trainer={plan.trainer}", f"td3.store={plan.store.root}"]
-            runs.append((seed, run(resolve(preset.plant, "td3", preset=name, overrides=td3))))
+            td3 = resolve(preset.plant, "td3", preset=name, overrides=plan.td3_overrides(seed))
+            runs.append((seed, run(td3)))
         for number, result in runs:
             labels = {"preset": name, "seed": pd.NA if number is None else number}
             metrics.append(result.metrics.assign(**labels))

@@ -55,6 +55,10 @@ class SweepPlan:
         """Every agent of the sweep, preset-major."""
         return [ModelKey(get_preset(p).plant, p, s, self.trainer) for p in self.presets for s in self.seeds]
 
+    def td3_overrides(self, seed: int) -> list[str]:
+        """The ``--set`` assignments that make ``td3`` evaluate this sweep's agent of ``seed``."""
+        return [f"td3.seed={seed}", f"td3.trainer={self.trainer}", f"td3.store={self.store.root}"]
+
 
 def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
     """Presets from ``--presets a,b`` or ``--table I|II|III|all`` (exactly one of them)."""
@@ -296,8 +300,7 @@ def evaluate(plan: SweepPlan) -> pd.DataFrame:
     frames = []
     names = ",".join(plan.controllers)
     for key in plan.keys():
-        td3 = [f"td3.seed={key.seed}", f"td3.trainer={key.trainer}", f"td3.store={plan.store.root}"]
-        overrides = td3 if "td3" in plan.controllers else []
+        overrides = plan.td3_overrides(key.seed) if "td3" in plan.controllers else []
         metrics = run(resolve(key.plant, names, preset=key.preset, overrides=overrides)).metrics
         frames.append(metrics.assign(preset=key.preset, seed=key.seed, trainer=key.trainer))
     columns = ["preset", "seed", "trainer"]
