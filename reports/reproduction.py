@@ -24,6 +24,7 @@ from reports.atomic import write_atomic
 from reports.context import Item, _text
 from reports.errors import ReportError
 from reports.figures import FigureFile, _axes, _png, _values
+from reports.table import format_value, sort_key
 
 MARKER_FILE = "reproduction.json"
 TRAJECTORIES_FILE = "trajectories.csv.gz"
@@ -170,11 +171,7 @@ def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.Da
 
 
 def _number(value: float) -> str:
-    return "—" if not math.isfinite(value) else f"{value:.4g}"
-
-
-def _key(value: float) -> str:
-    return "" if not math.isfinite(value) else repr(float(value))
+    return format_value(value, ".4g")
 
 
 def _row(r: Any, classical: tuple[str, ...]) -> ComparisonRow:
@@ -193,7 +190,7 @@ def _row(r: Any, classical: tuple[str, ...]) -> ComparisonRow:
         verdict=r.verdict,
         reason=r.reason,
         classical=tuple(_number(getattr(r, name)) for name in classical),
-        sort_keys=(_key(r.paper), _key(r.median), _key(r.diff)),
+        sort_keys=(sort_key(r.paper), sort_key(r.median), sort_key(r.diff)),
     )
 
 

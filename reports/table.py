@@ -52,13 +52,14 @@ def metric_rows(metrics: pd.DataFrame) -> tuple[MetricRow, ...]:
     rows = []
     for record in metrics.to_dict("records"):
         cells = tuple(
-            Cell(format_value(record[m.column], m.fmt), _sort_key(record[m.column])) for m in METRICS
+            Cell(format_value(record[m.column], m.fmt), sort_key(record[m.column])) for m in METRICS
         )
         rows.append(MetricRow(str(record["controller"]), cells, str(record["notes"]).strip()))
     return tuple(rows)
 
 
-def _sort_key(value: float) -> str:
+def sort_key(value: float) -> str:
+    """The ``data-sort`` text of a numeric cell: exact, empty for NaN, JavaScript's infinities."""
     value = float(value)
     if math.isinf(value):
         return "Infinity" if value > 0 else "-Infinity"  # as JavaScript's parseFloat reads them
