@@ -51,7 +51,6 @@ from tqdm import tqdm
 
 from controllers.td3.env import (
     BatchErrorObserver,
-    EnvSettings,
     StackedRewardWeights,
     batch_reward,
     initial_state_box,
@@ -62,7 +61,14 @@ from controllers.td3.presets import Preset, get_preset
 from controllers.td3.sb3 import SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from controllers.td3.store import config_hash
-from controllers.td3.train import TrainedAgent, build_model, make_env, reward_weights, training_config
+from controllers.td3.train import (
+    TrainedAgent,
+    build_model,
+    env_settings,
+    make_env,
+    reward_weights,
+    training_config,
+)
 from plants import ConfigError, Plant, make_plant
 
 AgentSpec = tuple[Plant, str, int]
@@ -133,7 +139,7 @@ class _Plants:
         self.weights = StackedRewardWeights.stack([reward_weights(p) for p in presets])
         self.observer = BatchErrorObserver(plant, self.weights.K)
         self.episode_steps = p0.episode_steps
-        settings = EnvSettings(episode_steps=p0.episode_steps, random_init=p0.random_init)  # as make_env
+        settings = env_settings(p0)
         self.box = initial_state_box(plant, settings) if settings.random_init else None
         self.reference = np.asarray(plant.y_ref, dtype=float)
         self.x = np.empty((len(presets), plant.n_x))

@@ -34,10 +34,14 @@ def reward_weights(preset: Preset) -> RewardWeights:
     )
 
 
+def env_settings(preset: Preset) -> EnvSettings:
+    """A preset's episode length and initial-state rule (both trainers' environments)."""
+    return EnvSettings(episode_steps=preset.episode_steps, random_init=preset.random_init)
+
+
 def make_env(plant: Plant, preset: Preset) -> ResponseShapingEnv:
     """The training environment of a preset: its reward, episode length and initial states."""
-    settings = EnvSettings(episode_steps=preset.episode_steps, random_init=preset.random_init)
-    return ResponseShapingEnv(plant, reward_weights(preset), settings)
+    return ResponseShapingEnv(plant, reward_weights(preset), env_settings(preset))
 
 
 def build_model(env: ResponseShapingEnv, hyper: TD3Hyperparameters, seed: int) -> SplitLRTD3:
