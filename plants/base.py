@@ -25,11 +25,10 @@ from typing import Any
 
 import numpy as np
 
+from common.errors import ConfigError
 from plants.ops import NUMPY, Ops, casadi_ops
 
-
-class ConfigError(ValueError):
-    """A plant, controller or run setting is invalid. The message says what is valid."""
+__all__ = ["INTEGRATORS", "ConfigError", "Plant", "SymbolicModel", "euler", "rk4", "saturate", "wrap_angle"]
 
 
 Components = list[Any]

@@ -1,0 +1,38 @@
+"""Documented upper bounds on the sizes a user may ask for.
+
+Each bounds something that grows memory or set-up time with its value, and is checked before any
+work starts (exit status 2, the bound in the message). The values are far above anything the
+paper or the shipped defaults use; raise one here if a real study needs more.
+"""
+
+from __future__ import annotations
+
+MAX_STEPS = 100_000
+"""Closed-loop samples of one episode (``bench run --steps``): the trajectory arrays and
+``trajectories.csv`` grow with it (the paper's longest episode is 1000)."""
+MAX_TRAIN_STEPS = 10_000_000
+"""Environment steps of one training (``--steps`` of ``train``, ``sweep``, ``reproduce``, ``perf``):
+about 8 h of SB3 here; the paper's longest is 200 000."""
+MAX_HORIZON = 500
+"""MPC prediction horizon in samples: CasADi's set-up time and the QP's size grow with it (default 40)."""
+MAX_POPULATION = 1024
+"""Agents trained together (``bench perf training --population``, seeds of one ``bench train``):
+the stacked networks and replay buffers grow with it."""
+MAX_ROUNDS = 100
+"""Alternating rounds of ``bench perf training``."""
+MAX_THREADS = 256
+"""Threads of the numerical libraries (``threads``, ``--threads``)."""
+MAX_SEED = 2**32 - 1
+"""Largest seed: numpy's legacy seeding (used by SB3) takes 32-bit seeds."""
+MAX_LIST = 1000
+"""Entries of one comma-separated list (seeds, presets, controllers)."""
+MAX_VECTOR = 1000
+"""Entries of one vector setting (``plant.x0``, ``lqr.Q``, ``place.poles``)."""
+MAX_BUFFER = 10_000_000
+"""TD3 replay-buffer capacity in transitions (preallocated)."""
+MAX_WIDTH = 4096
+"""Width of one hidden layer of the TD3 networks."""
+MAX_BATCH = 65_536
+"""TD3 minibatch size."""
+MAX_TEXT = 1000
+"""Characters of one text value (a name or a path given with ``--set``)."""

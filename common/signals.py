@@ -1,0 +1,56 @@
+"""Signals: SIGTERM is handled like Ctrl-C, and short critical sections are shielded from both.
+
+``bench`` turns SIGTERM into :class:`Terminated`, a ``KeyboardInterrupt``, so that one clean-up path
+(the ``except BaseException`` of :mod:`common.atomic`, worker shut-down in sweeps) runs for both
+signals, and the command line prints one line instead of a traceback.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import signal
+import threading
+from collections.abc import Iterator
+from types import FrameType
+
+INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM arrived; raised where Python raises ``KeyboardInterrupt`` for SIGINT."""
+
+    signum = signal.SIGTERM
+
+
+def _raise_terminated(signum: int, frame: FrameType | None) -> None:
+    raise Terminated(f"signal {signal.Signals(signum).name}")
+
+
+def install_terminate_handler() -> None:
+    """Make SIGTERM raise :class:`Terminated` in the main thread (no-op elsewhere)."""
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def exit_status(exc: KeyboardInterrupt) -> int:
+    """The shell's status for death by the signal: 128 + its number (130 for SIGINT, 143 for SIGTERM)."""
+    return 128 + int(getattr(exc, "signum", signal.SIGINT))
+
+
+def signal_name(exc: KeyboardInterrupt) -> str:
+    """``SIGINT`` or ``SIGTERM``."""
+    return signal.Signals(int(getattr(exc, "signum", signal.SIGINT))).name
+
+
+@contextlib.contextmanager
+def shielded() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM back for the block (a rename and its bookkeeping, a clean-up), so that
+    it is never cut in half; a signal that arrives meanwhile is delivered when the block ends."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPT_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
