@@ -36,3 +36,7 @@ MAX_BATCH = 65_536
 """TD3 minibatch size."""
 MAX_TEXT = 1000
 """Characters of one text value (a name or a path given with ``--set``)."""
+MAX_LAYERS = 16
+"""Hidden layers of the TD3 networks (``hidden``): each adds parameters and time to every step."""
+MAX_GRADIENT_STEPS = 1000
+"""TD3 gradient steps per environment step (``gradient_steps``): training time grows with it."""
