@@ -8,6 +8,7 @@ wrong and what is valid, without a traceback and without leaving a partial outpu
 from __future__ import annotations
 
 import argparse
+import errno
 import shlex
 import sys
 from collections.abc import Sequence
@@ -182,11 +183,13 @@ def format_table(metrics: pd.DataFrame) -> str:
 def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.config import resolve
     from bench.runner import default_out_dir, run
+    from common.atomic import require_fresh
 
     config = resolve(
         args.plant, args.controllers, steps=args.steps, preset=args.preset, overrides=args.overrides
     )
     out = args.out if args.out is not None else default_out_dir(config.plant)
+    require_fresh(out)  # before the simulation, not only when writing
     command = shlex.join(["bench", *argv])
     progress = not args.no_progress and sys.stderr.isatty()
     result = run(config, out, command=command, progress=progress)
@@ -196,7 +199,7 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         f"{config.steps} steps of {plant.dt:g} s"
     )
     print(format_table(result.metrics))
-    print(f"wrote {out}/ (metrics.csv, trajectories.csv, report.md, report.html)")
+    print(f"wrote {result.out}/ (metrics.csv, trajectories.csv, report.md, report.html)")
     return 0
 
 
@@ -238,8 +241,9 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.reproduce import CLASSICAL, reproduce, write_reproduction
-    from bench.runner import default_out_dir, require_fresh_out
+    from bench.runner import default_out_dir
     from bench.sweep import make_plan
+    from common.atomic import require_fresh
 
     plan = make_plan(
         presets_arg=None,
@@ -251,10 +255,10 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
         steps=args.steps,
     )
     out = args.out if args.out is not None else default_out_dir("reproduce")
-    require_fresh_out(out)  # before the long part, not only when writing
+    require_fresh(out)  # before the long part, not only when writing
     progress = not args.no_progress and sys.stderr.isatty()
     result = reproduce(plan, progress=progress)
-    write_reproduction(result, out, command=shlex.join(["bench", *argv]))
+    out = write_reproduction(result, out, command=shlex.join(["bench", *argv]))
     cmp = result.comparison
     print(
         f"{len(plan.keys())} agents: {result.trained} trained now, {len(plan.keys()) - result.trained} stored"
@@ -274,13 +278,10 @@ def _report(args: argparse.Namespace) -> int:
 
     if not args.dir.is_dir():
         raise ConfigError(f"{args.dir} is not a directory; give a folder written by bench run or reproduce")
-    try:
-        if reports.is_reproduction(args.dir):
-            written = reports.render_reproduction(args.dir, title=args.title)
-        else:
-            written = reports.render(args.dir, title=args.title)
-    except reports.ReportError as exc:
-        raise ConfigError(str(exc)) from None
+    if reports.is_reproduction(args.dir):
+        written = reports.render_reproduction(args.dir, title=args.title)
+    else:
+        written = reports.render(args.dir, title=args.title)
     print(f"rendered {len(written)} files in {args.dir}/: " + ", ".join(p.name for p in written[-2:]))
     return 0
 
@@ -316,8 +317,9 @@ def _perf(args: argparse.Namespace) -> int:
 
 
 def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.runner import default_out_dir, require_fresh_out
+    from bench.runner import default_out_dir
     from bench.sweep import evaluate, make_plan, train_missing, write_sweep
+    from common.atomic import require_fresh
 
     plan = make_plan(
         presets_arg=args.presets,
@@ -329,45 +331,82 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
         steps=args.steps,
     )
     out = args.out if args.out is not None else default_out_dir("sweep")
-    require_fresh_out(out)  # before the long part, not only when writing
+    require_fresh(out)  # before the long part, not only when writing
     progress = not args.no_progress and sys.stderr.isatty()
     trained = train_missing(plan, executor=args.executor, address=args.address, progress=progress)
     total = len(plan.keys())
     print(f"{total} agents: {len(trained)} trained now, {total - len(trained)} found stored")
     results = evaluate(plan)
-    write_sweep(plan, results, out, command=shlex.join(["bench", *argv]))
+    out = write_sweep(plan, results, out, command=shlex.join(["bench", *argv]))
     print(f"wrote {out}/ (results.csv, summary.csv, config.json)")
     return 0
 
 
+_COMMANDS = {
+    "list": lambda args, argv: _list(),
+    "run": _run,
+    "train": _train,
+    "sweep": _sweep,
+    "reproduce": _reproduce,
+    "report": lambda args, argv: _report(args),
+    "check": lambda args, argv: _check(args),
+    "perf": lambda args, argv: _perf(args),
+}
+
+PATH_ERRNOS = frozenset(
+    {
+        errno.ENOENT,
+        errno.ENOTDIR,
+        errno.EISDIR,
+        errno.EEXIST,
+        errno.ENOTEMPTY,
+        errno.EACCES,
+        errno.EPERM,
+        errno.EROFS,
+        errno.ENAMETOOLONG,
+        errno.ELOOP,
+        errno.EINVAL,
+    }
+)
+"""``OSError`` numbers that mean a bad path (exit 2); others (a full disk, an I/O error) exit 1."""
+
+
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``bench`` console script; returns the exit status."""
+    """Entry point of the ``bench`` console script; returns the exit status.
+
+    Exit status: 0 done, 1 failed (or ``bench check`` found a regression), 2 bad input (a value,
+    name, path or damaged file; the message says what is valid), 128 + N killed by signal N (130 for
+    Ctrl-C, 143 for SIGTERM; what was being written is removed, what was finished stays).
+    """
+    from common.signals import exit_status, install_terminate_handler, signal_name
+
+    install_terminate_handler()
     argv = list(sys.argv[1:] if argv is None else argv)
-    args = _parser().parse_args(argv)
-    from bench.harness import NonFiniteCommandError
+    try:
+        args = _parser().parse_args(argv)
+        return _dispatch(args, argv)
+    except KeyboardInterrupt as exc:
+        print(f"bench: interrupted ({signal_name(exc)}); unfinished output was removed", file=sys.stderr)
+        return exit_status(exc)
+
+
+def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from plants import ConfigError
 
     try:
-        if args.command == "list":
-            return _list()
-        if args.command == "train":
-            return _train(args, argv)
-        if args.command == "sweep":
-            return _sweep(args, argv)
-        if args.command == "perf":
-            return _perf(args)
-        if args.command == "check":
-            return _check(args)
-        if args.command == "reproduce":
-            return _reproduce(args, argv)
-        if args.command == "report":
-            return _report(args)
-        return _run(args, argv)
+        return int(_COMMANDS[args.command](args, argv))
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except NonFiniteCommandError as exc:
-        print(f"bench: run failed: {exc}", file=sys.stderr)
+    except OSError as exc:
+        # The mechanisms in common/ turn the path problems they meet into PathError (above); this
+        # catches one raised by a library (matplotlib, torch, pandas) on a path we gave it.
+        where = f"{exc.filename}: " if exc.filename else ""
+        print(f"bench: error: {where}{exc.strerror or exc}", file=sys.stderr)
+        return EXIT_BAD_INPUT if exc.errno in PATH_ERRNOS else EXIT_FAILED
+    except MemoryError:
+        message = "out of memory; ask for fewer steps or agents, or a shorter horizon"
+        print(f"bench: error: {message}", file=sys.stderr)
         return EXIT_FAILED
 
 

@@ -8,7 +8,7 @@ The published metrics are compared with the median across seeds under the tolera
 :data:`TOLERANCES`, and everything is written to an output folder from which ``bench report``
 renders the report again without recomputing anything.
 
-Files written (atomically, see :func:`bench.runner.atomic_directory`):
+Files written (atomically, see :class:`common.atomic.StagedDirectory`):
 
 - ``metrics.csv``: the columns of ``bench run``'s ``metrics.csv`` plus ``preset`` and ``seed`` (empty
   for the classical controllers, which are deterministic and run once per entry);
@@ -245,9 +245,11 @@ def write_reproduction(rep: Reproduction, out: Path, *, command: str) -> Path:
     """Write the files listed in the module docstring into ``out`` atomically, then the report."""
     import reports
     from bench import provenance
-    from bench.runner import atomic_directory, write_json
+    from bench.runner import write_json
+    from common.atomic import StagedDirectory
 
-    with atomic_directory(out) as tmp:
+    with StagedDirectory(out) as stage:
+        tmp = stage.path
         rep.metrics.to_csv(tmp / "metrics.csv", index=False)
         rep.comparison.to_csv(tmp / "comparison.csv", index=False)
         # Seven significant digits (float32's precision, that of the figures) keep the file a few MB.
@@ -267,7 +269,8 @@ def write_reproduction(rep: Reproduction, out: Path, *, command: str) -> Path:
         }
         write_json(tmp / MARKER_FILE, meta)
         reports.render_reproduction(tmp)
-    return out
+    assert stage.published is not None
+    return stage.published
 
 
 def _conditions(presets: tuple[str, ...]) -> dict[str, dict[str, Any]]:

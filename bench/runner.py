@@ -3,20 +3,17 @@
 A run directory holds ``config.json`` (the resolved configuration and provenance), ``metrics.csv``
 (one row per controller), ``trajectories.csv`` (long format, one row per controller and step) and the
 reports rendered from those files. Everything is written into a hidden temporary folder beside the
-destination and renamed into place at the end, so an interrupted or failed run leaves nothing behind.
+destination and renamed into place at the end (:class:`common.atomic.StagedDirectory`), so an
+interrupted or failed run leaves nothing behind.
 """
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import datetime as dt
 import json
-import os
-import shutil
 import sys
-import tempfile
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -31,8 +28,9 @@ from bench import provenance
 from bench.config import RunConfig
 from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
+from common.atomic import StagedDirectory, write_atomic
 from controllers import Learned, make_controller
-from plants import ConfigError, Plant
+from plants import Plant
 
 
 @dataclass(frozen=True)
@@ -98,55 +96,35 @@ def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFra
     return pd.concat(frames, ignore_index=True)
 
 
-def default_out_dir(plant: str, root: Path = Path("runs")) -> Path:
-    """``runs/<UTC time>-<plant>``, with a counter if that exists already."""
+def default_out_dir(name: str, root: Path = Path("runs")) -> Path:
+    """``runs/<UTC time>-<name>``, with a counter if that exists already.
+
+    Two commands started in the same second may pick the same name; the second to finish is then
+    published under the next free one (:class:`common.atomic.StagedDirectory`), so neither is lost.
+    """
     stamp = dt.datetime.now(dt.UTC).strftime("%Y%m%d-%H%M%S")
-    out = root / f"{stamp}-{plant}"
+    out = root / f"{stamp}-{name}"
     n = 2
     while out.exists():
-        out, n = root / f"{stamp}-{plant}-{n}", n + 1
+        out, n = root / f"{stamp}-{name}-{n}", n + 1
     return out
 
 
-def write_json(path: Path, data: object) -> None:
+def json_text(data: object) -> str:
     """``data`` as indented JSON with sorted keys (stable text for identical content)."""
-    path.write_text(json.dumps(data, indent=2, sort_keys=True) + "\n")
+    return json.dumps(data, indent=2, sort_keys=True) + "\n"
 
 
-def require_fresh_out(out: Path) -> None:
-    """Raise ``ConfigError`` if ``out`` exists and is not an empty directory (a file included), so
-    that a long computation can refuse its output folder before it starts."""
-    if out.exists() and (not out.is_dir() or any(out.iterdir())):
-        raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
-
-
-@contextlib.contextmanager
-def atomic_directory(out: Path) -> Iterator[Path]:
-    """Yield a temporary folder beside ``out`` and rename it to ``out`` if the block succeeds.
-
-    A failure (or an interrupt) removes the temporary folder, so ``out`` is either complete or absent.
-
-    Raises
-    ------
-    ConfigError
-        If ``out`` exists and is not an empty directory.
-    """
-    require_fresh_out(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
-    try:
-        yield tmp
-        if out.exists():
-            out.rmdir()
-        os.replace(tmp, out)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
+def write_json(path: Path, data: object) -> None:
+    """Write :func:`json_text` of ``data`` to ``path`` (inside a staged folder, or atomically alone)."""
+    write_atomic(path, json_text(data))
 
 
 def write_run(result: RunResult, out: Path, *, command: str) -> Path:
-    """Write a run directory at ``out`` atomically (see :func:`atomic_directory`)."""
-    with atomic_directory(out) as tmp:
+    """Write a run directory at ``out`` atomically (:class:`common.atomic.StagedDirectory`);
+    returns where it was published (``out``, or ``out-N`` if another process took ``out`` meanwhile)."""
+    with StagedDirectory(out) as stage:
+        tmp = stage.path
         config = {
             "plant": result.plant.describe(),
             **result.config.to_dict(),
@@ -163,7 +141,8 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         if len(result.training):
             result.training.to_csv(tmp / "training_curves.csv", index=False)
         reports.render(tmp)
-    return out
+    assert stage.published is not None
+    return stage.published
 
 
 def run(
@@ -188,5 +167,5 @@ def run(
     training = pd.DataFrame(curves, columns=["controller", "episode", "steps", "return"])
     result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), designs, training, out)
     if out is not None:
-        write_run(result, out, command=command)
+        result = dataclasses.replace(result, out=write_run(result, out, command=command))
     return result

@@ -345,11 +345,14 @@ def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> p
 def write_sweep(plan: SweepPlan, results: pd.DataFrame, out: Path, *, command: str) -> Path:
     """``results.csv`` (tidy), ``summary.csv`` and ``config.json`` (plan and provenance), atomically."""
     from bench import provenance
-    from bench.runner import atomic_directory, write_json
+    from bench.runner import write_json
+    from common.atomic import StagedDirectory
 
-    with atomic_directory(out) as tmp:
+    with StagedDirectory(out) as stage:
+        tmp = stage.path
         results.to_csv(tmp / "results.csv", index=False)
         summary_table(plan, results).to_csv(tmp / "summary.csv", index=False)
         meta = provenance.collect(seed=min(plan.seeds), threads=1, command=command)
         write_json(tmp / "config.json", {"sweep": to_dict(plan), "provenance": meta})
-    return out
+    assert stage.published is not None
+    return stage.published

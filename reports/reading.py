@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
+from common import stored
+from common.errors import StoredFileError
 from reports.errors import ReportError
 from reports.schema import (
     CONFIG_FILE,
@@ -24,7 +25,6 @@ from reports.schema import (
 )
 
 _METRIC_TEXT = ("plant", "controller", "notes")
-_NAN_TEXT = frozenset({"nan", "-nan", "+nan"})
 _FILES = f"{CONFIG_FILE}, {METRICS_FILE} and {TRAJECTORIES_FILE}"
 _MISSING = object()
 
@@ -97,11 +97,9 @@ def _read_config(file: Path) -> dict[str, Any]:
     if not file.is_file():
         raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
     try:
-        config = json.loads(file.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise ReportError(f"{file}: not readable as JSON ({exc})") from exc
-    if not isinstance(config, dict):
-        raise ReportError(f"{file}: expected a JSON object at the top, got {type(config).__name__}")
+        config: dict[str, Any] = stored.read_json(file)
+    except StoredFileError as exc:
+        raise ReportError(str(exc)) from None
     problems = _config_key_problems(config) or _plant_problems(config["plant"])
     if problems:
         raise ReportError(f"{file}: " + "; ".join(problems))
@@ -165,34 +163,10 @@ def _read_table(file: Path, required: tuple[str, ...], text: tuple[str, ...]) ->
     if not file.is_file():
         raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
     try:
-        frame = pd.read_csv(file, keep_default_na=False, na_values=[""], dtype=dict.fromkeys(text, str))
-    except (OSError, UnicodeDecodeError, pd.errors.EmptyDataError, pd.errors.ParserError) as exc:
-        raise ReportError(f"{file}: not readable as CSV ({exc})") from exc
-    missing = [column for column in required if column not in frame.columns]
-    if missing:
-        raise ReportError(
-            f"{file}: missing column(s) {', '.join(missing)}; expected columns {', '.join(required)}"
-        )
-    frame = frame.loc[:, list(required)].copy()
-    for column in text:
-        frame[column] = frame[column].fillna("").astype(str)
-    bad = [_to_numeric(frame, column) for column in required if column not in text]
-    if any(bad):
-        raise ReportError(f"{file}: not a number in column(s) {', '.join(b for b in bad if b)}")
-    return frame
-
-
-def _to_numeric(frame: pd.DataFrame, column: str) -> str:
-    """Convert ``frame[column]`` to numbers in place; describe the first bad cell, or return ``""``."""
-    raw = frame[column]
-    values = pd.to_numeric(raw, errors="coerce")
-    spelled_nan = raw.astype(str).str.strip().str.lower().isin(_NAN_TEXT)
-    wrong = values.isna() & raw.notna() & ~spelled_nan
-    frame[column] = values
-    if not wrong.any():
-        return ""
-    row = int(wrong.to_numpy().argmax())
-    return f"{column} (line {row + 2}: {raw.iloc[row]!r})"
+        frame = stored.read_csv(file, required=required, text=text)
+    except StoredFileError as exc:
+        raise ReportError(str(exc)) from None
+    return frame.loc[:, list(required)].copy()
 
 
 def _check_agreement(path: Path, config: dict[str, Any], metrics: pd.DataFrame, traj: pd.DataFrame) -> None:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import jinja2
 
-from reports.atomic import write_atomic
+from common.atomic import write_atomic
 from reports.context import build_report
 from reports.figures import draw_figures
 from reports.filters import FILTERS

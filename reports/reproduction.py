@@ -10,7 +10,6 @@ seed 0) and the percentile band of the training curves.
 
 from __future__ import annotations
 
-import json
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,7 +19,9 @@ import numpy as np
 import pandas as pd
 from matplotlib.figure import Figure
 
-from reports.atomic import write_atomic
+from common import stored
+from common.atomic import write_atomic
+from common.errors import StoredFileError
 from reports.context import Item, _text
 from reports.errors import ReportError
 from reports.figures import FigureFile, _axes, _png, _values
@@ -150,17 +151,27 @@ def _title(tables: list[str]) -> str:
     return "Reproduction of the paper's Tables " + ", ".join(tables)
 
 
+_COMPARISON_TEXT = ("table", "preset", "plant", "metric", "reason", "tolerance", "verdict")
+"""Text columns of ``comparison.csv``."""
+
+
 def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     try:
-        meta = json.loads((path / MARKER_FILE).read_text())
-        comparison = pd.read_csv(path / "comparison.csv", keep_default_na=False, na_values=[""])
-        metrics = pd.read_csv(
-            path / "metrics.csv", dtype={"notes": str}, keep_default_na=False, na_values=[""]
+        meta = stored.read_json(path / MARKER_FILE)
+        comparison = stored.read_csv(
+            path / "comparison.csv", required=_COMPARISON_TEXT, text=_COMPARISON_TEXT, numeric=()
         )
-        trajectories = pd.read_csv(path / TRAJECTORIES_FILE)
+        metrics = stored.read_csv(path / "metrics.csv", required=("controller",), text=("notes",), numeric=())
+        trajectories = stored.read_csv(
+            path / TRAJECTORIES_FILE,
+            required=("preset", "controller", "k", "t"),
+            text=("preset", "controller", "status"),
+            numeric=("k", "t"),
+        )
         curves_file = path / "training_curves.csv"
-        curves = pd.read_csv(curves_file) if curves_file.stat().st_size > 1 else pd.DataFrame()
-    except (OSError, ValueError, json.JSONDecodeError) as exc:
+        has_curves = bool(stored.read_text(curves_file).strip())
+        curves = stored.read_csv(curves_file) if has_curves else pd.DataFrame()
+    except StoredFileError as exc:
         raise ReportError(f"{path} is not a readable reproduction folder: {exc}") from None
     for name in ("plan", "tolerances", "unstated", "provenance"):
         if name not in meta:
