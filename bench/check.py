@@ -41,18 +41,15 @@ replace the defaults; the others keep them.
 from __future__ import annotations
 
 import dataclasses
-import json
-import math
-import tomllib
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import pandas as pd
 
 from bench.metrics import Metrics
+from common import stored, validate
 from plants import ConfigError
 
 KEY_COLUMNS = ("plant", "controller")
@@ -130,9 +127,10 @@ class CheckResult:
 
 
 def _number(value: object, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value) or value < 0:
+    # A tolerance file holds JSON/TOML numbers: text such as "0.1" is a mistake in the file, not a number.
+    if not isinstance(value, int | float):
         raise ConfigError(f"{where} must be a finite number >= 0, got {value!r}")
-    return float(value)
+    return validate.number(value, where, low=0)
 
 
 def _tolerance(name: str, entry: object, path: Path) -> Tolerance:
@@ -165,13 +163,9 @@ def read_tolerances(path: Path) -> dict[str, Tolerance]:
     """
     if not path.is_file():
         raise ConfigError(f"tolerances file {path} does not exist")
-    text = path.read_text()
-    try:
-        data: Any = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
-    except (json.JSONDecodeError, tomllib.TOMLDecodeError) as exc:
-        raise ConfigError(f"cannot parse tolerances file {path}: {exc}") from exc
-    if not isinstance(data, dict):
-        raise ConfigError(f'{path}: expected an object of metrics, e.g. {{"Tr": {{"abs": 0.05}}}}')
+    data = stored.read_json(
+        path, what="tolerances file", example='an object of metrics {"Tr": {"abs": 0.05}}'
+    )
     return {name: _tolerance(name, entry, path) for name, entry in data.items()}
 
 
@@ -205,12 +199,9 @@ def load_table(path: Path, what: str = "table") -> pd.DataFrame:
     """
     if not path.is_file():
         raise ConfigError(f"{what} {path} does not exist")
-    try:
-        header = pd.read_csv(path, nrows=0).columns
-        keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in header]
-        table = pd.read_csv(path, dtype=dict.fromkeys(keys, str))
-    except (pd.errors.ParserError, pd.errors.EmptyDataError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"cannot read {what} {path} as a CSV table: {exc}") from exc
+    header = stored.read_text(path).partition("\n")[0].split(",")
+    keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in header]
+    table = stored.read_csv(path, text=(*keys, "notes"), numeric=(), what=what)
     if table.empty:
         raise ConfigError(f"{what} {path} has no rows")
     table[keys] = table[keys].fillna("")

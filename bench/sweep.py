@@ -14,7 +14,6 @@ import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
-from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -24,9 +23,12 @@ from tqdm import tqdm
 
 from bench.config import parse_controllers, resolve
 from bench.runner import run
+from common import validate
+from common.limits import MAX_SEED, MAX_TRAIN_STEPS
+from common.signals import init_worker
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
-from controllers.td3.settings import TrainSettings
+from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
 from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
 from plants import ConfigError
 
@@ -65,12 +67,7 @@ def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
     if (names is None) == (table is None):
         raise ConfigError("give exactly one of --presets a,b,... or --table I|II|III|all")
     if names is not None:
-        chosen = tuple(n.strip() for n in names.split(",") if n.strip())
-        if not chosen:
-            raise ConfigError(f"the preset list is empty; valid: {', '.join(presets())}")
-        for name in chosen:
-            get_preset(name)
-        return chosen
+        return validate.name_list(names, "--presets", valid=list(presets()), what="preset")
     assert table is not None
     if table == "all":
         return tuple(presets())
@@ -80,14 +77,9 @@ def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
 
 
 def parse_seeds(text: str, option: str = "--seeds") -> tuple[int, ...]:
-    """``"0,1,2"`` -> ``(0, 1, 2)``; seeds are distinct integers >= 0 (``option`` names them in errors)."""
-    try:
-        seeds = tuple(int(s) for s in text.split(",") if s.strip())
-    except ValueError:
-        raise ConfigError(f"{option} takes comma-separated integers, got {text!r}") from None
-    if not seeds or min(seeds) < 0 or len(set(seeds)) != len(seeds):
-        raise ConfigError(f"{option} needs distinct integers >= 0, got {text!r}")
-    return seeds
+    """``"0,1,2"`` -> ``(0, 1, 2)``: distinct seeds in ``[0, 2**32 - 1]``, no empty entry (``option``
+    names them in errors)."""
+    return validate.integer_list(text, option, low=0, high=MAX_SEED)
 
 
 def make_plan(
@@ -104,8 +96,9 @@ def make_plan(
     if trainer not in TRAINERS:
         raise ConfigError(f"unknown trainer {trainer!r}; valid: {', '.join(TRAINERS)}")
     names = parse_controllers(controllers)
-    if steps is not None and steps < 1:
-        raise ConfigError(f"--steps must be an integer >= 1, got {steps}")
+    if steps is not None:
+        steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
+        require_learning(steps, TD3Hyperparameters(), settable=False)
     root = ModelStore(store) if store else ModelStore()
     return SweepPlan(select_presets(presets_arg, table), parse_seeds(seeds), trainer, names, root, steps)
 
@@ -215,21 +208,42 @@ def _run_local(
     agents_done: Callable[[int], None],
     steps_done: Callable[[int], None],
 ) -> None:
-    with multiprocessing.Manager() as manager, ProcessPoolExecutor(max_workers=WORKERS) as pool:
+    """Run the tasks on :data:`WORKERS` processes.
+
+    An interrupt (Ctrl-C, SIGTERM as :class:`common.signals.Terminated`) or a failed task terminates
+    the workers at once: each gets SIGTERM, which :func:`common.signals.init_worker` turns into an
+    exit that runs the clean-up, so an agent being stored is removed by the atomic writer (and one
+    killed harder is a stale temporary, cleaned by the next save). Agents already stored stay stored.
+    """
+    # multiprocessing.Pool rather than concurrent.futures: its terminate() stops running tasks,
+    # where ProcessPoolExecutor's workers would finish every queued task after an interrupt.
+    with multiprocessing.Manager() as manager:
         queue = manager.Queue()
-        pending: set[Future[int]] = set()
-        sizes: dict[Future[int], int] = {}
-        for task in tasks:
-            future = pool.submit(train_task, task, plan.trainer, plan.steps, str(plan.store.root), queue)
-            pending.add(future)
-            sizes[future] = len(task)
-        while pending:
-            finished, pending = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
-            while not queue.empty():
-                steps_done(queue.get())
-            for future in finished:
-                future.result()  # a failed task raises here
-                agents_done(sizes[future])
+        pool = multiprocessing.Pool(WORKERS, initializer=init_worker)
+        try:
+            pending = [
+                (
+                    pool.apply_async(
+                        train_task, (task, plan.trainer, plan.steps, str(plan.store.root), queue)
+                    ),
+                    len(task),
+                )
+                for task in tasks
+            ]
+            while pending:
+                pending[0][0].wait(timeout=0.5)
+                while not queue.empty():
+                    steps_done(queue.get())
+                for result, size in [p for p in pending if p[0].ready()]:
+                    result.get()  # a failed task raises here
+                    agents_done(size)
+                pending = [p for p in pending if not p[0].ready()]
+            pool.close()
+        except BaseException:
+            pool.terminate()
+            raise
+        finally:
+            pool.join()
 
 
 def _run_ray(
@@ -252,11 +266,16 @@ def _run_ray(
         remote = ray.remote(train_task)
         refs = {remote.remote(t, plan.trainer, plan.steps, str(plan.store.root)): len(t) for t in tasks}
         pending = list(refs)
-        while pending:
-            ready, pending = ray.wait(pending, num_returns=1)
-            for ref in ready:
-                steps_done(ray.get(ref))
-                agents_done(refs[ref])
+        try:
+            while pending:
+                ready, pending = ray.wait(pending, num_returns=1)
+                for ref in ready:
+                    steps_done(ray.get(ref))
+                    agents_done(refs[ref])
+        except BaseException:
+            for ref in pending:  # an interrupt stops the running tasks too, not only the queued ones
+                ray.cancel(ref, force=True)
+            raise
     finally:
         if started:
             ray.shutdown()

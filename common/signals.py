@@ -32,6 +32,18 @@ def install_terminate_handler() -> None:
         signal.signal(signal.SIGTERM, _raise_terminated)
 
 
+def _exit_quietly(signum: int, frame: FrameType | None) -> None:
+    raise SystemExit(128 + signum)
+
+
+def init_worker() -> None:
+    """Initialiser of a worker process: Ctrl-C (which reaches every process of the terminal's group)
+    is left to the parent, which terminates the workers with SIGTERM; SIGTERM raises ``SystemExit``,
+    so the worker's clean-up runs and it ends without printing a traceback."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, _exit_quietly)
+
+
 def exit_status(exc: KeyboardInterrupt) -> int:
     """The shell's status for death by the signal: 128 + its number (130 for SIGINT, 143 for SIGTERM)."""
     return 128 + int(getattr(exc, "signum", signal.SIGINT))

@@ -69,8 +69,9 @@ def sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
-def read_json(path: Path, *, expect: type = dict, what: str = "JSON file") -> Any:
-    """Parse ``path`` as JSON (TOML if it ends in ``.toml``) whose top level is an ``expect``."""
+def read_json(path: Path, *, expect: type = dict, what: str = "JSON file", example: str = "") -> Any:
+    """Parse ``path`` as JSON (TOML if it ends in ``.toml``) whose top level is an ``expect``
+    (``example`` shows one in the message if it is not)."""
     text = read_text(path, what=what)
     try:
         data = tomllib.loads(text) if path.suffix == ".toml" else json.loads(text)
@@ -80,7 +81,9 @@ def read_json(path: Path, *, expect: type = dict, what: str = "JSON file") -> An
     if not isinstance(data, expect):
         names: dict[type, str] = {dict: "an object", list: "a list"}
         raise StoredFileError(
-            f"{path}: expected {names.get(expect, expect.__name__)} at the top, got {type(data).__name__}"
+            f"{path}: expected {names.get(expect, expect.__name__)} at the top"
+            + (f", e.g. {example}" if example else "")
+            + f"; got {type(data).__name__}"
         )
     return data
 

@@ -156,8 +156,8 @@ def test_the_shipped_tolerances_file_holds_the_defaults_with_their_reasons():
         ({"IAE": {"rel": "a lot"}}, "IAE.rel must be a finite number >= 0"),
         ({"IAE": {"atol": 0.1}}, "keys abs, rel, why"),
         ({"IAE": 0.1}, "keys abs, rel, why"),
-        ([1, 2], "expected an object of metrics"),
-        ("{not json", "cannot parse tolerances file"),
+        ([1, 2], "e.g. an object of metrics"),
+        ("{not json", "tol.json: not readable as JSON"),
     ],
 )
 def test_a_bad_tolerances_file_exits_2_with_a_clear_message(tmp_path, capsys, content, message):
