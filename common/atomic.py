@@ -102,7 +102,9 @@ def require_fresh(out: Path) -> None:
     if occupied:
         raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
     make_directories(out.parent)
-    probe = temporary_path(out)
+    # Probe with the destination's own name where it is free (its length, the parent's permissions),
+    # with a temporary beside it otherwise.
+    probe = out if not exists else temporary_path(out)
     try:
         probe.mkdir()
     except OSError as exc:
