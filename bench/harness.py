@@ -4,10 +4,17 @@ One loop for all controllers: at each sample the controller proposes a command, 
 it to the plant's bounds with :meth:`plants.Plant.saturate` (the only place saturation is applied),
 and the plant advances by its own update rule. Each step records the time, state, output, reference,
 error, commanded and applied input, the controller's status and its compute time.
+
+The harness also ends an episode that cannot go on, and says why (:attr:`Trajectory.stop`): a
+state or output that is not finite or exceeds :func:`divergence_limit` (the loop diverged), a
+non-finite command (never applied to the plant), or a sample time beyond the float range. That is a
+result, not a failure of the run: the episode's record ends at the sample where it stopped, and its
+response metrics are NaN with the reason (:func:`bench.metrics.evaluate`).
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -16,50 +23,90 @@ import numpy as np
 from controllers import STATUS_OK, Controller
 from plants import Plant
 
+DIVERGENCE_FACTOR = 1e6
+"""A state or output larger in magnitude than this many times the scale of the test condition
+(:func:`divergence_limit`) means the loop has diverged. A stable loop stays within a small multiple
+of that scale: its transients are set by the initial state, the reference and what the bounded input
+can drive. Six orders of magnitude leave room for any lightly damped or slow loop, and still stop an
+unstable one (which grows geometrically) after a few dozen samples, long before float64 overflows and
+the metrics turn into infinities."""
+DIVERGENCE_CEILING = 1e150
+"""Upper cap on the divergence limit, whatever the scale (input bounds of 1e308 give a scale of
+1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``)."""
+
 
 class NonFiniteCommandError(RuntimeError):
-    """A controller returned a NaN or infinite command; it is never applied to the plant."""
+    """A controller returned a NaN or infinite command.
+
+    :func:`simulate` no longer raises it (it ends the episode and records why in
+    :attr:`Trajectory.stop`); the class remains for the callers that still name it.
+    """
 
 
 @dataclass(frozen=True)
 class Trajectory:
     """One closed-loop episode; sample ``k`` holds the state at ``t_k`` and the input held after it.
 
-    Arrays have ``N`` rows, one per control step.
+    Arrays have ``n`` rows, one per sample the episode reached. An episode that ran to the end has
+    ``n = N`` (the steps asked for), every input applied and every value finite. One that the harness
+    stopped (``stop`` is not empty) has ``n <= N`` rows and ends with the sample at which it stopped:
+    its time, state, output and error as reached (NaN where not finite), and no input (``u_cmd`` and
+    ``u`` NaN: none was applied). No array ever holds an infinity.
     """
 
     controller: str
     """Registry name of the controller that ran."""
     t: np.ndarray
-    """Sample times in s, shape (N,)."""
+    """Sample times in s, shape (n,)."""
     x: np.ndarray
-    """States, shape (N, n_x)."""
+    """States, shape (n, n_x)."""
     y: np.ndarray
-    """Outputs, shape (N, n_y)."""
+    """Outputs, shape (n, n_y)."""
     r: np.ndarray
-    """References, shape (N, n_y)."""
+    """References, shape (n, n_y)."""
     e: np.ndarray
-    """Tracking errors ``r - y`` (wrapped on angle outputs), shape (N, n_y)."""
+    """Tracking errors ``r - y`` (wrapped on angle outputs), shape (n, n_y)."""
     u_cmd: np.ndarray
-    """Commanded inputs, shape (N, n_u)."""
+    """Commanded inputs, shape (n, n_u)."""
     u: np.ndarray
-    """Applied (saturated) inputs, shape (N, n_u)."""
+    """Applied (saturated) inputs, shape (n, n_u)."""
     status: tuple[str, ...]
-    """Controller status per step (``"ok"`` or what failed and which fallback acted), length N."""
+    """Controller status per step (``"ok"`` or what failed and which fallback acted), length n; the
+    stop sample of a stopped episode holds ``"stopped: "`` and the reason."""
     step_s: np.ndarray
-    """Controller compute time per step in s (wall clock of ``make_step``), shape (N,)."""
+    """Controller compute time per step in s (wall clock of ``make_step``), shape (n,); NaN at a
+    stop sample where the controller was not asked."""
     dt: float
     """Sample time in s."""
+    stop: str = ""
+    """Why the harness ended the episode early, with the time and step (``""`` if it ran to the end)."""
+
+    @property
+    def applied(self) -> int:
+        """Number of steps whose input was applied to the plant: the rows before a stop sample."""
+        return len(self.t) - (1 if self.stop else 0)
 
     @property
     def saturated(self) -> np.ndarray:
-        """Per step, whether any input channel was clipped, shape (N,)."""
-        return np.any(self.u != self.u_cmd, axis=1)
+        """Per row, whether any input channel was clipped (False where no input was applied), shape (n,)."""
+        return np.any(self.u != self.u_cmd, axis=1) & np.all(np.isfinite(self.u), axis=1)
 
     @property
     def failed_steps(self) -> int:
-        """Number of steps whose status was not ``"ok"``."""
-        return sum(s != STATUS_OK for s in self.status)
+        """Number of applied steps whose status was not ``"ok"`` (a stop sample is not counted)."""
+        return sum(s != STATUS_OK for s in self.status[: self.applied])
+
+
+def divergence_limit(plant: Plant, x0: np.ndarray, reference: np.ndarray) -> float:
+    """Magnitude beyond which a state or output means the loop diverged.
+
+    ``DIVERGENCE_FACTOR`` times the scale of the test condition ``max(1, |x0|, |r|, |u_low|, |u_high|)``
+    (largest component), capped at ``DIVERGENCE_CEILING``. Angle states and outputs are exempt from it
+    (a pendulum that keeps turning winds its angle up without diverging); they must only stay finite.
+    """
+    parts = [np.abs(x0).ravel(), np.abs(reference).ravel(), np.abs(plant.bounds[0]), np.abs(plant.bounds[1])]
+    scale = max(1.0, float(np.max(np.concatenate(parts))))
+    return min(DIVERGENCE_FACTOR * scale, DIVERGENCE_CEILING)
 
 
 def _reference_rows(plant: Plant, reference: np.ndarray | None, steps: int) -> np.ndarray:
@@ -71,6 +118,23 @@ def _reference_rows(plant: Plant, reference: np.ndarray | None, steps: int) -> n
     return r
 
 
+def _out_of_range(
+    values: np.ndarray, names: tuple[str, ...], angles: tuple[bool, ...], limit: float, what: str
+) -> str:
+    """Why ``values`` (one sample) means divergence, or ``""``: a non-finite entry, or a non-angle
+    entry beyond ``limit``."""
+    for value, name, angle in zip(values, names, angles, strict=True):
+        if not math.isfinite(value):
+            return f"the {what} {name} became {value}"
+        if not angle and abs(value) > limit:
+            return f"|{name}| = {abs(value):.3g} exceeded the divergence limit {limit:.3g}"
+    return ""
+
+
+def _where(t: float, k: int, steps: int) -> str:
+    return f"t = {t:.6g} s (step {k} of {steps})"
+
+
 def simulate(
     plant: Plant,
     controller: Controller,
@@ -79,7 +143,7 @@ def simulate(
     x0: np.ndarray | None = None,
     reference: np.ndarray | None = None,
 ) -> Trajectory:
-    """Run ``controller`` on ``plant`` in closed loop for ``steps`` samples.
+    """Run ``controller`` on ``plant`` in closed loop for ``steps`` samples, or until it must stop.
 
     Parameters
     ----------
@@ -96,44 +160,92 @@ def simulate(
     Returns
     -------
     Trajectory
-
-    Raises
-    ------
-    NonFiniteCommandError
-        If the controller returns a non-finite command (the plant is not advanced with it).
+        Stopped early, with the reason in :attr:`Trajectory.stop`, at the first sample whose time,
+        state or output is not finite, whose state or output exceeds :func:`divergence_limit`, or at
+        which the controller returns a non-finite command (which is never applied).
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
     r = _reference_rows(plant, reference, steps)
     x = np.asarray(plant.x0 if x0 is None else x0, dtype=float).reshape(plant.n_x)
+    limit = divergence_limit(plant, x, r)
     xs, u_cmds, us = np.empty((steps, plant.n_x)), np.empty((steps, plant.n_u)), np.empty((steps, plant.n_u))
     step_s, status = np.empty(steps), []
-    t = np.arange(steps) * plant.dt
+    with np.errstate(over="ignore"):  # an overflow to inf is detected below, not warned about
+        t = np.arange(steps) * plant.dt
     controller.reset()
+    stop = ""
     for k in range(steps):
+        xs[k] = x
+        stop = _state_stop(plant, x, float(t[k]), k, steps, limit)
+        if stop:
+            step_s[k] = math.nan
+            break
         start = time.perf_counter()
         u_cmd = np.asarray(controller.make_step(float(t[k]), x, r[k]), dtype=float).reshape(plant.n_u)
         step_s[k] = time.perf_counter() - start
         if not np.all(np.isfinite(u_cmd)):
-            raise NonFiniteCommandError(
-                f"controller {controller.name!r} returned the non-finite command {u_cmd.tolist()} "
-                f"at step {k} (t = {t[k]:.3f} s, x = {x.tolist()}); status: {controller.status}"
+            stop = (
+                f"controller returned the non-finite command {u_cmd.tolist()} at {_where(t[k], k, steps)}; "
+                f"it was not applied (controller status: {controller.status})"
             )
+            break
         u = plant.saturate(u_cmd)
-        xs[k], u_cmds[k], us[k] = x, u_cmd, u
+        u_cmds[k], us[k] = u_cmd, u
         status.append(controller.status)
-        x = plant.step(x, u)
-    y = plant.output(xs)
+        with np.errstate(over="ignore", invalid="ignore"):  # non-finite states end the episode
+            x = plant.step(x, u)
+    return _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, stop, limit)
+
+
+def _state_stop(plant: Plant, x: np.ndarray, t: float, k: int, steps: int, limit: float) -> str:
+    """Why the episode must stop at sample ``k`` before the controller is asked, or ``""``."""
+    if not math.isfinite(t):
+        return f"the sample time overflowed the float range at step {k} of {steps} (dt = {plant.dt:.3g} s)"
+    why = _out_of_range(x, plant.state_names, plant.angle_states, limit, "state")
+    return f"diverged at {_where(t, k, steps)}: {why}" if why else ""
+
+
+def _record(
+    plant: Plant,
+    name: str,
+    arrays: tuple[np.ndarray, ...],
+    status: list[str],
+    stop: str,
+    limit: float,
+) -> Trajectory:
+    """The trajectory of the rows that ran, checked on its outputs and errors, with a stop sample."""
+    t, xs, r, u_cmds, us, step_s = arrays
+    n = len(status) + (1 if stop else 0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        y = plant.output(xs[:n])
+        e = plant.error(r[:n], y)
+    for j in range(len(status)):  # an output or error beyond range ends the episode at that sample
+        why = _out_of_range(y[j], plant.output_names, plant.angle_outputs, limit, "output")
+        why = why or ("" if np.all(np.isfinite(e[j])) else f"the error became {e[j].tolist()}")
+        if why:
+            stop, n = f"diverged at {_where(t[j], j, len(t))}: {why}", j + 1
+            step_s[j] = math.nan
+            break
+    if stop:
+        u_cmds[n - 1], us[n - 1] = math.nan, math.nan
+        status = [*status[: n - 1], f"stopped: {stop}"]
     return Trajectory(
-        controller=controller.name,
-        t=t,
-        x=xs,
-        y=y,
-        r=np.array(r),
-        e=plant.error(r, y),
-        u_cmd=u_cmds,
-        u=us,
+        controller=name,
+        t=_finite_or_nan(t[:n]),
+        x=_finite_or_nan(xs[:n]),
+        y=_finite_or_nan(y[:n]),
+        r=np.array(r[:n]),
+        e=_finite_or_nan(e[:n]),
+        u_cmd=u_cmds[:n].copy(),
+        u=us[:n].copy(),
         status=tuple(status),
-        step_s=step_s,
+        step_s=step_s[:n].copy(),
         dt=plant.dt,
+        stop=stop,
     )
+
+
+def _finite_or_nan(values: np.ndarray) -> np.ndarray:
+    """A copy of ``values`` with infinities replaced by NaN (a trajectory never holds an infinity)."""
+    return np.where(np.isfinite(values), values, np.nan)

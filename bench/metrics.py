@@ -16,11 +16,13 @@ definitions below fix its thresholds so that every figure is in percent of the s
   percent of the step size (``y_final`` is the last sample).
 - ``CE_abs = sum |u| dt`` and ``CE_sq = sum u^2 dt`` over the applied input (the exact integrals for a
   zero-order hold; the paper does not say which it used); ``IAE = sum |e| dt``.
-- ``sat_frac``: fraction of steps in which the command was clipped; ``step_ms_*``: controller compute
-  time per step, median and 99th percentile.
+- ``sat_frac``: fraction of the applied steps in which the command was clipped; ``step_ms_*``:
+  controller compute time per step, median and 99th percentile.
 
 A response that never moves toward the reference, or a zero step, gives NaN with the reason in
-``notes``, never an invented number.
+``notes``, never an invented number; so does an episode the harness stopped because the loop
+diverged or the controller returned a non-finite command (:attr:`bench.harness.Trajectory.stop`),
+and a sum that overflows the float range.
 """
 
 from __future__ import annotations
@@ -78,13 +80,13 @@ class Metrics:
     IAE: float
     """``sum |e| dt``."""
     sat_frac: float
-    """Fraction of steps with the command clipped, in [0, 1]."""
+    """Fraction of the applied steps with the command clipped, in [0, 1] (NaN if none was applied)."""
     step_ms_median: float
     """Median controller compute time per step, ms."""
     step_ms_p99: float
     """99th-percentile controller compute time per step, ms."""
     failed_steps: int
-    """Steps whose controller status was not ``"ok"``."""
+    """Applied steps whose controller status was not ``"ok"`` (a stop is reported in ``notes``)."""
     notes: str
     """Explanations of NaN values and failures."""
 
@@ -150,11 +152,39 @@ def step_metrics(t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = Fa
 
 
 def _quantile_ms(step_s: np.ndarray, q: float) -> float:
-    return float(np.quantile(step_s, q) * 1e3)
+    return float(np.quantile(step_s, q) * 1e3) if len(step_s) else math.nan
+
+
+_EPISODE_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE")
+"""The metrics of the response as a whole: undefined (NaN) for an episode the harness stopped."""
+
+
+def _response(traj: Trajectory, angle: bool) -> tuple[dict[str, float], list[str]]:
+    """The step metrics, effort and IAE of a complete episode, or NaN with the reason if it stopped."""
+    if traj.stop:
+        return dict.fromkeys(_EPISODE_METRICS, math.nan), [traj.stop, "response metrics undefined"]
+    sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle)
+    values = {f.name: getattr(sm, f.name) for f in dataclasses.fields(StepMetrics) if f.name != "notes"}
+    with np.errstate(over="ignore"):  # an overflow is reported below, not warned about
+        values |= {
+            "CE_abs": float(np.sum(np.abs(traj.u)) * traj.dt),
+            "CE_sq": float(np.sum(traj.u**2) * traj.dt),
+            "IAE": float(np.sum(np.abs(traj.e[:, 0])) * traj.dt),
+        }
+    notes = [sm.notes] if sm.notes else []
+    overflowed = [name for name, value in values.items() if math.isinf(value)]
+    if overflowed:  # metrics.csv holds finite numbers or NaN with a reason, never an infinity
+        values |= dict.fromkeys(overflowed, math.nan)
+        notes.append(f"{', '.join(overflowed)} overflowed the float range: NaN")
+    return values, notes
 
 
 def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False) -> Metrics:
     """All metrics of one trajectory, on its first output and all its inputs.
+
+    An episode the harness stopped (:attr:`bench.harness.Trajectory.stop`) has no response: its step
+    metrics, ``CE_*`` and ``IAE`` are NaN with the reason in ``notes``. ``sat_frac``, the timings
+    and ``failed_steps`` always cover the steps whose input was applied (NaN if there were none).
 
     Parameters
     ----------
@@ -164,22 +194,18 @@ def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False) -> Metri
     angle : bool
         Whether the first output is an angle (see :func:`step_metrics`).
     """
-    sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle)
-    notes = [sm.notes] if sm.notes else []
+    values, notes = _response(traj, angle)
+    applied = traj.applied
     if traj.failed_steps:
-        first = next(s for s in traj.status if s != "ok")
+        first = next(s for s in traj.status[:applied] if s != "ok")
         notes.append(f"{traj.failed_steps} step(s) not ok, first: {first}")
-    fields = {f.name: getattr(sm, f.name) for f in dataclasses.fields(StepMetrics) if f.name != "notes"}
     return Metrics(
         plant=plant_name,
         controller=traj.controller,
-        **fields,
-        CE_abs=float(np.sum(np.abs(traj.u)) * traj.dt),
-        CE_sq=float(np.sum(traj.u**2) * traj.dt),
-        IAE=float(np.sum(np.abs(traj.e[:, 0])) * traj.dt),
-        sat_frac=float(np.mean(traj.saturated)),
-        step_ms_median=_quantile_ms(traj.step_s, 0.5),
-        step_ms_p99=_quantile_ms(traj.step_s, 0.99),
+        **values,
+        sat_frac=float(np.mean(traj.saturated[:applied])) if applied else math.nan,
+        step_ms_median=_quantile_ms(traj.step_s[:applied], 0.5),
+        step_ms_p99=_quantile_ms(traj.step_s[:applied], 0.99),
         failed_steps=traj.failed_steps,
         notes="; ".join(notes),
     )

@@ -1,27 +1,36 @@
-"""The closed-loop harness: one saturation for all, honest records."""
+"""The closed-loop harness: one saturation for all, honest records, diverging loops stopped."""
 
 from __future__ import annotations
 
+import math
+from collections.abc import Mapping, Sequence
+from typing import Any
+
 import numpy as np
+import pandas as pd
 import pytest
 
-from bench.harness import NonFiniteCommandError, simulate
-from controllers import STATUS_OK
-from plants import make_plant
+import reports
+from bench.cli import main
+from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
+from controllers import STATUS_OK, Specification, make_controller
+from plants import Plant, make_plant
+from plants.ops import Ops
 
 
 class Constant:
     """A controller that always commands the same input (and may misbehave on purpose)."""
 
-    def __init__(self, u: float, *, nan_at: int | None = None) -> None:
+    def __init__(self, u: float, *, nan_at: int | None = None, bad: float = math.nan) -> None:
         self.name, self.status, self.u, self.nan_at, self.calls = "constant", STATUS_OK, u, nan_at, 0
+        self.bad = bad
 
     def reset(self) -> None:
         self.calls = 0
 
     def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
         self.calls += 1
-        return np.array([np.nan if self.calls - 1 == self.nan_at else self.u])
+        return np.array([self.bad if self.calls - 1 == self.nan_at else self.u])
 
 
 def test_commands_are_saturated_by_the_harness_and_both_are_logged():
@@ -43,9 +52,120 @@ def test_record_shapes_times_and_errors():
     assert np.all(traj.step_s > 0) and traj.status == ("ok",) * 30
 
 
-def test_a_non_finite_command_is_never_applied():
-    with pytest.raises(NonFiniteCommandError, match="step 3"):
-        simulate(make_plant("first_order"), Constant(0.5, nan_at=3), 10)
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_a_non_finite_command_ends_the_episode_and_is_never_applied(bad):
+    plant = make_plant("first_order")
+    ctrl = Constant(0.5, nan_at=3, bad=bad)
+    traj = simulate(plant, ctrl, 10)
+    assert traj.stop == (
+        f"controller returned the non-finite command [{bad}] at t = 0.15 s (step 3 of 10); "
+        "it was not applied (controller status: ok)"
+    )
+    assert len(traj.t) == 4 and traj.applied == 3 and ctrl.calls == 4
+    x = 1.0  # three Euler steps with u = 0.5, then the state at which the command was refused
+    for k in range(4):
+        assert traj.x[k, 0] == pytest.approx(x, rel=1e-15)
+        x += 0.05 * (-2 * x + 3 * 0.5)
+    np.testing.assert_array_equal(traj.u[:3, 0], 0.5)
+    assert np.isnan(traj.u_cmd[3, 0]) and np.isnan(traj.u[3, 0])  # recorded as NaN, never inf
+    assert traj.status == ("ok",) * 3 + (f"stopped: {traj.stop}",) and traj.failed_steps == 0
+
+
+def test_a_controller_that_never_returns_a_number_leaves_the_initial_sample():
+    traj = simulate(make_plant("first_order"), Constant(0.5, nan_at=0), 10)
+    assert traj.applied == 0 and len(traj.t) == 1 and traj.x[0, 0] == 1.0
+    assert "at t = 0 s (step 0 of 10)" in traj.stop
+
+
+def _place_at_dt_10() -> tuple[Plant, Any]:
+    plant = make_plant("first_order").replace(dt=10.0)
+    return plant, make_controller("place", plant, spec=Specification(K=4.0))
+
+
+def test_place_at_dt_10_diverges_and_is_stopped_at_the_analytic_sample():
+    # x' = -2x + 3u with u = -k x, k = (K - 2) / 3 = 2/3 places the pole at -K = -4. Forward Euler at
+    # dt = 10 multiplies x by 1 - dt K = -39 while |u| <= 1; beyond |x| = 1.5 the input saturates at
+    # -sign(x) and x+ = x + dt (-2x - 3 sign x) = -19 x - 30 sign x: the loop diverges geometrically.
+    plant, ctrl = _place_at_dt_10()
+    limit = DIVERGENCE_FACTOR * 1.0  # the scale max(1, |x0| = 1, |y_ref| = 0, |u| <= 1) is 1
+    xs = [1.0, 1.0 * (1 - 10 * 4.0)]
+    while abs(xs[-1]) <= limit:
+        xs.append(-19 * xs[-1] - 30 * math.copysign(1.0, xs[-1]))
+    assert xs == [1.0, -39.0, 771.0, -14679.0, 278931.0, -5299719.0]  # stops at sample 5, t = 50 s
+    traj = simulate(plant, ctrl, 30)
+    np.testing.assert_array_equal(traj.x[:, 0], xs)
+    assert (
+        traj.stop == "diverged at t = 50 s (step 5 of 30): |x| = 5.3e+06 exceeded the divergence limit 1e+06"
+    )
+    assert traj.applied == 5 and np.isnan(traj.u[-1, 0]) and traj.saturated[1:5].all()
+    assert np.isfinite(traj.x).all() and np.isfinite(traj.u[:5]).all()
+
+
+def test_divergence_limit_scales_with_the_test_condition_and_is_capped():
+    plant = make_plant("first_order")
+    assert divergence_limit(plant, np.array([1.0]), np.array([0.0])) == DIVERGENCE_FACTOR
+    assert divergence_limit(plant, np.array([-250.0]), np.array([3.0])) == 250 * DIVERGENCE_FACTOR
+    wide = plant.replace(u_low=(-1e308,), u_high=(1e308,))
+    assert divergence_limit(wide, np.array([1.0]), np.array([0.0])) == DIVERGENCE_CEILING
+
+
+def test_a_state_that_overflows_to_inf_is_stopped_and_stored_as_nan():
+    plant = make_plant("first_order").replace(u_low=(-1e308,), u_high=(1e308,))
+    traj = simulate(plant, Constant(1e308), 10)  # x1 = 1 + 0.05 (-2 + 3e308): inf
+    assert traj.stop == "diverged at t = 0.05 s (step 1 of 10): the state x became inf"
+    assert traj.applied == 1 and np.isnan(traj.x[1, 0]) and np.isnan(traj.y[1, 0])
+    traj = simulate(plant, Constant(1e200), 10)  # finite, but far beyond the capped limit
+    assert traj.stop.endswith(f"|x| = 1.5e+199 exceeded the divergence limit {DIVERGENCE_CEILING:.3g}")
+
+
+def _integrator(angle: bool) -> Plant:
+    def rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+        return [u[0]]
+
+    flags = (angle,)
+    return Plant(
+        "integrator",
+        rhs,
+        lambda x, p, ops: [x[0]],
+        ("th",),
+        ("u",),
+        ("th",),
+        (-1.0,),
+        (1.0,),
+        (0.0,),
+        (0.0,),
+        dt=1e5,
+        angle_states=flags,
+        angle_outputs=flags,
+    )
+
+
+def test_only_non_angle_states_are_held_to_the_divergence_limit():
+    # x_k = k dt = k 1e5 exactly; the limit is 1e6 (scale 1), so x_11 = 1.1e6 is the first beyond it.
+    traj = simulate(_integrator(angle=False), Constant(1.0), 30)
+    assert traj.applied == 11 and traj.x[-1, 0] == 1.1e6 and "step 11 of 30" in traj.stop
+    winding = simulate(_integrator(angle=True), Constant(1.0), 30)  # an angle that winds up is no divergence
+    assert winding.stop == "" and winding.applied == 30 and winding.x[-1, 0] == 2.9e6
+
+
+def test_a_diverging_controller_keeps_the_other_rows_and_the_run_exits_0(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["run", "--plant", "first_order", "--controllers", "place,lqr", "--set", "plant.dt=10"]
+    assert main([*args, "--steps", "300", "--out", str(out), "--no-progress"]) == 0
+    assert "place: diverged at t = 50 s (step 5 of 300)" in capsys.readouterr().out
+    metrics = pd.read_csv(out / "metrics.csv", keep_default_na=False, na_values=[""]).set_index("controller")
+    response = ["Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE"]
+    assert metrics.loc["place", response].isna().all()
+    assert metrics.loc["place", "notes"].startswith("diverged at t = 50 s (step 5 of 300): |x| = 5.3e+06")
+    numbers = metrics.drop(columns=["plant", "notes"])
+    assert np.isfinite(numbers.drop(index="place").to_numpy(dtype=float)).all()
+    assert np.isfinite(
+        numbers.loc["place", ["sat_frac", "step_ms_median", "failed_steps"]].to_numpy(float)
+    ).all()
+    assert metrics.loc["place", "sat_frac"] == pytest.approx(4 / 5)  # steps 1-4 of the 5 applied
+    assert "inf" not in (out / "trajectories.csv").read_text().lower()
+    run = reports.read_run(out)
+    assert len(run.trajectory("place")) == 6 and len(run.trajectory("lqr")) == 300
 
 
 def test_reference_per_step_and_reset_between_episodes():

@@ -101,3 +101,44 @@ def test_effort_integrals_saturation_and_timing_columns():
     assert m.sat_frac == pytest.approx(0.5)
     assert m.step_ms_median == pytest.approx(0.2)
     assert m.failed_steps == 1 and "fallback: x" in m.notes
+
+
+RESPONSE = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE")
+
+
+def _stopped(n: int, stop: str, dt: float = 0.1) -> Trajectory:
+    """A trajectory of ``n`` rows whose last is a stop sample (no input applied there)."""
+    t = np.arange(n) * dt
+    y = np.linspace(1.0, 3.0, n)[:, None]
+    u_cmd = np.full((n, 1), 2.0)
+    u = np.clip(u_cmd, -1, 1)
+    u_cmd[-1], u[-1] = np.nan, np.nan
+    status = ("ok",) * (n - 2) + ("fallback: x",) * min(1, n - 1) + (f"stopped: {stop}",)
+    step_s = np.append(np.full(n - 1, 1e-3), np.nan)
+    return Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, status, step_s, dt, stop)
+
+
+def test_a_stopped_episode_has_nan_response_metrics_and_its_reason():
+    stop = "diverged at t = 0.4 s (step 4 of 10): |x| = 3 exceeded the divergence limit 2"
+    m = evaluate(_stopped(5, stop), "p")
+    assert all(math.isnan(getattr(m, name)) for name in RESPONSE)
+    assert m.notes == f"{stop}; response metrics undefined; 1 step(s) not ok, first: fallback: x"
+    # Over the 4 applied steps: all clipped, one not ok (the stop sample counts for neither).
+    assert m.sat_frac == 1.0 and m.failed_steps == 1 and m.step_ms_median == pytest.approx(1.0)
+
+
+def test_an_episode_stopped_at_its_first_sample_gives_nan_without_an_error():
+    m = evaluate(_stopped(1, "controller returned the non-finite command [nan] at t = 0 s"), "p")
+    assert all(math.isnan(v) for v in (m.sat_frac, m.step_ms_median, m.step_ms_p99, m.Tr, m.IAE))
+    assert m.failed_steps == 0 and m.notes.startswith("controller returned the non-finite command")
+
+
+def test_a_sum_beyond_the_float_range_is_nan_with_a_reason():
+    n, dt = 20, 0.05
+    t = np.arange(n) * dt
+    y = np.exp(-t)[:, None]
+    u = np.full((n, 1), 1e300)  # finite, but sum u^2 dt is not
+    traj = Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u, u, ("ok",) * n, np.full(n, 1e-4), dt)
+    m = evaluate(traj, "p")
+    assert m.CE_abs == pytest.approx(n * dt * 1e300) and math.isnan(m.CE_sq)
+    assert "CE_sq overflowed the float range: NaN" in m.notes
