@@ -94,14 +94,71 @@ def test_feedforward_puts_the_steady_state_on_a_nonzero_reference():
         assert traj.y[-1, 0] == pytest.approx(0.7, abs=1e-6)
 
 
+class _Scripted:
+    """Commands a fixed sequence of inputs, whatever the state."""
+
+    name, status = "scripted", "ok"
+
+    def __init__(self, commands: np.ndarray) -> None:
+        self.commands, self.k = commands, 0
+
+    def reset(self) -> None:
+        self.k = 0
+
+    def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        self.k += 1
+        return self.commands[self.k - 1]
+
+
+def _two_inputs() -> Plant:
+    def rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
+        return [u[0] + 2 * u[1]]
+
+    return Plant(
+        "two_inputs",
+        rhs,
+        lambda x, p, ops: [x[0]],
+        ("x",),
+        ("a", "b"),
+        ("y",),
+        (-1.0, 2.0),
+        (0.0, 5.0),
+        (0.0,),
+        (1.0,),
+    )
+
+
+def test_the_harness_applies_exactly_the_bound_to_a_command_beyond_it_and_records_the_command():
+    plant = _two_inputs()  # box: a in [-1, 0], b in [2, 5], clipped per channel
+    commands = np.array(
+        [[-5.0, 1.0], [-1.0, 2.0], [-0.25, 3.5], [0.0, 5.0], [1e-12, 5 + 1e-9], [1e300, -1e300]]
+    )
+    applied = np.array([[-1.0, 2.0], [-1.0, 2.0], [-0.25, 3.5], [0.0, 5.0], [0.0, 5.0], [0.0, 2.0]])
+    traj = simulate(plant, _Scripted(commands), len(commands))
+    np.testing.assert_array_equal(traj.u, applied)  # exactly the bound, not near it
+    np.testing.assert_array_equal(traj.u_cmd, commands)  # the command as given, unclipped
+    np.testing.assert_array_equal(traj.saturated, [True, False, False, False, True, True])
+    x = 0.0  # the plant advanced with the applied input, x' = a + 2 b
+    for k in range(len(commands)):
+        assert traj.x[k, 0] == x
+        x += plant.dt * (applied[k, 0] + 2 * applied[k, 1])
+
+
 @pytest.mark.parametrize("plant_name", list(STEPS))
 @pytest.mark.parametrize("name", list_controllers())
-def test_every_controller_respects_the_bounds_on_every_plant(plant_name, name):
+def test_every_controller_runs_every_plant_to_the_end_and_its_excess_is_clipped(plant_name, name):
     plant = make_plant(plant_name)
-    traj, _m = _run(plant, name, STEPS[plant_name], K=2.0)
+    traj, _m = _run(plant, name, STEPS[plant_name], K=20.0)  # a fast spec: the first commands saturate
+    assert traj.stop == "" and len(traj.t) == STEPS[plant_name]
+    assert np.all(np.isfinite(traj.u_cmd))
     low, high = plant.bounds
-    assert np.all(traj.u >= low) and np.all(traj.u <= high)
-    assert np.all(np.isfinite(traj.u))
+    above, below = traj.u_cmd > high, traj.u_cmd < low
+    if name == "place":  # u = -k x with k from K = 20 starts far beyond the bounds (td3 and mpc stay in them)
+        assert np.any(above | below), "no command beyond the bounds: the clipping was not exercised"
+    np.testing.assert_array_equal(traj.u[above], np.broadcast_to(high, traj.u.shape)[above])
+    np.testing.assert_array_equal(traj.u[below], np.broadcast_to(low, traj.u.shape)[below])
+    inside = ~(above | below)
+    np.testing.assert_array_equal(traj.u[inside], traj.u_cmd[inside])
 
 
 @pytest.mark.parametrize("plant_name", list(STEPS))
@@ -161,5 +218,5 @@ def test_a_user_registered_plant_runs_with_every_classical_controller(user_plant
     assert user_plant in list_plants()
     plant = make_plant(user_plant)
     traj, _m = _run(plant, name, 600, K=1.0)
-    assert np.all((traj.u >= 0.0) & (traj.u <= 2.0))
+    assert traj.stop == ""
     assert traj.y[-1, 0] == pytest.approx(1.0, abs=0.01)
