@@ -8,20 +8,22 @@
 - ``<controller>.<field>=value``, e.g. ``lqr.Q=1,0.1`` or ``mpc.horizon=20``: a controller's settings.
 
 Values are parsed by the type of the field they set; tuples are comma-separated, ``none`` restores a
-derived default, and non-finite numbers are refused.
+derived default; every value goes through :mod:`common.validate` (non-finite numbers, empty list
+entries and out-of-range sizes are refused).
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 import types
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from controllers import Specification, get_controller
+from common import validate
+from common.limits import MAX_STEPS, MAX_THREADS
+from controllers import Specification, get_controller, list_controllers
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
 
@@ -95,85 +97,81 @@ def apply_plant_overrides(plant: Plant, overrides: Mapping[str, Any]) -> Plant:
 
 
 def parse_controllers(text: str) -> tuple[str, ...]:
-    """``"place,lqr"`` -> ``("place", "lqr")``, each name checked against the registry."""
-    names = tuple(n.strip() for n in text.split(",") if n.strip())
-    if not names:
-        raise ConfigError("the controller list is empty; give one or more of: place, lqr, mpc")
-    if len(set(names)) != len(names):
-        raise ConfigError(f"controller list has duplicates: {','.join(names)}")
-    for name in names:
-        get_controller(name)
-    return names
+    """``"place,lqr"`` -> ``("place", "lqr")``: distinct registered names, no empty entry."""
+    return validate.name_list(text, "--controllers", valid=list_controllers(), what="controller")
 
 
 def parse_float(text: str, key: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise ConfigError(f"{key} must be a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise ConfigError(f"{key} must be a finite number, got {text!r}")
-    return value
+    """A finite number (:func:`common.validate.number`)."""
+    return validate.number(text, key)
 
 
 def _int(text: str, key: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise ConfigError(f"{key} must be an integer, got {text!r}") from None
+    return validate.integer(text, key)
 
 
 def _bool(text: str, key: str) -> bool:
-    lowered = text.strip().lower()
-    if lowered not in ("true", "false", "1", "0", "yes", "no"):
-        raise ConfigError(f"{key} must be true or false, got {text!r}")
-    return lowered in ("true", "1", "yes")
+    return validate.boolean(text, key)
+
+
+def _tuple(text: str, hint: Any, key: str) -> tuple[Any, ...]:
+    (item, *_) = typing.get_args(hint) or (float,)
+    if item is int:
+        return validate.integer_list(text, key, low=None, high=None, distinct=False)
+    return validate.numbers(text, key)
 
 
 def parse_value(text: str, hint: Any, key: str) -> Any:
-    """Parse ``text`` as the type ``hint`` (float, int, bool, str, tuple of floats, optional)."""
+    """Parse ``text`` as the type ``hint`` (float, int, bool, str, tuple of floats or ints, optional).
+
+    The range of a value is checked by the settings class it goes into; here only its type.
+    """
     args = typing.get_args(hint)
     if type(None) in args:
         if text.strip().lower() == "none":
             return None
         hint = next(a for a in args if a is not type(None))
     if typing.get_origin(hint) is tuple:
-        parts = [p for p in text.split(",") if p.strip()]
-        if not parts:
-            raise ConfigError(f"{key} needs at least one value, got {text!r}")
-        return tuple(parse_float(p, key) for p in parts)
+        return _tuple(text, hint, key)
     parsers = {float: parse_float, int: _int, bool: _bool}
     if hint in parsers:
         return parsers[hint](text, key)
-    return text.strip()
+    return validate.text(text, key)
 
 
 def _positive_int(text: str, key: str) -> int:
-    value = _int(text, key)
-    if value < 1:
-        raise ConfigError(f"{key} must be an integer >= 1, got {text!r}")
-    return value
+    return validate.integer(text, key, low=1, high=MAX_THREADS)
 
 
-_RUN_KEYS = {"K": parse_float, "seed": _int, "threads": _positive_int}
+def _rate(text: str, key: str) -> float:
+    return validate.number(text, key, low=0, low_open=True, unit="1/s")
+
+
+_RUN_KEYS: dict[str, Callable[[str, str], float | int]] = {
+    "K": _rate,
+    "seed": validate.seed,
+    "threads": _positive_int,
+}
 """Run-level ``--set`` keys and their parsers."""
 
 
 def split_assignment(assignment: str) -> tuple[str, str]:
+    """``"key=value"`` -> ``("key", "value")``; the key stripped, the value as given."""
     key, sep, value = assignment.partition("=")
     if not sep or not key.strip():
         raise ConfigError(f"--set takes key=value, got {assignment!r}")
-    return key.strip(), value
+    return validate.text(key, "--set key"), value
 
 
 def parse_plant_override(name: str, value: str, key: str) -> Any:
+    """The value of ``--set plant.<name>=value``: a field (``dt``, ``x0``, ...) or a parameter."""
     if name == "integrator":
-        return value.strip()
+        return validate.text(value, key)
     if name == "dt":
-        return parse_float(value, key)
+        return validate.number(value, key, low=0, low_open=True, unit="seconds")
     if name in _PLANT_FIELDS:
-        return parse_value(value, tuple[float, ...], key)
-    return parse_float(value, key)
+        return validate.numbers(value, key)
+    return validate.number(value, key)
 
 
 def _settings_override(current: Any, field_name: str, value: str, key: str) -> Any:
@@ -224,9 +222,7 @@ def resolve(
                 ["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)]
             )
             raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
-    steps = default_steps if steps is None else steps
-    if steps < 2:
-        raise ConfigError(f"--steps must be an integer >= 2, got {steps}")
+    steps = validate.integer(default_steps if steps is None else steps, "--steps", low=2, high=MAX_STEPS)
     spec = Specification(K=run["K"])
     config = RunConfig(
         plant, names, steps, spec, preset, run["seed"], run["threads"], plant_overrides, settings

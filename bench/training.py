@@ -12,8 +12,10 @@ from typing import TYPE_CHECKING
 
 from bench import provenance
 from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
+from common import validate
+from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.presets import get_preset
-from controllers.td3.settings import TD3Hyperparameters, TrainSettings
+from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
 from controllers.td3.store import ModelKey, ModelStore
 from plants import ConfigError, Plant, make_plant
 
@@ -43,7 +45,11 @@ def resolve_training(
     """Validate a training request: ``--set`` takes ``plant.<field or parameter>`` and any
     :class:`~controllers.td3.settings.TD3Hyperparameters` field (``actor_lr=3e-4``)."""
     base = make_plant(plant)
-    get_preset(preset, plant)
+    chosen = get_preset(preset, plant)
+    seed = validate.seed(seed, "--seed")
+    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    if steps is not None:
+        steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
     plant_changes: dict[str, object] = {}
     hyper = TD3Hyperparameters()
     hints = typing.get_type_hints(TD3Hyperparameters)
@@ -58,6 +64,7 @@ def resolve_training(
             valid = ", ".join(["plant.<field or parameter>", *hints])
             raise ConfigError(f"unknown training setting {key!r}; valid: {valid}")
     resolved = apply_plant_overrides(base, plant_changes)
+    require_learning(chosen.total_steps if steps is None else steps, hyper)
     settings = TrainSettings(preset=preset, seed=seed, total_steps=steps, threads=threads, hyper=hyper)
     return TrainRequest(resolved, settings, ModelStore(store) if store else ModelStore())
 
@@ -172,14 +179,11 @@ def measure_training(
     from controllers.td3.population import train_population
     from controllers.td3.train import train
 
-    for name, value in (
-        ("--population", population),
-        ("--steps", steps),
-        ("--rounds", rounds),
-        ("--threads", threads),
-    ):
-        if value < 1:
-            raise ConfigError(f"{name} must be an integer >= 1, got {value}")
+    population = validate.integer(population, "--population", low=1, high=MAX_POPULATION)
+    steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
+    rounds = validate.integer(rounds, "--rounds", low=1, high=MAX_ROUNDS)
+    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    learning_starts = validate.integer(learning_starts, "learning_starts", low=0, high=MAX_TRAIN_STEPS)
     if learning_starts >= steps:
         raise ConfigError(f"--steps must exceed learning_starts ({learning_starts}), got {steps}")
     system = make_plant(plant)

@@ -6,19 +6,17 @@ written comma-separated (``--set lqr.Q=1,0.1``) and ``none`` restores a derived 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
-from plants import ConfigError
+from common import validate
+from common.limits import MAX_HORIZON, MAX_TRAIN_STEPS
 
 
-def _check_positive(values: tuple[float, ...] | None, what: str, *, strict: bool) -> None:
-    if values is None:
-        return
-    ok = all(math.isfinite(v) and (v > 0 if strict else v >= 0) for v in values)
-    if not values or not ok:
-        bound = "> 0" if strict else ">= 0"
-        raise ConfigError(f"{what} must be a non-empty list of finite numbers {bound}, got {values}")
+def _weights(settings: object, field: str, key: str, *, strict: bool) -> None:
+    """Validate (and store as floats) an optional vector of weights ``>= 0`` (``> 0`` if ``strict``)."""
+    values = getattr(settings, field)
+    if values is not None:
+        object.__setattr__(settings, field, validate.numbers(values, key, low=0, low_open=strict))
 
 
 @dataclass(frozen=True)
@@ -32,8 +30,11 @@ class PlaceSettings:
     dominant one, and distinct, as ``place`` requires for a single input)."""
 
     def __post_init__(self) -> None:
-        if self.poles is not None and not all(math.isfinite(p) and p < 0 for p in self.poles):
-            raise ConfigError(f"place.poles must be finite and negative (stable), got {self.poles}")
+        if self.poles is not None:
+            poles = validate.numbers(
+                self.poles, "place.poles", high=0, high_open=True, unit="1/s; negative: stable"
+            )
+            object.__setattr__(self, "poles", poles)
 
 
 @dataclass(frozen=True)
@@ -50,8 +51,9 @@ class LQRSettings:
     designs with ``lqr`` on the continuous-time linearisation."""
 
     def __post_init__(self) -> None:
-        _check_positive(self.Q, "lqr.Q", strict=False)
-        _check_positive(self.R, "lqr.R", strict=True)
+        _weights(self, "Q", "lqr.Q", strict=False)
+        _weights(self, "R", "lqr.R", strict=True)
+        object.__setattr__(self, "discrete", validate.boolean(self.discrete, "lqr.discrete"))
 
 
 @dataclass(frozen=True)
@@ -72,15 +74,14 @@ class MPCSettings:
     ``daqp``, ``osqp`` (QPs, linear plants only), ``sqp``, ``ipopt``."""
 
     def __post_init__(self) -> None:
-        if not isinstance(self.horizon, int) or self.horizon < 1:
-            raise ConfigError(f"mpc.horizon must be an integer >= 1 (samples), got {self.horizon!r}")
-        _check_positive(self.Q, "mpc.Q", strict=False)
-        _check_positive(self.R, "mpc.R", strict=True)
-        if self.terminal not in ("riccati", "none"):
-            raise ConfigError(f"mpc.terminal must be 'riccati' or 'none', got {self.terminal!r}")
-        solvers = ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt")
-        if self.solver not in solvers:
-            raise ConfigError(f"mpc.solver must be one of {', '.join(solvers)}, got {self.solver!r}")
+        horizon = validate.integer(self.horizon, "mpc.horizon", low=1, high=MAX_HORIZON, unit="samples")
+        object.__setattr__(self, "horizon", horizon)
+        _weights(self, "Q", "mpc.Q", strict=False)
+        _weights(self, "R", "mpc.R", strict=True)
+        terminal = validate.choice(self.terminal, "mpc.terminal", ("riccati", "none"))
+        solver = validate.choice(self.solver, "mpc.solver", ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt"))
+        object.__setattr__(self, "terminal", terminal)
+        object.__setattr__(self, "solver", solver)
 
 
 TD3_TRAINERS = ("population", "sb3")
@@ -101,8 +102,18 @@ class TD3Settings:
     for this preset and seed, else the population one (:meth:`ModelStore.preferred_trainer`)."""
     store: str | None = None
     """Model store directory; ``None``: the store shipped with the project (``models/``)."""
+    steps: int | None = None
+    """Training steps of the stored policy; ``None``: the preset's full length. An agent trained
+    with ``--steps N`` is stored apart from the full-length one (``<trainer>-seed<S>-steps<N>``),
+    and this selects it (1 to ``MAX_TRAIN_STEPS``)."""
 
     def __post_init__(self) -> None:
-        if self.trainer != "auto" and self.trainer not in TD3_TRAINERS:
-            valid = ", ".join(("auto", *TD3_TRAINERS))
-            raise ConfigError(f"td3.trainer must be one of {valid}, got {self.trainer!r}")
+        set_ = object.__setattr__
+        if self.preset is not None:
+            set_(self, "preset", validate.text(self.preset, "td3.preset"))
+        set_(self, "seed", validate.seed(self.seed, "td3.seed"))
+        set_(self, "trainer", validate.choice(self.trainer, "td3.trainer", ("auto", *TD3_TRAINERS)))
+        if self.store is not None:
+            set_(self, "store", validate.text(self.store, "td3.store"))
+        if self.steps is not None:
+            set_(self, "steps", validate.integer(self.steps, "td3.steps", low=1, high=MAX_TRAIN_STEPS))

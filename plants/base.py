@@ -17,7 +17,6 @@ limits.
 from __future__ import annotations
 
 import dataclasses
-import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -25,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from common import validate
 from common.errors import ConfigError
 from plants.ops import NUMPY, Ops, casadi_ops
 
@@ -103,15 +103,7 @@ def _stack(parts: Sequence[Any]) -> np.ndarray:
 
 
 def _finite_tuple(values: Sequence[float], what: str, n: int | None = None) -> tuple[float, ...]:
-    try:
-        out = tuple(float(v) for v in values)
-    except (TypeError, ValueError) as exc:
-        raise ConfigError(f"{what} must be a sequence of numbers, got {values!r}") from exc
-    if n is not None and len(out) != n:
-        raise ConfigError(f"{what} must have {n} entries, got {len(out)}: {out}")
-    if not all(math.isfinite(v) for v in out):
-        raise ConfigError(f"{what} must be finite, got {out}")
-    return out
+    return validate.numbers(values, what, n=n)
 
 
 @dataclass(frozen=True)
@@ -171,22 +163,38 @@ class Plant:
             )
         set_(self, "x0", _finite_tuple(self.x0, "x0", n_x))
         set_(self, "y_ref", _finite_tuple(self.y_ref, "y_ref", n_y))
-        try:
-            dt = float(self.dt)
-        except (TypeError, ValueError) as exc:
-            raise ConfigError(f"dt must be a number, got {self.dt!r}") from exc
-        if not (math.isfinite(dt) and dt > 0):
-            raise ConfigError(f"dt must be a finite number > 0 (seconds), got {self.dt!r}")
-        set_(self, "dt", dt)
+        set_(self, "dt", validate.number(self.dt, "dt", low=0, low_open=True, unit="seconds"))
         if self.update_rule is None and self.integrator not in INTEGRATORS:
             raise ConfigError(f"unknown integrator {self.integrator!r}; valid: {', '.join(INTEGRATORS)}")
-        params = dict(self.params)
-        values = _finite_tuple(list(params.values()), f"parameters of {self.name!r}")
-        set_(self, "params", MappingProxyType(dict(zip(params, values, strict=True))))
+        params = {k: validate.number(v, f"parameter {k} of {self.name!r}") for k, v in self.params.items()}
+        set_(self, "params", MappingProxyType(params))
         set_(self, "angle_outputs", tuple(bool(a) for a in self.angle_outputs) or (False,) * n_y)
         set_(self, "angle_states", tuple(bool(a) for a in self.angle_states) or (False,) * n_x)
         if len(self.angle_outputs) != n_y or len(self.angle_states) != n_x:
             raise ConfigError("angle_outputs / angle_states must have one flag per output / state")
+        self._probe()
+
+    def _probe(self) -> None:
+        """Refuse parameters with which the dynamics cannot be evaluated at all.
+
+        Finite parameters can still break the equations (``m = 0`` divides by zero, ``wn = 1e300``
+        overflows ``wn**2`` on Python floats): that is a bad input, found here once, at ``x0`` with the
+        middle of the input bounds, rather than as a traceback in whatever evaluates the plant first.
+        """
+        x, u = np.asarray(self.x0), (np.asarray(self.u_low) + np.asarray(self.u_high)) / 2
+        try:
+            with np.errstate(all="ignore"):
+                values = np.concatenate([self.f(x, u), self.step(x, u), self.output(x)])
+        except (ArithmeticError, ValueError) as exc:
+            raise ConfigError(
+                f"the dynamics of {self.name!r} cannot be evaluated with params {dict(self.params)} "
+                f"and dt={self.dt:g} ({type(exc).__name__}: {exc})"
+            ) from None
+        if not np.all(np.isfinite(values)):
+            raise ConfigError(
+                f"the dynamics of {self.name!r} are not finite at x0={list(self.x0)} with params "
+                f"{dict(self.params)} and dt={self.dt:g}: a parameter or dt is too large"
+            )
 
     # -- sizes and bounds -------------------------------------------------------------------------
     @property

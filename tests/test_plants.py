@@ -144,7 +144,7 @@ def test_wrap_angle_is_shortest_signed_angle():
         ({"u_low": (1.0,), "u_high": (1.0,)}, "empty"),
         ({"u_low": (2.0,), "u_high": (-2.0,)}, "empty"),
         ({"x0": (float("inf"),)}, "finite"),
-        ({"x0": (1.0, 2.0)}, "1 entries"),
+        ({"x0": (1.0, 2.0)}, "x0 must have 1 entry, got 2"),
         ({"integrator": "leapfrog"}, "valid: euler, rk4"),
         ({"colour": "red"}, "unknown plant field"),
     ],

@@ -300,7 +300,7 @@ def test_random_init_defaults_and_custom_boxes():
         ({"K": math.nan}, "K must be a finite number > 0"),
         ({"lambda1": -0.1}, "lambda1 must be a finite number >= 0"),
         ({"w2": math.inf}, "w2 must be a finite number >= 0"),
-        ({"w1": "one"}, "w1 must be a number"),
+        ({"w1": "one"}, "w1 must be a finite number >= 0, got 'one'"),
     ],
 )
 def test_invalid_reward_weights_are_rejected(kwargs, match):
@@ -311,13 +311,13 @@ def test_invalid_reward_weights_are_rejected(kwargs, match):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"episode_steps": 0}, "episode_steps must be an integer >= 1"),
-        ({"episode_steps": 2.5}, "episode_steps must be an integer >= 1"),
-        ({"episode_steps": True}, "episode_steps must be an integer >= 1"),
-        ({"random_init": "yes"}, "random_init must be True or False"),
+        ({"episode_steps": 0}, r"episode_steps must be an integer in \[1, 100000\]"),
+        ({"episode_steps": 2.5}, r"episode_steps must be an integer in \[1, 100000\]"),
+        ({"episode_steps": True}, r"episode_steps must be an integer in \[1, 100000\]"),
+        ({"random_init": "maybe"}, "random_init must be true or false"),
         ({"init_high": (1.0,)}, "only used with random_init=True"),
         ({"random_init": True, "init_low": (1.0,), "init_high": (0.0,)}, "init_low <= init_high"),
-        ({"random_init": True, "init_high": (math.nan,)}, "init_high must be finite"),
+        ({"random_init": True, "init_high": (math.nan,)}, "init_high must be a finite number"),
     ],
 )
 def test_invalid_env_settings_are_rejected(kwargs, match):
@@ -329,7 +329,7 @@ def test_invalid_environment_arguments_are_rejected():
     settings = EnvSettings(random_init=True, init_high=(1.0,))
     with pytest.raises(ConfigError, match=r"one entry per state \('theta', 'theta_dot'\)"):
         ResponseShapingEnv("pendulum", settings=settings)
-    with pytest.raises(ConfigError, match="reference must be 1 finite"):
+    with pytest.raises(ConfigError, match="reference must have 1 entry, got 2"):
         ResponseShapingEnv("pendulum", reference=[1.0, 2.0])
     with pytest.raises(ConfigError, match="unknown plant 'nope'; valid:"):
         ResponseShapingEnv("nope")

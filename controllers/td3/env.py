@@ -16,16 +16,16 @@ policy is trained on exactly the system it is tested on.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from numbers import Integral
 from typing import Any
 
 import gymnasium
 import numpy as np
 from gymnasium import spaces
 
+from common import validate
+from common.limits import MAX_STEPS
 from controllers.base import Feedforward
 from plants import ConfigError, Plant, make_plant, wrap_angle
 
@@ -36,15 +36,7 @@ _ENTRY_POINT = "controllers.td3.env:ResponseShapingEnv"
 
 
 def _number(name: str, value: Any, *, positive: bool) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"reward weight {name} must be a number, got {value!r}") from None
-    if not math.isfinite(v) or v < 0 or (positive and v == 0):
-        raise ConfigError(
-            f"reward weight {name} must be a finite number {'> 0' if positive else '>= 0'}, got {value!r}"
-        )
-    return v
+    return validate.number(value, f"reward weight {name}", low=0, low_open=positive)
 
 
 @dataclass(frozen=True)
@@ -68,15 +60,7 @@ class RewardWeights:
 
 
 def _bounds(values: Sequence[float] | None, what: str) -> tuple[float, ...] | None:
-    if values is None:
-        return None
-    try:
-        out = tuple(float(v) for v in values)
-    except (TypeError, ValueError):
-        raise ConfigError(f"{what} must be a sequence of numbers (one per state), got {values!r}") from None
-    if not all(math.isfinite(v) for v in out):
-        raise ConfigError(f"{what} must be finite, got {out}")
-    return out
+    return None if values is None else validate.numbers(values, what)
 
 
 @dataclass(frozen=True)
@@ -94,13 +78,10 @@ class EnvSettings:
     """Upper corner; ``None``: pi on angle states and 1.0 on the others (Pendulum-v1's reset range)."""
 
     def __post_init__(self) -> None:
-        steps = self.episode_steps
-        if isinstance(steps, bool) or not isinstance(steps, Integral) or steps < 1:
-            raise ConfigError(f"episode_steps must be an integer >= 1, got {steps!r}")
-        object.__setattr__(self, "episode_steps", int(steps))
-        if not isinstance(self.random_init, bool | np.bool_):
-            raise ConfigError(f"random_init must be True or False, got {self.random_init!r}")
-        object.__setattr__(self, "random_init", bool(self.random_init))
+        steps = validate.integer(self.episode_steps, "episode_steps", low=1, high=MAX_STEPS)
+        object.__setattr__(self, "episode_steps", steps)
+        random_init = bool(self.random_init) if isinstance(self.random_init, np.bool_) else self.random_init
+        object.__setattr__(self, "random_init", validate.boolean(random_init, "random_init"))
         low, high = _bounds(self.init_low, "init_low"), _bounds(self.init_high, "init_high")
         if not self.random_init and (low is not None or high is not None):
             raise ConfigError("init_low / init_high are only used with random_init=True; set it or drop them")
@@ -566,10 +547,11 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
 
     @staticmethod
     def _vector(values: Any, n: int, what: str) -> np.ndarray:
-        v = np.array(values, dtype=float)  # a copy: the caller's array may change later
-        if v.shape != (n,) or not np.all(np.isfinite(v)):
-            raise ConfigError(f"{what} must be {n} finite number(s), got {np.asarray(values).tolist()}")
-        return v
+        items = np.asarray(values, dtype=object)
+        if items.ndim != 1:
+            raise ConfigError(f"{what} must be {n} finite number(s), got {items.tolist()}")
+        # A new array: the caller's may change later.
+        return np.array(validate.numbers(items.tolist(), what, n=n))
 
 
 def register_env() -> None:

@@ -2,10 +2,19 @@
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass, field
 
-from plants import ConfigError
+from common import validate
+from common.errors import ConfigError
+from common.limits import (
+    MAX_BATCH,
+    MAX_BUFFER,
+    MAX_GRADIENT_STEPS,
+    MAX_LAYERS,
+    MAX_THREADS,
+    MAX_TRAIN_STEPS,
+    MAX_WIDTH,
+)
 
 
 @dataclass(frozen=True)
@@ -41,24 +50,57 @@ class TD3Hyperparameters:
     """Gradient steps per environment step."""
 
     def __post_init__(self) -> None:
-        positive = {
-            "actor_lr": self.actor_lr,
-            "critic_lr": self.critic_lr,
-            "batch_size": self.batch_size,
-            "buffer_size": self.buffer_size,
-            "tau": self.tau,
-            "policy_delay": self.policy_delay,
-            "gradient_steps": self.gradient_steps,
+        set_ = object.__setattr__
+        for name in ("actor_lr", "critic_lr"):
+            set_(self, name, validate.number(getattr(self, name), name, low=0, low_open=True))
+        set_(self, "gamma", validate.number(self.gamma, "gamma", low=0, high=1, low_open=True))
+        set_(self, "tau", validate.number(self.tau, "tau", low=0, high=1, low_open=True))
+        for name in ("exploration_noise", "target_noise", "target_noise_clip"):
+            set_(self, name, validate.number(getattr(self, name), name, low=0))
+        integers = {
+            "batch_size": (1, MAX_BATCH),
+            "buffer_size": (1, MAX_BUFFER),
+            "policy_delay": (1, MAX_TRAIN_STEPS),
+            "learning_starts": (0, MAX_TRAIN_STEPS),
+            "gradient_steps": (1, MAX_GRADIENT_STEPS),
         }
-        for name, value in positive.items():
-            if not (math.isfinite(value) and value > 0):
-                raise ConfigError(f"td3 {name} must be a finite number > 0, got {value!r}")
-        if not (0 < self.gamma <= 1 and self.tau <= 1):
-            raise ConfigError(f"td3 gamma and tau must lie in (0, 1], got {self.gamma}, {self.tau}")
-        if not self.hidden or any(w < 1 for w in self.hidden):
-            raise ConfigError(f"td3 hidden must list positive layer widths, got {self.hidden}")
-        if min(self.exploration_noise, self.target_noise, self.target_noise_clip, self.learning_starts) < 0:
-            raise ConfigError("td3 noise levels and learning_starts must be >= 0")
+        for name, (low, high) in integers.items():
+            set_(self, name, validate.integer(getattr(self, name), name, low=low, high=high))
+        hidden = validate.integer_list(self.hidden, "hidden", low=1, high=MAX_WIDTH, distinct=False)
+        if len(hidden) > MAX_LAYERS:
+            raise ConfigError(f"hidden takes at most {MAX_LAYERS} layer widths, got {len(hidden)}")
+        set_(self, "hidden", hidden)
+
+
+def require_learning(
+    total_steps: int, hyper: TD3Hyperparameters, key: str = "--steps", *, settable: bool = True
+) -> None:
+    """Refuse a training too short to learn anything.
+
+    SB3 (and the population trainer, step for step) makes its first gradient step only after
+    ``learning_starts`` environment steps, so a shorter training would store the untrained random
+    initialisation as a policy. ``settable``: whether the command takes ``--set learning_starts=N``
+    (``bench train`` does; a sweep trains with the default hyperparameters).
+
+    Raises
+    ------
+    ConfigError
+        If ``total_steps <= hyper.learning_starts``; the message gives the minimum and how to lower
+        ``learning_starts``.
+    """
+    starts = hyper.learning_starts
+    if total_steps <= starts:
+        lower = (
+            f", or lower learning_starts with --set learning_starts=N (N < {total_steps})"
+            if settable
+            else " (this command trains with the default hyperparameters; bench train takes "
+            "--set learning_starts=N)"
+        )
+        raise ConfigError(
+            f"a training of {total_steps} steps learns nothing: its first {starts} (learning_starts) are "
+            f"random actions without a gradient step, so the stored agent would be untrained; give {key} "
+            f"{starts + 1} or more{lower}"
+        )
 
 
 @dataclass(frozen=True)
@@ -77,7 +119,13 @@ class TrainSettings:
     """Algorithm hyperparameters."""
 
     def __post_init__(self) -> None:
-        if self.total_steps is not None and self.total_steps < 1:
-            raise ConfigError(f"--steps must be an integer >= 1, got {self.total_steps}")
-        if self.threads < 1:
-            raise ConfigError(f"threads must be an integer >= 1, got {self.threads}")
+        set_ = object.__setattr__
+        set_(self, "preset", validate.text(self.preset, "preset"))
+        set_(self, "seed", validate.seed(self.seed, "seed"))
+        if self.total_steps is not None:
+            steps = validate.integer(self.total_steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
+            require_learning(steps, self.hyper)
+            set_(self, "total_steps", steps)
+        set_(self, "threads", validate.integer(self.threads, "threads", low=1, high=MAX_THREADS))
+        if not isinstance(self.hyper, TD3Hyperparameters):
+            raise ConfigError(f"hyper must be TD3Hyperparameters, got {type(self.hyper).__name__}")
