@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import control
 import numpy as np
 
 from controllers.base import Specification
-from controllers.linear import StateFeedback, design_point
+from controllers.linear import StateFeedback, design_point, lqr_design
 from controllers.settings import LQRSettings
 from plants import ConfigError, Plant
 
@@ -39,11 +38,16 @@ def make(plant: Plant, settings: LQRSettings, spec: Specification) -> StateFeedb
     """LQR on the linearisation at the reference (the pendulum: hanging at ``theta = pi``).
 
     The specification's K is not used: LQR trades error against effort through Q and R instead.
+
+    Raises
+    ------
+    ConfigError
+        For weights of the wrong size, a plant that is not controllable at the reference, or a
+        design that fails numerically (see :func:`controllers.linear.lqr_design`).
     """
     Q, R = weights(plant, settings.Q, settings.R)
     lin = design_point(plant, discrete=settings.discrete)
-    design = control.dlqr if settings.discrete else control.lqr
-    gain, _, poles = design(lin.A, lin.B, Q, R)
+    gain, _, poles = lqr_design(plant, lin, Q, R)
     method = "dlqr on the discrete update" if settings.discrete else "lqr on the continuous linearisation"
     summary = {"method": method, "Q": np.diag(Q).tolist(), "R": np.diag(R).tolist()}
     # dlqr's closed-loop eigenvalues are discrete; also give them as continuous poles ln(z) / dt.

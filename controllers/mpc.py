@@ -39,11 +39,10 @@ from __future__ import annotations
 from typing import Any
 
 import casadi as ca
-import control
 import numpy as np
 
 from controllers.base import STATUS_OK, Feedforward, Specification
-from controllers.linear import design_point
+from controllers.linear import design_point, lqr_design
 from controllers.lqr import weights
 from controllers.settings import MPCSettings
 from plants import ConfigError, Plant, SymbolicModel
@@ -95,8 +94,8 @@ def terminal_design(plant: Plant, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndar
         Solution of the discrete algebraic Riccati equation, the infinite-horizon cost-to-go.
     """
     lin = design_point(plant, discrete=True)
-    gain, riccati, _ = control.dlqr(lin.A, lin.B, Q, R)
-    return np.atleast_2d(gain), np.atleast_2d(riccati)
+    gain, riccati, _ = lqr_design(plant, lin, Q, R, "the MPC's terminal design (dlqr)")
+    return gain, riccati
 
 
 def shooting_cost(
@@ -229,6 +228,8 @@ class CondensedQP(_Shooting):
         if ca.depends_on(hess, ca.vertcat(U, *params)):
             raise ConfigError("the MPC cost is not quadratic in the inputs: the plant is not affine")
         self._H = ca.DM(ca.evalf(hess))
+        if not np.all(np.isfinite(np.array(self._H))):
+            raise ConfigError("the MPC's QP Hessian is not finite: the weights Q, R are too large")
         self._data = self._shift_function("mpc_qp_data", params, ca.substitute(grad, U, 0 * U))
         self._dual = solver == "osqp"
         if solver == "qrqp":
@@ -371,24 +372,31 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
     Raises
     ------
     ConfigError
-        For weights of the wrong size, or a QP solver on a nonlinear plant.
+        For weights of the wrong size, a QP solver on a nonlinear plant, a plant that is not
+        controllable at the reference, or a terminal design or set-up that fails numerically.
     """
     Q, R = weights(plant, settings.Q, settings.R)
     gain, riccati = terminal_design(plant, Q, R)
     P = riccati if settings.terminal == "riccati" else np.zeros_like(riccati)
     model = plant.symbolic()
     solver = resolve_solver(settings.solver, plant, model)
-    U, params, cost = shooting_cost(model, settings.horizon, Q, R, P)
     design = {
         "horizon": settings.horizon,
         "Q": np.diag(Q).tolist(),
         "R": np.diag(R).tolist(),
         "terminal": settings.terminal,
     }
-    if solver in QP_SOLVERS:
-        backend: CondensedQP | ShootingNLP = CondensedQP(U, params, cost, plant.bounds, solver)
-        design["formulation"] = f"condensed QP, {solver}"
-    else:
-        backend = ShootingNLP(U, params, cost, plant.bounds, solver)
-        design["formulation"] = "shooting NLP, " + ("sqpmethod + qrqp" if solver == "sqp" else solver)
+    try:
+        U, params, cost = shooting_cost(model, settings.horizon, Q, R, P)
+        if solver in QP_SOLVERS:
+            backend: CondensedQP | ShootingNLP = CondensedQP(U, params, cost, plant.bounds, solver)
+            design["formulation"] = f"condensed QP, {solver}"
+        else:
+            backend = ShootingNLP(U, params, cost, plant.bounds, solver)
+            design["formulation"] = "shooting NLP, " + ("sqpmethod + qrqp" if solver == "sqp" else solver)
+    except RuntimeError as exc:  # CasADi refuses the problem at set-up
+        raise ConfigError(
+            f"MPC set-up failed for {plant.name!r} (horizon {settings.horizon}, solver {solver}): "
+            f"{_first_line(exc)}"
+        ) from None
     return MPC(plant, backend, gain, design)

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+from collections import Counter
+from collections.abc import Sequence
+
 import control
 import numpy as np
 
 from controllers.base import Specification
-from controllers.linear import StateFeedback, design_point
+from controllers.linear import DESIGN_ERRORS, StateFeedback, design_point, require_finite
 from controllers.settings import PlaceSettings
-from plants import ConfigError, Plant
+from plants import ConfigError, Linearisation, Plant
 
 
 def default_poles(n_x: int, K: float) -> tuple[float, ...]:
@@ -22,10 +25,36 @@ def make(plant: Plant, settings: PlaceSettings, spec: Specification) -> StateFee
     The gain is designed in continuous time (the specification is ``e' + K e = 0``) and applied to
     the sampled plant, as an engineer would; at ``dt = 0.05`` s the discretisation shifts a pole at
     ``-K`` to about ``ln(1 - K dt) / dt`` (``-4.46`` for ``K = 4``).
+
+    Raises
+    ------
+    ConfigError
+        For the wrong number of poles, a pole repeated more often than ``B`` has independent
+        columns, a plant that is not controllable at the reference, or a non-finite gain.
     """
     poles = settings.poles if settings.poles is not None else default_poles(plant.n_x, spec.K)
     if len(poles) != plant.n_x:
         raise ConfigError(f"place.poles needs {plant.n_x} poles for {plant.name!r}, got {len(poles)}")
     lin = design_point(plant, discrete=False)
-    gain = control.place(lin.A, lin.B, np.asarray(poles))
+    _require_placeable(plant, lin, poles)
+    try:
+        with np.errstate(all="ignore"):  # overflow shows up as the failure or as a non-finite gain
+            gain = control.place(lin.A, lin.B, np.asarray(poles))
+    except DESIGN_ERRORS as exc:
+        raise ConfigError(f"pole placement failed for {plant.name!r} at poles {list(poles)}: {exc}") from None
+    require_finite(f"pole placement at poles {list(poles)}", gain=gain)
     return StateFeedback("place", plant, gain, {"poles": list(poles)})
+
+
+def _require_placeable(plant: Plant, lin: Linearisation, poles: Sequence[float]) -> None:
+    """``place`` (scipy's ``place_poles``) can give a pole at most ``rank(B)`` times."""
+    rank = int(np.linalg.matrix_rank(lin.B))
+    counts = Counter(poles)
+    repeated = {pole: n for pole, n in counts.items() if n > rank}
+    if repeated:
+        listing = ", ".join(f"{pole:g} ({n} times)" for pole, n in repeated.items())
+        raise ConfigError(
+            f"place.poles repeats {listing}, but with {rank} independent input(s) (rank of B) each pole "
+            f"may appear at most {rank} time(s): give distinct poles, e.g. place.poles="
+            + ",".join(f"{p:g}" for p in default_poles(plant.n_x, -min(poles)))
+        )

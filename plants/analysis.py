@@ -109,11 +109,29 @@ def equilibrium(
     m = plant.symbolic()
     z = ca.vertcat(m.x, m.u)
     ref = ca.SX.sym("r", plant.n_y)
-    residual = ca.Function("residual", [z, ref], [ca.vertcat(m.f, m.y - ref)])
+    equations = ca.vertcat(m.f, m.y - ref)
+    residual = ca.Function("residual", [z, ref], [equations])
+    unreachable = f"no steady state of {plant.name!r} reaches the reference y_ref={y_ref.tolist()}"
+    rank = ca.sprank(ca.jacobian(equations, z))
+    if rank < z.numel():
+        # CasADi's Newton refuses such a system at set-up (a RuntimeError): say why instead.
+        raise ConfigError(
+            f"{unreachable}: the steady-state equations f(x, u) = 0, y(x) = y_ref do not depend on "
+            f"enough of x and u (structural rank {rank} of {z.numel()}), so the input cannot hold the "
+            "output at a reference; is an input gain or another parameter zero?"
+        )
     solver = ca.rootfinder("steady_state", "newton", residual, {"error_on_fail": False})
     guess = np.asarray(plant.x0 if x_guess is None else x_guess, dtype=float)
     z0 = np.concatenate([guess.reshape(plant.n_x), np.zeros(plant.n_u)])
-    z_ss = np.array(solver(z0, y_ref), dtype=float).ravel()
+    try:
+        z_ss = np.array(solver(z0, y_ref), dtype=float).ravel()
+    except RuntimeError as exc:  # a numerically singular Jacobian on the way, for instance
+        raise ConfigError(f"{unreachable}: Newton's method failed ({_last_line(exc)})") from None
     if not (np.all(np.isfinite(z_ss)) and np.allclose(np.array(residual(z_ss, y_ref)), 0, atol=1e-8)):
-        raise ConfigError(f"no steady state of {plant.name!r} reaches the reference y_ref={y_ref.tolist()}")
+        raise ConfigError(unreachable)
     return z_ss[: plant.n_x], z_ss[plant.n_x :]
+
+
+def _last_line(exc: Exception) -> str:
+    lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+    return lines[-1] if lines else type(exc).__name__
