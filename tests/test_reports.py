@@ -6,6 +6,7 @@ import ast
 import base64
 import dataclasses
 import json
+import math
 import re
 from html.parser import HTMLParser
 from pathlib import Path
@@ -265,3 +266,103 @@ def test_stored_training_curves_add_a_training_figure(tmp_path: Path) -> None:
     curve.drop(columns="return").to_csv(run_dir / "training_curves.csv", index=False)
     with pytest.raises(ReportError, match="return"):
         reports.render(run_dir)
+
+
+# -- figures from extreme but finite data (and from the record of a diverged episode) ----------------
+
+BIG = 1.7e308
+"""Near the float maximum (1.797e308): the range of two such values overflows."""
+
+
+def _extreme(trajectories: pd.DataFrame, case: str) -> pd.DataFrame:
+    """``trajectories`` with the place rows changed as ``case`` says."""
+    frame = trajectories.copy()
+    place = frame["controller"] == "place"
+    if case == "near the float maximum":
+        frame.loc[place, ["y", "e", "u_cmd", "u", "x_x"]] = [BIG, -BIG, -BIG, BIG, BIG]
+        frame.loc[place & (frame["k"] % 2 == 0), ["y", "u"]] = [-BIG, -BIG]
+        frame["t"] = frame["k"] * 2.9e306  # times up to 1.7e308
+    elif case == "flat":
+        frame[["y", "e", "u_cmd", "u", "r", "x_x"]] = 0.0
+    elif case == "flat and tiny":
+        frame[["y", "e", "u_cmd", "u", "r", "x_x"]] = 1e-320
+    elif case == "all NaN after a divergence":
+        frame.loc[place, ["y", "e", "u_cmd", "u", "x_x", "step_ms"]] = np.nan
+    elif case == "one sample":  # a controller stopped at its first sample: the state, no input
+        frame = frame[~place | (frame["k"] == 0)].copy()
+        frame.loc[place, ["u_cmd", "u"]] = np.nan
+        frame.loc[place, "status"] = "stopped: controller returned the non-finite command [nan]"
+    return frame
+
+
+@pytest.mark.parametrize(
+    "case", ["near the float maximum", "flat", "flat and tiny", "all NaN after a divergence", "one sample"]
+)
+@pytest.mark.parametrize("bounds", [(-1.0, 1.0), (-1e308, 1e308), (-BIG, BIG), (-1e-300, 1e-300)])
+def test_figures_are_drawn_from_any_finite_data(
+    tmp_path: Path, case: str, bounds: tuple[float, float]
+) -> None:
+    run_dir = write_run(tmp_path / "run")
+    config = _config()
+    config["plant"] |= {"u_low": [bounds[0]], "u_high": [bounds[1]]}
+    (run_dir / "config.json").write_text(json.dumps(config), encoding="utf-8")
+    _extreme(_trajectories(), case).to_csv(run_dir / "trajectories.csv", index=False)
+    written = reports.render(run_dir)
+    pngs = [path for path in written if path.suffix == ".png"]
+    assert len(pngs) == 3 and all(path.read_bytes().startswith(PNG_SIGNATURE) for path in pngs)
+
+
+def _input_caption(run_dir: Path) -> str:
+    markdown = (run_dir / "report.md").read_text(encoding="utf-8")
+    return next(line for line in markdown.splitlines() if "figures/input.png" in line)
+
+
+@pytest.mark.parametrize(
+    ("bounds", "drawn"), [((-1.0, 1.0), True), ((-1e308, 1e308), False), ((-1e9, 1e9), False)]
+)
+def test_input_bounds_far_outside_the_inputs_are_named_not_drawn(
+    tmp_path: Path, bounds: tuple[float, float], drawn: bool
+) -> None:
+    run_dir = write_run(tmp_path / "run")
+    config = _config()
+    config["plant"] |= {"u_low": [bounds[0]], "u_high": [bounds[1]]}
+    (run_dir / "config.json").write_text(json.dumps(config), encoding="utf-8")
+    reports.render(run_dir)
+    caption = _input_caption(run_dir)
+    assert ("and the input bounds." in caption) is drawn
+    assert (f"The input bounds [{bounds[0]:.3g}, {bounds[1]:.3g}] lie far outside" in caption) is not drawn
+
+
+def test_views_of_extreme_data_are_finite_and_drawn_in_a_power_of_ten() -> None:
+    from reports.figures import _bounds_drawn, _view
+
+    view = _view(np.array([-BIG, BIG, np.nan, np.inf]))
+    assert math.isfinite(view.low) and math.isfinite(view.high) and view.low < -BIG and view.high > BIG
+    assert view.unit == 1e308 and view.label("u") == "u (× 1e+308)"
+    assert np.isfinite(view.draw(np.array([-BIG, BIG]))).all()
+    assert _view(np.array([5.0, 5.0])) == _view(np.array([5.0])) and _view(np.array([5.0])).low < 5.0
+    assert _view(np.array([np.nan])).low == -1.0 and _view(np.array([np.nan])).high == 1.0
+    assert not _bounds_drawn(-1e308, 1e308, np.array([0.5]))  # their range overflows
+    assert _bounds_drawn(-1.0, 1.0, np.array([0.0, 0.0])) and _bounds_drawn(-1.0, 1.0, np.array([np.nan]))
+
+
+@pytest.mark.parametrize(
+    "settings",
+    [
+        ["--set", "plant.u_low=-1e308", "--set", "plant.u_high=1e308"],
+        ["--set", "plant.u_low=-1.7e308", "--set", "plant.u_high=1.7e308", "--set", "K=1e300"],
+        ["--set", "plant.x0=1e150"],
+        ["--set", "plant.dt=10", "--steps", "300"],
+        ["--set", "plant.x0=0", "--set", "plant.y_ref=0"],
+    ],
+)
+def test_bench_run_renders_reports_of_extreme_runs(tmp_path: Path, settings: list[str]) -> None:
+    from bench.cli import main
+
+    out = tmp_path / "run"
+    args = ["run", "--plant", "first_order", "--controllers", "place,lqr", *settings]
+    assert main([*args, "--out", str(out), "--no-progress"]) == 0
+    assert {"report.md", "report.html"} <= {path.name for path in out.iterdir()}
+    assert (out / "figures" / "input.png").read_bytes().startswith(PNG_SIGNATURE)
+    for name in ("metrics.csv", "trajectories.csv"):
+        assert "inf" not in (out / name).read_text(encoding="utf-8").lower()
