@@ -62,7 +62,9 @@ class RunConfig:
     preset: str | None = None
     """Paper preset named with ``--preset``: it sets K, the horizon and the TD3 policy."""
     seed: int = 0
-    """Root seed; the classical controllers here are deterministic, learned ones split it."""
+    """Recorded in ``config.json`` (and its provenance) and nothing else: no part of a ``bench run``
+    draws random numbers from it. The classical controllers are deterministic, and the stored TD3
+    policy is chosen by its own training seed, ``td3.seed``."""
     threads: int = 1
     """Threads the numerical libraries may use during the run (BLAS through threadpoolctl; torch's
     ``set_num_threads`` for learned controllers): the count can change results, so it is fixed and
