@@ -4,9 +4,13 @@ A controller is built once from a plant and its typed settings, reset at the sta
 and asked once per sample for the commanded input. It returns what it *wants*; the closed-loop harness
 saturates that command to the plant's bounds, identically for every controller, and logs both.
 
-The model-based controllers (``place``, ``lqr``, ``mpc``) read the plant's model (its dynamics,
-linearisation and equilibria) when they are built. TD3 does not: it is model-free and learns from
-interaction only. That asymmetry is the point of the comparison.
+The model-based controllers (``place``, ``lqr``, ``mpc``) design their laws from the plant's model
+(its linearisation or dynamics, and its equilibria) when they are built. TD3's policy is learned from
+interaction with the simulated plant and never reads its dynamics, but it is not model-free in the
+strict sense: its observation holds the target state ``x_tg``, the steady state whose output is the
+reference, which :class:`~controllers.td3.env.ErrorObserver` computes from the plant's equations with
+:func:`plants.equilibrium`, exactly as the feedforward of the others (:class:`Feedforward`) does. The
+comparison is between designed and learned control laws given the same steady-state target.
 """
 
 from __future__ import annotations

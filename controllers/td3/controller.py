@@ -1,10 +1,14 @@
-"""The trained TD3 agent as a controller of the benchmark (model-free: it never sees the model).
+"""The trained TD3 agent as a controller of the benchmark: a learned policy, fed one model-derived target.
 
 The policy is loaded from the model store and evaluated with deterministic actions. Each step it
 builds the paper's observation from the measured state and the reference with the same
 :class:`~controllers.td3.env.ErrorObserver` the training environment used, and scales its action
-from ``[-1, 1]`` to the input bounds. The plant is used only for its sizes, bounds and sample time
-(what a real deployment knows), never for its dynamics.
+from ``[-1, 1]`` to the input bounds. The policy was learned from interaction with the simulated
+plant and never reads its dynamics; the observer does, once per reference: the target state
+``x_tg`` in the observation is the steady state whose output is ``r``, found with
+:func:`plants.equilibrium` (Newton's method on the plant's equations ``f(x, u) = 0``, ``g(x) = r``),
+as the model-based controllers' feedforward finds it. Beyond that the plant supplies its output map
+and error (to form ``e`` from ``x``), its sizes, input bounds and sample time.
 """
 
 from __future__ import annotations
