@@ -253,6 +253,7 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
         controllers=",".join(("td3", *CLASSICAL)),
         store=args.store,
         steps=args.steps,
+        command=shlex.join(["bench", *argv]),
     )
     out = args.out if args.out is not None else default_out_dir("reproduce")
     require_fresh(out)  # before the long part, not only when writing
@@ -329,6 +330,7 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
         controllers=args.controllers,
         store=args.store,
         steps=args.steps,
+        command=shlex.join(["bench", *argv]),
     )
     out = args.out if args.out is not None else default_out_dir("sweep")
     require_fresh(out)  # before the long part, not only when writing

@@ -8,6 +8,11 @@ The published metrics are compared with the median across seeds under the tolera
 :data:`TOLERANCES`, and everything is written to an output folder from which ``bench report``
 renders the report again without recomputing anything.
 
+With ``--steps N`` the reproduction trains and evaluates the agents of ``N`` training steps, which
+the store keeps apart from the full-length ones (``<trainer>-seed<S>-steps<N>``): a short trial run
+never replaces a stored full-length agent. The agents' metadata records the ``bench reproduce``
+command that trained them.
+
 Files written (atomically, see :class:`common.atomic.StagedDirectory`):
 
 - ``metrics.csv``: the columns of ``bench run``'s ``metrics.csv`` plus ``preset`` and ``seed`` (empty

@@ -29,10 +29,12 @@ from common.signals import init_worker
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
-from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
+from controllers.td3.store import ModelKey, ModelStore, config_hash, model_key
 from plants import ConfigError
 
 TRAINERS = TD3_TRAINERS
+API_COMMAND = "(called from Python: bench.sweep)"
+"""What an agent's metadata records as its command where no command line is given."""
 EXECUTORS = ("local", "ray")
 WORKERS = 2
 """Training processes of the local executor (and CPUs of a Ray instance it starts): the cores here."""
@@ -51,15 +53,24 @@ class SweepPlan:
     """Controllers evaluated per preset and seed (``td3`` and classical baselines at the preset's K)."""
     store: ModelStore
     steps: int | None = None
-    """Training steps per agent; ``None``: each preset's full length."""
+    """Training steps per agent; ``None``: each preset's full length. Agents of another length are
+    other agents (their own store entries, :class:`~controllers.td3.store.ModelKey`)."""
+    command: str = API_COMMAND
+    """The command line that made the plan, recorded in the metadata of every agent it trains."""
 
     def keys(self) -> list[ModelKey]:
-        """Every agent of the sweep, preset-major."""
-        return [ModelKey(get_preset(p).plant, p, s, self.trainer) for p in self.presets for s in self.seeds]
+        """Every agent of the sweep, preset-major, each once."""
+        keys = (
+            model_key(get_preset(p).plant, p, s, self.trainer, self.steps)
+            for p in self.presets
+            for s in self.seeds
+        )
+        return list(dict.fromkeys(keys))
 
     def td3_overrides(self, seed: int) -> list[str]:
         """The ``--set`` assignments that make ``td3`` evaluate this sweep's agent of ``seed``."""
-        return [f"td3.seed={seed}", f"td3.trainer={self.trainer}", f"td3.store={self.store.root}"]
+        chosen = [f"td3.seed={seed}", f"td3.trainer={self.trainer}", f"td3.store={self.store.root}"]
+        return chosen if self.steps is None else [*chosen, f"td3.steps={self.steps}"]
 
 
 def select_presets(names: str | None, table: str | None) -> tuple[str, ...]:
@@ -91,8 +102,10 @@ def make_plan(
     controllers: str,
     store: Path | None = None,
     steps: int | None = None,
+    command: str = API_COMMAND,
 ) -> SweepPlan:
-    """Validate the command-line inputs of a sweep."""
+    """Validate the command-line inputs of a sweep; ``command`` is the command line that asks for it
+    (``shlex.join(["bench", *argv])``), recorded with every agent trained."""
     if trainer not in TRAINERS:
         raise ConfigError(f"unknown trainer {trainer!r}; valid: {', '.join(TRAINERS)}")
     names = parse_controllers(controllers)
@@ -100,31 +113,36 @@ def make_plan(
         steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
         require_learning(steps, TD3Hyperparameters(), settable=False)
     root = ModelStore(store) if store else ModelStore()
-    return SweepPlan(select_presets(presets_arg, table), parse_seeds(seeds), trainer, names, root, steps)
+    chosen = select_presets(presets_arg, table)
+    return SweepPlan(chosen, parse_seeds(seeds), trainer, names, root, steps, command)
 
 
-def expected_hash(key: ModelKey, steps: int | None) -> str:
-    """The configuration hash an agent of ``key`` trained now would carry."""
-    from controllers.td3.store import config_hash
+def expected_config(key: ModelKey) -> dict[str, Any]:
+    """The training configuration an agent of ``key`` trained now would carry."""
     from controllers.td3.train import training_config
     from plants import make_plant
 
-    preset = get_preset(key.preset)
-    config = training_config(make_plant(key.plant), preset, TrainSettings(key.preset, key.seed, steps))
-    return config_hash({**config, "trainer": key.trainer})
+    settings = TrainSettings(key.preset, key.seed, key.steps)
+    config = training_config(make_plant(key.plant), get_preset(key.preset), settings)
+    return {**config, "trainer": key.trainer}
+
+
+def expected_hash(key: ModelKey) -> str:
+    """The configuration hash an agent of ``key`` trained now would carry."""
+    return config_hash(expected_config(key))
 
 
 def missing(plan: SweepPlan) -> list[ModelKey]:
-    """Agents without a verified stored model of the expected configuration."""
-    todo = []
-    for key in plan.keys():
-        try:
-            done = plan.store.metadata(key).get("config_hash") == expected_hash(key, plan.steps)
-        except ModelStoreError:
-            done = False
-        if not done:
-            todo.append(key)
-    return todo
+    """Agents without a verified stored model of the expected configuration (a damaged entry is
+    missing: training replaces it).
+
+    Raises
+    ------
+    ModelStoreError
+        Before any training, if a verified agent of another configuration is stored at a key of the
+        plan: it would never be replaced (:meth:`~controllers.td3.store.ModelStore.holds`).
+    """
+    return [key for key in plan.keys() if not plan.store.holds(key, expected_config(key))]
 
 
 class _Reporter:
@@ -147,18 +165,29 @@ class _Reporter:
 
 
 def train_task(
-    keys: Sequence[ModelKey], trainer: str, steps: int | None, store_root: str, queue: Any = None
+    keys: Sequence[ModelKey],
+    trainer: str,
+    steps: int | None,
+    store_root: str,
+    queue: Any = None,
+    command: str = API_COMMAND,
 ) -> int:
     """Train and store the agents of ``keys`` (one task); returns the agent-steps trained.
 
     With the SB3 trainer the agents are trained one after another; with the population trainer all
     of them at once, in batched groups. If ``queue`` is given (a ``multiprocessing`` queue), the
-    agent-steps are also put on it as training goes, for a live progress bar.
+    agent-steps are also put on it as training goes, for a live progress bar. Every key must be of
+    ``trainer`` and of ``steps`` (``None``: the preset's full length), and ``command`` (the plan's
+    :attr:`SweepPlan.command`) is recorded in each agent's metadata.
     """
     from bench.training import resolve_training, store_agent, train_and_store
 
+    keys = list(dict.fromkeys(keys))
+    wrong = [k for k in keys if k != model_key(k.plant, k.preset, k.seed, trainer, steps)]
+    if wrong:
+        raise ValueError(f"train_task({trainer}, steps={steps}) was given keys of another agent: {wrong}")
     report = _Reporter(queue) if queue is not None else None
-    store, command = ModelStore(Path(store_root)), f"bench sweep --trainer {trainer}"
+    store = ModelStore(Path(store_root))
     if trainer == "sb3":
         total = 0
         for key in keys:
@@ -190,6 +219,7 @@ def _tasks(todo: list[ModelKey], trainer: str, workers: int = WORKERS) -> list[l
     throughput is flat from P = 16 to 128, ``benchmarks/test_bench_population.py``). Agents are split
     in plan order, so the same missing set gives the same groups.
     """
+    todo = list(dict.fromkeys(todo))  # a key twice would be trained twice and race to be stored
     if trainer == "sb3":
         return [[key] for key in todo]
     by_plant: dict[str, list[ModelKey]] = {}

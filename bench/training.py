@@ -16,7 +16,7 @@ from common import validate
 from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
-from controllers.td3.store import ModelKey, ModelStore
+from controllers.td3.store import ModelKey, ModelStore, model_key
 from plants import ConfigError, Plant, make_plant
 
 if TYPE_CHECKING:
@@ -95,11 +95,13 @@ def store_agent(
 
 def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> tuple[Path, dict[str, object]]:
     """Train with the reference (SB3) trainer, then store the agent (see :func:`store_agent`)."""
-    from controllers.td3.train import train
+    from controllers.td3.train import train, training_config
 
-    agent = train(request.plant, request.settings, progress=progress)
     s = request.settings
-    key = ModelKey(request.plant.name, s.preset, s.seed)
+    key = model_key(request.plant.name, s.preset, s.seed, "sb3", s.total_steps)
+    # Refuse before the training, not after it, where another configuration is stored at this key.
+    request.store.holds(key, training_config(request.plant, get_preset(s.preset), s))
+    agent = train(request.plant, request.settings, progress=progress)
     return store_agent(request.store, key, agent, threads=s.threads, command=command)
 
 
@@ -115,20 +117,23 @@ def train_population_and_store(
 
     if not requests:
         raise ConfigError("no agents to train")
+    from controllers.td3.train import training_config
+
     first = requests[0].settings
+    keys = [
+        model_key(r.plant.name, r.settings.preset, r.settings.seed, TRAINER, first.total_steps)
+        for r in requests
+    ]
+    for request, key in zip(requests, keys, strict=True):  # refuse before the training (see above)
+        config = training_config(request.plant, get_preset(key.preset), request.settings)
+        request.store.holds(key, config | {"trainer": TRAINER})
     specs = [(r.plant, r.settings.preset, r.settings.seed) for r in requests]
     agents = train_population(
         specs, first.hyper, total_steps=first.total_steps, threads=first.threads, progress=progress
     )
     return [
-        store_agent(
-            r.store,
-            ModelKey(r.plant.name, r.settings.preset, r.settings.seed, TRAINER),
-            agent,
-            threads=first.threads,
-            command=command,
-        )
-        for r, agent in zip(requests, agents, strict=True)
+        store_agent(r.store, key, agent, threads=first.threads, command=command)
+        for r, key, agent in zip(requests, keys, agents, strict=True)
     ]
 
 

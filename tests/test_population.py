@@ -138,8 +138,11 @@ def test_exported_agent_round_trips_through_the_store_and_predicts_the_batched_a
         learner.update()
     agent, model = 2, build_model(make_env(plant, preset), HYPER, 2)
     learner.export_sb3(agent, model)
-    store, key = ModelStore(tmp_path), ModelKey(plant.name, preset.name, 2, trainer=TRAINER)
-    store.save(key, model, {"config_hash": "x", "steps": 0}, _empty_curve())
+    # The store checks that a configuration is the key's: stored as a (nominal) 1100-step training.
+    store, key = ModelStore(tmp_path), ModelKey(plant.name, preset.name, 2, trainer=TRAINER, steps=1100)
+    settings = TrainSettings(preset.name, 2, total_steps=1100)
+    config = training_config(plant, preset, settings) | {"trainer": TRAINER}
+    store.save(key, model, {"config": config, "steps": 1100}, _empty_curve())
     loaded, meta = store.load(key)
     assert meta["trainer"] == TRAINER
     obs = torch.randn(3, 5, learner.layout.n_obs)
@@ -287,12 +290,12 @@ def test_bench_train_population_stores_every_seed_where_bench_run_finds_it(tmp_p
     assert main([*args, "--trainer", "population", "--store", str(store), "--no-progress"]) == 0
     assert capsys.readouterr().out.count("stored ") == 2
     for seed in (0, 1):
-        meta = ModelStore(store).metadata(ModelKey("first_order", "table1-1", seed, trainer=TRAINER))
+        meta = ModelStore(store).metadata(ModelKey("first_order", "table1-1", seed, TRAINER, steps=1100))
         assert meta["trainer"] == TRAINER and meta["seed"] == seed and len(meta["group"]) == 2
 
     def metrics(name: str, *extra: str) -> pd.DataFrame:
         run = ["run", "--plant", "first_order", "--controllers", "td3", "--out", str(tmp_path / name)]
-        overrides = ["--set", f"td3.store={store}", "--set", "td3.seed=1", *extra]
+        overrides = ["--set", f"td3.store={store}", "--set", "td3.seed=1", "--set", "td3.steps=1100", *extra]
         assert main([*run, *overrides, "--no-progress"]) == 0
         return pd.read_csv(tmp_path / name / "metrics.csv").drop(columns=list(TIMING_COLUMNS))
 

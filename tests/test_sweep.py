@@ -148,7 +148,7 @@ def test_a_task_reports_every_agent_step_it_trains_for_the_progress_bar(tmp_path
 
     from bench.sweep import train_task
 
-    keys = [ModelKey("first_order", "table1-1", s, trainer) for s in (0, 1)]
+    keys = [ModelKey("first_order", "table1-1", s, trainer, int(STEPS)) for s in (0, 1)]
     reports: queue.Queue[int] = queue.Queue()
     total = train_task(keys, trainer, int(STEPS), str(tmp_path), reports)
     sent = []

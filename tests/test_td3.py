@@ -98,7 +98,8 @@ def store(tmp_path_factory):
     return ModelStore(root)
 
 
-KEY = ModelKey("first_order", "table1-3", 0)
+KEY = ModelKey("first_order", "table1-3", 0, steps=SHORT)
+"""The agent of the fixture ``store``: a short training is stored apart from the full-length one."""
 
 
 def test_training_stores_model_metadata_and_curve(store):
@@ -122,6 +123,8 @@ def test_stored_policy_runs_through_the_harness_with_the_training_observation(st
         "td3,place",
         "--set",
         f"td3.store={store.root}",
+        "--set",
+        f"td3.steps={SHORT}",
         "--out",
         str(out),
         "--no-progress",
@@ -153,6 +156,8 @@ def _run_td3(root, capsys) -> tuple[int, str]:
             "td3",
             "--set",
             f"td3.store={root}",
+            "--set",
+            f"td3.steps={SHORT}",
             "--out",
             str(root / "out"),
             "--no-progress",
@@ -163,7 +168,7 @@ def _run_td3(root, capsys) -> tuple[int, str]:
 
 def test_missing_policy_says_which_train_command_makes_one(tmp_path, capsys):
     code, err = _run_td3(tmp_path, capsys)
-    assert code == 2 and "bench train --plant first_order --preset table1-3 --seed 0" in err
+    assert code == 2 and f"bench train --plant first_order --preset table1-3 --seed 0 --steps {SHORT}" in err
     assert not (tmp_path / "out").exists()
 
 

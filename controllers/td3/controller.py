@@ -13,6 +13,7 @@ and error (to form ``e`` from ``x``), its sizes, input bounds and sample time.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +23,7 @@ from controllers.base import STATUS_OK, Specification
 from controllers.settings import TD3Settings
 from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.presets import Preset, default_preset, get_preset
-from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
+from controllers.td3.store import ModelStore, ModelStoreError, model_key
 from plants import ConfigError, Plant
 
 
@@ -92,21 +93,25 @@ def resolve_preset(plant: Plant, name: str | None) -> Preset:
 def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Controller:
     """Load the stored policy for ``plant`` and the preset of ``settings`` (or the plant's default).
 
-    The policy acts on the K it was trained with (the preset's); ``spec`` is not used.
+    The policy acts on the K it was trained with (the preset's); ``spec`` is not used. ``td3.steps``
+    selects an agent trained for that many steps instead of the preset's full length.
 
     Raises
     ------
     ModelStoreError
         If no policy is stored (the message gives the ``bench train`` command that makes one), or the
-        stored one is corrupted, truncated or made for another observation or action size.
+        stored one is corrupted, truncated, altered, or was trained for another plant (parameters,
+        sample time, input bounds, update rule), other reward settings, or another observation or
+        action size (:func:`controllers.td3.store.check_run`).
     """
     preset = resolve_preset(plant, settings.preset)
     store = ModelStore(Path(settings.store)) if settings.store else ModelStore()
     trainer = settings.trainer
+    key = model_key(plant.name, preset.name, settings.seed, "sb3", settings.steps)
     if trainer == "auto":
-        trainer = store.preferred_trainer(plant.name, preset.name, settings.seed)
-    key = ModelKey(plant.name, preset.name, settings.seed, trainer)
-    model, meta = store.load(key)
+        trainer = store.preferred_trainer(plant.name, preset.name, settings.seed, key.steps)
+    key = dataclasses.replace(key, trainer=trainer)
+    model, meta = store.load(key, plant=plant, preset=preset)
     expected = observation_space(plant).shape, (plant.n_u,)
     found = model.observation_space.shape, model.action_space.shape
     if found != expected:
