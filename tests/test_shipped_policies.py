@@ -1,43 +1,64 @@
 """The policies shipped in ``models/``, evaluated under the paper's test conditions.
 
 Each preset is run through the same harness and metrics as every controller, for the preset's test
-horizon (its episode length), and compared with the paper's published figure at the tolerance the
-project promises.
+horizon (its episode length), and compared with the paper's published figures at the tolerances
+README.md states for the reproduction (:data:`bench.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
+O within +-5 points, SSE within +-1 point on the linear plants and at most the paper's + 1 point on
+the pendulum). Where a shipped policy (seed 0, the default trainer) misses one of them the miss is
+listed in ``KNOWN_MISSES`` with its size, rather than hidden behind a wider tolerance.
 """
 
 from __future__ import annotations
 
+import functools
+
 import pytest
 
 from bench.config import resolve
+from bench.reproduce import TOLERANCES, plant_class
 from bench.runner import run
 from controllers.td3.presets import get_preset
 
-# preset: (relative tolerance on Tr, SSE ceiling in % of the step)
-CASES = {
-    "table1-1": (0.20, 1.0),
-    "table1-3": (0.20, 1.0),
-    "table2-2": (0.30, get_preset("table2-2").published["SSE"] + 1.0),
-    "table2-4": (0.30, get_preset("table2-4").published["SSE"] + 1.0),
+PRESETS = ("table1-1", "table1-3", "table2-2", "table2-4", "table3-3")
+"""Presets whose shipped policy is compared with the paper here."""
+KNOWN_MISSES = {
+    ("table2-4", "Ts"): "1.85 s against the paper's 1.2 s: +54 %",
+    ("table3-3", "Tr"): "1.0 s against the paper's 1.45 s: -31 %",
+    ("table3-3", "O"): "35 % against the paper's 0 %: +35 points",
 }
+"""Figures of the shipped seed-0 policies outside the README's tolerance, as measured."""
 
 
+@functools.cache
 def _evaluate(name: str):
     preset = get_preset(name)
     return run(resolve(preset.plant, "td3", preset=name)).metrics.iloc[0]
 
 
-@pytest.mark.parametrize("name", list(CASES))
-def test_linear_plant_policies_match_the_papers_rise_time_and_error(name):
-    tolerance, sse_max = CASES[name]
-    m = _evaluate(name)
-    assert m.Tr == pytest.approx(get_preset(name).published["Tr"], rel=tolerance), m.to_dict()
-    assert m.SSE <= sse_max, m.to_dict()
+def _holds(name: str, metric: str) -> bool:
+    preset = get_preset(name)
+    tolerance = TOLERANCES[plant_class(preset.plant)][metric]
+    return tolerance.holds(float(_evaluate(name)[metric]), preset.published[metric])
+
+
+@pytest.mark.parametrize("name", PRESETS)
+def test_shipped_policies_match_the_paper_within_the_readme_tolerances(name):
+    preset = get_preset(name)
+    judged = set(preset.published) & set(TOLERANCES[plant_class(preset.plant)])
+    assert {"Tr", "SSE"} <= judged  # published for every entry
+    for metric in sorted(judged - {metric for n, metric in KNOWN_MISSES if n == name}):
+        assert _holds(name, metric), (metric, _evaluate(name).to_dict())
+
+
+def test_the_known_misses_are_still_outside_the_tolerance():
+    # A policy retrained or re-selected into the tolerance should leave KNOWN_MISSES (and be judged).
+    for (name, metric), what in KNOWN_MISSES.items():
+        assert not _holds(name, metric), what
 
 
 def test_pendulum_policy_swings_from_upright_to_hanging_within_the_papers_error():
     m = _evaluate("table3-3")
-    assert m.SSE <= get_preset("table3-3").published["SSE"], m.to_dict()  # 14.01 % of pi
+    assert m.SSE <= get_preset("table3-3").published["SSE"], m.to_dict()  # 14.01 % of pi; ours 0.09 %
 
 
 def test_every_preset_ships_five_population_seeds_and_auto_takes_the_stored_default():
