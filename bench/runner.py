@@ -56,7 +56,9 @@ def simulate_all(
     """Build the plant and each controller and run every closed loop.
 
     Returns the plant, one trajectory per controller, each controller's resolved design, and the
-    training curves of the learned controllers (rows of ``training_curves.csv``).
+    training curves of the learned controllers (rows of ``training_curves.csv``). A loop that diverges,
+    or a controller that returns a non-finite command, ends only its own episode (the harness records
+    why in :attr:`bench.harness.Trajectory.stop`): the other controllers still run.
     """
     plant = config.build_plant()
     controllers = [make_controller(n, plant, config.settings[n], config.spec) for n in config.controllers]
