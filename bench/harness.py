@@ -32,7 +32,9 @@ unstable one (which grows geometrically) after a few dozen samples, long before 
 the metrics turn into infinities."""
 DIVERGENCE_CEILING = 1e150
 """Upper cap on the divergence limit, whatever the scale (input bounds of 1e308 give a scale of
-1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``)."""
+1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``).
+A test condition that itself lies beyond it is held only to twice its own magnitude (or to staying
+finite, where that overflows)."""
 
 
 class NonFiniteCommandError(RuntimeError):
@@ -74,8 +76,8 @@ class Trajectory:
     """Controller status per step (``"ok"`` or what failed and which fallback acted), length n; the
     stop sample of a stopped episode holds ``"stopped: "`` and the reason."""
     step_s: np.ndarray
-    """Controller compute time per step in s (wall clock of ``make_step``), shape (n,); NaN at a
-    stop sample where the controller was not asked."""
+    """Controller compute time per step in s (wall clock of ``make_step``), shape (n,); a stop sample
+    holds the time of the refused command, or NaN."""
     dt: float
     """Sample time in s."""
     stop: str = ""
@@ -101,12 +103,14 @@ def divergence_limit(plant: Plant, x0: np.ndarray, reference: np.ndarray) -> flo
     """Magnitude beyond which a state or output means the loop diverged.
 
     ``DIVERGENCE_FACTOR`` times the scale of the test condition ``max(1, |x0|, |r|, |u_low|, |u_high|)``
-    (largest component), capped at ``DIVERGENCE_CEILING``. Angle states and outputs are exempt from it
-    (a pendulum that keeps turning winds its angle up without diverging); they must only stay finite.
+    (largest component), capped at ``DIVERGENCE_CEILING`` but never below twice the largest ``|x0|``
+    or ``|r|`` (a loop is not diverged where it starts or where it is asked to go). Angle states and
+    outputs are exempt from it (a pendulum that keeps turning winds its angle up without diverging);
+    they must only stay finite.
     """
-    parts = [np.abs(x0).ravel(), np.abs(reference).ravel(), np.abs(plant.bounds[0]), np.abs(plant.bounds[1])]
-    scale = max(1.0, float(np.max(np.concatenate(parts))))
-    return min(DIVERGENCE_FACTOR * scale, DIVERGENCE_CEILING)
+    condition = float(np.max(np.concatenate([np.abs(x0).ravel(), np.abs(reference).ravel()])))
+    scale = max(1.0, condition, float(np.max(np.abs(plant.bounds))))
+    return max(min(DIVERGENCE_FACTOR * scale, DIVERGENCE_CEILING), 2 * condition)
 
 
 def _reference_rows(plant: Plant, reference: np.ndarray | None, steps: int) -> np.ndarray:
