@@ -107,6 +107,9 @@ def test_divergence_limit_scales_with_the_test_condition_and_is_capped():
     assert divergence_limit(plant, np.array([-250.0]), np.array([3.0])) == 250 * DIVERGENCE_FACTOR
     wide = plant.replace(u_low=(-1e308,), u_high=(1e308,))
     assert divergence_limit(wide, np.array([1.0]), np.array([0.0])) == DIVERGENCE_CEILING
+    # A test condition beyond the ceiling is not itself a divergence: twice its magnitude (inf: finite only).
+    assert divergence_limit(plant, np.array([1e200]), np.array([0.0])) == 2e200
+    assert divergence_limit(plant, np.array([1e308]), np.array([0.0])) == math.inf
 
 
 def test_a_state_that_overflows_to_inf_is_stopped_and_stored_as_nan():
