@@ -251,15 +251,8 @@ def _run_local(
         queue = manager.Queue()
         pool = multiprocessing.Pool(WORKERS, initializer=init_worker)
         try:
-            pending = [
-                (
-                    pool.apply_async(
-                        train_task, (task, plan.trainer, plan.steps, str(plan.store.root), queue)
-                    ),
-                    len(task),
-                )
-                for task in tasks
-            ]
+            args = (plan.trainer, plan.steps, str(plan.store.root), queue, plan.command)
+            pending = [(pool.apply_async(train_task, (task, *args)), len(task)) for task in tasks]
             while pending:
                 pending[0][0].wait(timeout=0.5)
                 while not queue.empty():
@@ -294,7 +287,8 @@ def _run_ray(
         ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
     try:
         remote = ray.remote(train_task)
-        refs = {remote.remote(t, plan.trainer, plan.steps, str(plan.store.root)): len(t) for t in tasks}
+        args = (plan.trainer, plan.steps, str(plan.store.root), None, plan.command)
+        refs = {remote.remote(t, *args): len(t) for t in tasks}
         pending = list(refs)
         try:
             while pending:
@@ -318,6 +312,8 @@ def train_missing(
     if executor not in EXECUTORS:
         raise ConfigError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
     todo = missing(plan)
+    if todo:
+        plan.store.require_writable()  # before the training, not when the first agent is saved
     total = len(plan.keys())
     bar = tqdm(
         total=total,

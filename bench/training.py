@@ -66,7 +66,9 @@ def resolve_training(
     resolved = apply_plant_overrides(base, plant_changes)
     require_learning(chosen.total_steps if steps is None else steps, hyper)
     settings = TrainSettings(preset=preset, seed=seed, total_steps=steps, threads=threads, hyper=hyper)
-    return TrainRequest(resolved, settings, ModelStore(store) if store else ModelStore())
+    target = ModelStore(store) if store else ModelStore()
+    target.require_writable()  # before the training, not when it saves
+    return TrainRequest(resolved, settings, target)
 
 
 def store_agent(

@@ -33,6 +33,7 @@ def install_terminate_handler() -> None:
 
 
 def _exit_quietly(signum: int, frame: FrameType | None) -> None:
+    signal.signal(signum, signal.SIG_IGN)  # a second one must not cut the clean-up of the first
     raise SystemExit(128 + signum)
 
 

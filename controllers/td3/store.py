@@ -57,6 +57,7 @@ from common.atomic import (
     directory_lock,
     make_directories,
     replace_directory,
+    require_fresh,
     temporary_path,
     write_atomic,
 )
@@ -170,6 +171,17 @@ class ModelStore:
     """A directory of trained agents."""
 
     root: Path = DEFAULT_STORE
+
+    def __post_init__(self) -> None:
+        root = Path(self.root)
+        if root.exists() and not root.is_dir():
+            raise PathError(f"model store {root} is not a directory; give a folder (or a new name)")
+        object.__setattr__(self, "root", root)
+
+    def require_writable(self) -> None:
+        """Create the store's folder if needed and check that entries can be written into it, so that
+        a training fails before it starts rather than when it saves."""
+        require_fresh(self.root / f"probe-{os.getpid()}")
 
     def preferred_trainer(self, plant: str, preset: str, seed: int, steps: int | None = None) -> str:
         """The trainer ``td3.trainer=auto`` takes for this agent: the one :data:`DEFAULTS_FILE` names
