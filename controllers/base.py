@@ -15,14 +15,14 @@ comparison is between designed and learned control laws given the same steady-st
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
-from plants import ConfigError, Plant, equilibrium, wrap_angle
+from common import validate
+from plants import Plant, equilibrium, wrap_angle
 
 STATUS_OK = "ok"
 """The status of a step on which the controller computed its command as designed."""
@@ -40,8 +40,7 @@ class Specification:
     """Desired error-decay rate in 1/s; must be finite and > 0."""
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.K, int | float) and math.isfinite(self.K) and self.K > 0):
-            raise ConfigError(f"K must be a finite number > 0 (1/s), got {self.K!r}")
+        object.__setattr__(self, "K", validate.number(self.K, "K", low=0, low_open=True, unit="1/s"))
 
 
 @runtime_checkable
