@@ -37,14 +37,6 @@ A test condition that itself lies beyond it is held only to twice its own magnit
 finite, where that overflows)."""
 
 
-class NonFiniteCommandError(RuntimeError):
-    """A controller returned a NaN or infinite command.
-
-    :func:`simulate` no longer raises it (it ends the episode and records why in
-    :attr:`Trajectory.stop`); the class remains for the callers that still name it.
-    """
-
-
 @dataclass(frozen=True)
 class Trajectory:
     """One closed-loop episode; sample ``k`` holds the state at ``t_k`` and the input held after it.
