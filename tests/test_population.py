@@ -318,7 +318,7 @@ def test_bench_perf_training_prints_both_rates_and_their_ratio_last(capsys):
     "args, message",
     [
         (["train", "--plant", "first_order", "--preset", "table1-1", "--trainer", "dqn"], "unknown trainer"),
-        (["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,x"], "--seed takes"),
+        (["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,x"], "--seed must be"),
         (["perf", "latency"], "valid: training"),
         (["perf", "training", "--population", "0"], "--population must be"),
         (["perf", "training", "--threads", "0"], "--threads must be"),
