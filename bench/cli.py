@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import errno
 import shlex
+import signal
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -199,8 +200,16 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         f"{config.steps} steps of {plant.dt:g} s"
     )
     print(format_table(result.metrics))
-    print(f"wrote {result.out}/ (metrics.csv, trajectories.csv, report.md, report.html)")
+    assert result.out is not None
+    _wrote(out, result.out, "metrics.csv, trajectories.csv, report.md, report.html")
     return 0
+
+
+def _wrote(asked: Path, published: Path, files: str) -> None:
+    """Say where the results went, and why if that is not where they were asked for."""
+    if published != asked:
+        print(f"note: {asked} was created by another command meanwhile; these results went to {published}")
+    print(f"wrote {published}/ ({files})")
 
 
 def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -259,7 +268,7 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
     require_fresh(out)  # before the long part, not only when writing
     progress = not args.no_progress and sys.stderr.isatty()
     result = reproduce(plan, progress=progress)
-    out = write_reproduction(result, out, command=shlex.join(["bench", *argv]))
+    written = write_reproduction(result, out, command=shlex.join(["bench", *argv]))
     cmp = result.comparison
     print(
         f"{len(plan.keys())} agents: {result.trained} trained now, {len(plan.keys()) - result.trained} stored"
@@ -269,7 +278,7 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
         print(f"Table {table}: {(judged['verdict'] == 'match').sum()} of {len(judged)} judged metrics match")
     columns = ["preset", "metric", "paper", "median", "low", "high", "verdict"]
     print(cmp[columns].to_string(index=False, float_format=lambda v: f"{v:.4g}", na_rep="—"))
-    print(f"wrote {out}/ (report.md, report.html, metrics.csv, comparison.csv, trajectories.csv.gz)")
+    _wrote(out, written, "report.md, report.html, metrics.csv, comparison.csv, trajectories.csv.gz")
     return 0
 
 
@@ -339,8 +348,8 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
     total = len(plan.keys())
     print(f"{total} agents: {len(trained)} trained now, {total - len(trained)} found stored")
     results = evaluate(plan)
-    out = write_sweep(plan, results, out, command=shlex.join(["bench", *argv]))
-    print(f"wrote {out}/ (results.csv, summary.csv, config.json)")
+    written = write_sweep(plan, results, out, command=shlex.join(["bench", *argv]))
+    _wrote(out, written, "results.csv, summary.csv, config.json")
     return 0
 
 
@@ -412,5 +421,24 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
         return EXIT_FAILED
 
 
+def console() -> None:
+    """The ``bench`` console script: :func:`main`, then exit with its status.
+
+    A signal that arrives once the command has finished (while the interpreter shuts down) is
+    ignored: the work is complete and stored, so the status is the command's, not the signal's.
+    """
+    from common.signals import INTERRUPT_SIGNALS, exit_status
+
+    status: int | None = None
+    try:
+        status = main()
+    except KeyboardInterrupt as exc:  # arrived after main's own handler, before the line above ended
+        status = exit_status(exc) if status is None else status
+    finally:
+        for signum in INTERRUPT_SIGNALS:
+            signal.signal(signum, signal.SIG_IGN)
+    sys.exit(status)
+
+
 if __name__ == "__main__":
-    sys.exit(main())
+    console()

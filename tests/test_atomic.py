@@ -187,7 +187,7 @@ def test_read_csv_refuses_a_cut_or_damaged_table(tmp_path, cut, message):
 def test_read_json_checks_the_top_level_and_the_file_kind(tmp_path):
     path = tmp_path / "m.json"
     path.write_text("[]")
-    with pytest.raises(StoredFileError, match="expected an object at the top.*got list"):
+    with pytest.raises(StoredFileError, match=r"expected an object at the top.*got list"):
         stored.read_json(path)
     path.write_text('{"a": 1')
     with pytest.raises(StoredFileError, match="not readable as JSON"):

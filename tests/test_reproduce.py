@@ -108,7 +108,7 @@ def test_bench_report_renders_a_run_folder_again(tmp_path):
     "args, message",
     [
         (["reproduce", "--table", "IV"], "unknown table"),
-        (["reproduce", "--table", "I", "--seeds", "x"], "--seeds takes"),
+        (["reproduce", "--table", "I", "--seeds", "x"], "--seeds must be an integer"),
         (["reproduce", "--table", "I", "--trainer", "ppo"], "unknown trainer"),
         (["report", "no-such-folder"], "is not a directory"),
     ],

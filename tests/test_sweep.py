@@ -27,7 +27,7 @@ def test_selecting_presets_by_table_or_name():
         select_presets(None, "IV")
     with pytest.raises(ValueError, match="unknown preset"):
         select_presets("table1-9", None)
-    with pytest.raises(ValueError, match="distinct integers"):
+    with pytest.raises(ValueError, match="lists 0 more than once"):
         parse_seeds("0,0")
 
 
