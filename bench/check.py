@@ -239,11 +239,9 @@ def key_columns(table: pd.DataFrame, baseline: pd.DataFrame, paths: tuple[Path, 
 
 
 def parse_controllers(text: str) -> list[str]:
-    """``"lqr,mpc"`` -> ``["lqr", "mpc"]``; the list must not be empty."""
-    names = [n.strip() for n in text.split(",") if n.strip()]
-    if not names:
-        raise ConfigError("the controller list is empty; give names such as lqr,mpc")
-    return names
+    """``"lqr,mpc"`` -> ``["lqr", "mpc"]`` (strictly: no empty or repeated entry). The names are
+    checked against the tables' rows, not the registry: a baseline may hold a retired controller."""
+    return list(validate.name_list(text, "--controllers", what="controller"))
 
 
 def select_controllers(table: pd.DataFrame, names: Sequence[str], path: Path) -> pd.DataFrame:

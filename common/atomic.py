@@ -34,6 +34,8 @@ from common.errors import ConfigError, PathError
 from common.signals import shielded
 
 _TEMPORARY = re.compile(r"^\..*\.tmp-(?P<pid>\d+)-[0-9a-f]{8}$")
+_NAME_MAX = 255
+"""Bytes of one file name on the file systems this runs on (ext4, xfs, btrfs, tmpfs)."""
 _STEM = 80
 """Characters of the destination's name kept in a temporary's name (names are limited to 255 bytes)."""
 
@@ -91,9 +93,19 @@ def make_directories(path: Path) -> None:
         raise PathError.from_os(exc, path, "create directory") from None
 
 
+def _first_existing(path: Path) -> tuple[Path, list[str]]:
+    """The nearest ancestor of ``path`` that exists, and the names below it that do not (top first)."""
+    missing: list[str] = []
+    while not os.path.lexists(path) and path != path.parent:
+        missing.insert(0, path.name)
+        path = path.parent
+    return path, missing
+
+
 def require_fresh(out: Path) -> None:
-    """Refuse ``out`` as a destination unless it is absent or an empty directory, and check that a
-    folder can be created beside it, so that a long computation fails before it starts."""
+    """Refuse ``out`` as a destination unless it is absent or an empty directory, and check that it
+    could be created (every name short enough, the nearest existing folder writable), so that a long
+    computation fails before it starts. Nothing is created."""
     try:
         exists, is_dir = out.exists(), out.is_dir()
         occupied = exists and (not is_dir or any(out.iterdir()))
@@ -101,14 +113,22 @@ def require_fresh(out: Path) -> None:
         raise PathError.from_os(exc, out, "use output directory") from None
     if occupied:
         raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
-    make_directories(out.parent)
-    # Probe with the destination's own name where it is free (its length, the parent's permissions),
-    # with a temporary beside it otherwise.
-    probe = out if not exists else temporary_path(out)
+    base, missing = _first_existing(out.parent if exists else out)
+    if not base.is_dir():
+        raise PathError(f"cannot create directory {base}: a file of that name is in the way")
+    for name in missing:
+        if len(os.fsencode(name)) > _NAME_MAX:
+            raise PathError(
+                f"cannot use output directory {out}: File name too long "
+                f"({name[:20]}... has {len(os.fsencode(name))} bytes, at most {_NAME_MAX})"
+            )
+    probe = temporary_path(base / (missing[0] if missing else out.name))
     try:
         probe.mkdir()
     except OSError as exc:
-        raise PathError.from_os(exc, out, "write output directory") from None
+        raise PathError.from_os(
+            exc, base / (missing[0] if missing else out.name), "create directory"
+        ) from None
     probe.rmdir()
 
 
@@ -172,6 +192,7 @@ class StagedDirectory:
 
     def __enter__(self) -> StagedDirectory:
         require_fresh(self.final)
+        make_directories(self.final.parent)
         clean_stale(self.final.parent)
         try:
             self.path.mkdir()

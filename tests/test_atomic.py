@@ -43,6 +43,15 @@ def test_a_staged_directory_is_published_whole_or_not_at_all(tmp_path):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
 
 
+def test_missing_parents_are_created_when_the_folder_is_published_not_before(tmp_path):
+    out = tmp_path / "runs" / "deep" / "run"
+    require_fresh(out)
+    assert list(tmp_path.iterdir()) == []  # a refused or failed command leaves no empty folders
+    with StagedDirectory(out) as stage:
+        (stage.path / "a.txt").write_text("a")
+    assert (out / "a.txt").read_text() == "a"
+
+
 def test_an_interrupt_inside_the_block_leaves_nothing(tmp_path):
     with pytest.raises(KeyboardInterrupt), StagedDirectory(tmp_path / "run") as stage:
         (stage.path / "a.txt").write_text("a")
