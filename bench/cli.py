@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import errno
+import os
 import shlex
 import signal
 import sys
@@ -386,8 +387,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``bench`` console script; returns the exit status.
 
     Exit status: 0 done, 1 failed (or ``bench check`` found a regression), 2 bad input (a value,
-    name, path or damaged file; the message says what is valid), 128 + N killed by signal N (130 for
-    Ctrl-C, 143 for SIGTERM; what was being written is removed, what was finished stays).
+    name, path or damaged file; the message says what is valid), 128 + N after signal N (130 for
+    Ctrl-C, 143 for SIGTERM; what was being written is removed, what was finished stays), from which
+    :func:`console` ends the process by that signal.
     """
     from common.signals import exit_status, install_terminate_handler, signal_name
 
@@ -424,8 +426,10 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
 def console() -> None:
     """The ``bench`` console script: :func:`main`, then exit with its status.
 
-    A signal that arrives once the command has finished (while the interpreter shuts down) is
-    ignored: the work is complete and stored, so the status is the command's, not the signal's.
+    After an interrupt (once the clean-up has run) the process ends by the same signal, with its
+    default action, as the shell convention asks of an interrupted program (the shell shows 130
+    after Ctrl-C, 143 after SIGTERM; Python itself ends so after an unhandled ``KeyboardInterrupt``).
+    A signal that arrives once the command has finished is ignored: the work is complete and stored.
     """
     from common.signals import INTERRUPT_SIGNALS, exit_status
 
@@ -437,6 +441,11 @@ def console() -> None:
     finally:
         for signum in INTERRUPT_SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
+    if status - 128 in INTERRUPT_SIGNALS:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        signal.signal(status - 128, signal.SIG_DFL)
+        os.kill(os.getpid(), status - 128)
     sys.exit(status)
 
 

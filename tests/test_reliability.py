@@ -67,7 +67,7 @@ def test_a_signal_during_bench_run_leaves_the_whole_run_or_nothing(tmp_path, del
     out = tmp_path / "runs" / "r"
     done = _interrupt([*BENCH, *RUN, "--out", str(out)], delay, signum, tmp_path)
     assert "Traceback" not in done.stderr, done.stderr
-    assert done.returncode in (0, 128 + signum), done.stderr
+    assert done.returncode in (0, -signum), done.stderr  # -signum: ended by the signal, after clean-up
     if done.returncode == 0:
         _complete_run(out)
     else:
@@ -97,7 +97,7 @@ def test_a_signal_during_a_sweep_stops_it_promptly_and_keeps_only_whole_agents(
     _, err = process.communicate(timeout=120)
     assert time.perf_counter() - sent < 10, "the sweep did not stop promptly"
     assert "Traceback" not in err, err
-    assert process.returncode in (0, 128 + signum), err
+    assert process.returncode in (0, -signum), err
     time.sleep(0.5)  # terminated workers are gone: nothing may appear after the command ended
     entries = sorted(store.glob("*/*/*")) if store.exists() else []
     for entry in entries:  # every stored agent is whole and verifies
