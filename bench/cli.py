@@ -24,6 +24,17 @@ EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
 
 
+def _path(text: str) -> Path:
+    """An argparse ``type`` for paths, through the one validator (argparse then exits 2)."""
+    from common import validate
+    from common.errors import ConfigError
+
+    try:
+        return validate.path(text, "it")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def _parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="bench",
@@ -40,7 +51,7 @@ def _parser() -> argparse.ArgumentParser:
         "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
     )
     run.add_argument(
-        "--out", type=Path, default=None, help="run directory to create (default: runs/<time>-<plant>)"
+        "--out", type=_path, default=None, help="run directory to create (default: runs/<time>-<plant>)"
     )
     run.add_argument(
         "--set",
@@ -65,7 +76,7 @@ def _parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--steps", type=int, default=None, help="environment steps (default: the preset's)")
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
-    train.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
+    train.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
     train.add_argument(
         "--set",
         dest="overrides",
@@ -89,8 +100,10 @@ def _parser() -> argparse.ArgumentParser:
     sweep.add_argument(
         "--steps", type=int, default=None, help="training steps per agent (default: the preset's)"
     )
-    sweep.add_argument("--store", type=Path, default=None, help="model store directory (default: models/)")
-    sweep.add_argument("--out", type=Path, default=None, help="output directory (default: runs/<time>-sweep)")
+    sweep.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
+    sweep.add_argument(
+        "--out", type=_path, default=None, help="output directory (default: runs/<time>-sweep)"
+    )
     sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     reproduce = sub.add_parser(
         "reproduce",
@@ -101,21 +114,21 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--trainer", default="population", help="whose stored agents (default population; sb3)"
     )
-    reproduce.add_argument("--store", type=Path, default=None, help="model store (default: models/)")
+    reproduce.add_argument("--store", type=_path, default=None, help="model store (default: models/)")
     reproduce.add_argument(
         "--steps", type=int, default=None, help="training steps of agents trained now (default: the preset's)"
     )
     reproduce.add_argument(
-        "--out", type=Path, default=None, help="output directory (default: runs/<time>-reproduce)"
+        "--out", type=_path, default=None, help="output directory (default: runs/<time>-reproduce)"
     )
     reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
     report = sub.add_parser("report", help="render the reports of a run or reproduction folder again")
-    report.add_argument("dir", type=Path, help="a folder written by bench run or bench reproduce")
+    report.add_argument("dir", type=_path, help="a folder written by bench run or bench reproduce")
     report.add_argument("--title", default=None, help="report title (default: from the contents)")
     check = sub.add_parser("check", help="compare a run's metric table with a baseline (regressions: exit 1)")
-    check.add_argument("dir", type=Path, help="a run directory written by bench run (or a metrics CSV)")
-    check.add_argument("--baseline", type=Path, required=True, help="a baseline metric table")
-    check.add_argument("--tolerances", type=Path, default=None, help="JSON/TOML file of abs/rel tolerances")
+    check.add_argument("dir", type=_path, help="a run directory written by bench run (or a metrics CSV)")
+    check.add_argument("--baseline", type=_path, required=True, help="a baseline metric table")
+    check.add_argument("--tolerances", type=_path, default=None, help="JSON/TOML file of abs/rel tolerances")
     check.add_argument("--controllers", default=None, help="compare only these controllers, e.g. lqr,mpc")
     perf = sub.add_parser("perf", help="measure performance figures (training throughput)")
     perf.add_argument("what", help="what to measure: training")

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from pathlib import Path
 
 from common.errors import ConfigError
 from common.limits import MAX_LIST, MAX_SEED, MAX_TEXT, MAX_VECTOR
@@ -124,6 +125,15 @@ def text(value: object, key: str, *, max_len: int = MAX_TEXT) -> str:
             f"characters, got {_show(value)}"
         )
     return stripped
+
+
+def path(value: object, key: str) -> Path:
+    """A file-system path: non-empty text without a NUL byte (the one character no path may hold)."""
+    if isinstance(value, Path):
+        value = str(value)
+    if not isinstance(value, str) or not value or "\x00" in value:
+        raise ConfigError(f"{key} must be a path (non-empty, without NUL bytes), got {_show(value)}")
+    return Path(value)
 
 
 def choice(value: object, key: str, choices: Sequence[str]) -> str:

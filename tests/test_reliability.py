@@ -191,6 +191,15 @@ def test_a_bad_output_path_is_exit_2_with_the_path_and_reason_before_any_work(
     assert _hidden(tmp_path) == []
 
 
+@pytest.mark.parametrize("option", ["--out", "--store"])
+def test_a_path_with_a_nul_byte_is_refused_by_the_parser(capsys, option):
+    command = RUN if option == "--out" else ["train", "--plant", "first_order", "--preset", "table1-1"]
+    with pytest.raises(SystemExit) as caught:
+        main([*command, option, "runs/a\x00b"])
+    assert caught.value.code == 2
+    assert "without NUL bytes" in capsys.readouterr().err
+
+
 def test_bench_report_on_a_folder_it_cannot_write_is_exit_2(tmp_path, capsys, monkeypatch):
     out = tmp_path / "run"
     assert main([*RUN, "--out", str(out)]) == 0
