@@ -25,6 +25,7 @@ from common.errors import StoredFileError
 from reports.context import Item, _text
 from reports.errors import ReportError
 from reports.figures import FigureFile, _axes, _png, _values
+from reports.schema import METRIC_TABLE_COLUMNS
 from reports.table import format_value, sort_key
 
 MARKER_FILE = "reproduction.json"
@@ -145,32 +146,59 @@ def render_reproduction(folder: str | Path, *, title: str | None = None) -> list
     return written
 
 
+def _header(file: Path) -> list[str]:
+    """The column names of a CSV file (the checked reader reads it whole afterwards)."""
+    return stored.read_text(file).partition("\n")[0].split(",")
+
+
 def _title(tables: list[str]) -> str:
     if len(tables) == 1:
         return f"Reproduction of the paper's Table {tables[0]}"
     return "Reproduction of the paper's Tables " + ", ".join(tables)
 
 
-_COMPARISON_TEXT = ("table", "preset", "plant", "metric", "reason", "tolerance", "verdict")
+_COMPARISON_TEXT = ("table", "preset", "plant", "metric", "ours_column", "reason", "tolerance", "verdict")
 """Text columns of ``comparison.csv``."""
+_COMPARISON_NUMBERS = ("paper", "median", "low", "high", "seed_min", "seed_max", "n", "diff")
+"""Numeric columns ``comparison.csv`` must have (every column that is not text is checked)."""
+_METRIC_TEXT = ("plant", "controller", "notes")
+_TRAJECTORY_TEXT = ("preset", "controller", "status")
 
 
 def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.DataFrame, pd.DataFrame]:
     try:
         meta = stored.read_json(path / MARKER_FILE)
         comparison = stored.read_csv(
-            path / "comparison.csv", required=_COMPARISON_TEXT, text=_COMPARISON_TEXT, numeric=()
+            path / "comparison.csv",
+            required=_COMPARISON_TEXT + _COMPARISON_NUMBERS,
+            text=_COMPARISON_TEXT,
+            numeric=[c for c in _header(path / "comparison.csv") if c not in _COMPARISON_TEXT],
         )
-        metrics = stored.read_csv(path / "metrics.csv", required=("controller",), text=("notes",), numeric=())
+        metric_numbers = (
+            "seed",
+            *(m for m in METRIC_TABLE_COLUMNS if m not in ("plant", "controller", "notes")),
+        )
+        metrics = stored.read_csv(
+            path / "metrics.csv",
+            required=("preset", "plant", "controller", *metric_numbers, "notes"),
+            text=("preset", "plant", "controller", "notes"),
+        )
         trajectories = stored.read_csv(
             path / TRAJECTORIES_FILE,
             required=("preset", "controller", "k", "t"),
             text=("preset", "controller", "status"),
-            numeric=("k", "t"),
+            numeric=[
+                c for c in _header(path / TRAJECTORIES_FILE) if c not in ("preset", "controller", "status")
+            ],
         )
         curves_file = path / "training_curves.csv"
         has_curves = bool(stored.read_text(curves_file).strip())
-        curves = stored.read_csv(curves_file) if has_curves else pd.DataFrame()
+        curve_columns = ("preset", "seed", "controller", "episode", "steps", "return")
+        curves = (
+            stored.read_csv(curves_file, required=curve_columns, text=("preset", "controller"))
+            if has_curves
+            else pd.DataFrame()
+        )
     except StoredFileError as exc:
         raise ReportError(f"{path} is not a readable reproduction folder: {exc}") from None
     for name in ("plan", "tolerances", "unstated", "provenance"):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 import os
 import random
+import shutil
 import signal
 import subprocess
 import sys
@@ -169,6 +170,21 @@ def test_bench_report_refuses_a_damaged_file(tmp_path, capsys, file, damage, mes
     assert main(["report", str(out)]) == 2
     err = capsys.readouterr().err
     assert message in err and str(path) in err and "Traceback" not in err
+
+
+@pytest.mark.parametrize(
+    ("file", "column"),
+    [("comparison.csv", "median"), ("training_curves.csv", "return"), ("metrics.csv", "Tr")],
+)
+def test_bench_report_refuses_a_reproduction_with_a_non_number(tmp_path, capsys, file, column):
+    out = tmp_path / "reproduction"
+    shutil.copytree(Path(__file__).resolve().parents[1] / "results" / "reproduction", out)
+    table = pd.read_csv(out / file, dtype=str, keep_default_na=False)
+    table.loc[0, column] = "fast"
+    table.to_csv(out / file, index=False)
+    assert main(["report", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"not a number in column(s) {column} (line 2: 'fast')" in err and "Traceback" not in err
 
 
 @pytest.mark.parametrize(
