@@ -5,7 +5,9 @@ from __future__ import annotations
 
 import json
 import multiprocessing
+import os
 import shutil
+import stat
 from pathlib import Path
 
 import pandas as pd
@@ -106,6 +108,18 @@ def test_a_save_of_the_same_configuration_keeps_the_stored_agent(tmp_path):
     assert store.save(KEY, _Model(b"second"), _metadata(), CURVE) == where
     assert (where / "model.zip").read_bytes() == b"first" and store.verify(KEY)["steps"] == 1100
     assert not [p for p in where.parent.iterdir() if is_temporary(p.name)]
+
+
+@pytest.mark.parametrize("mask", [0o022, 0o077])
+def test_an_agent_folder_and_its_files_follow_the_umask(tmp_path, mask):
+    old = os.umask(mask)
+    try:
+        where = ModelStore(tmp_path).save(KEY, _Model(b"agent"), _metadata(), CURVE)
+    finally:
+        os.umask(old)
+    assert stat.S_IMODE(where.stat().st_mode) == 0o777 & ~mask
+    for name in ("model.zip", "metadata.json", "curve.csv"):
+        assert stat.S_IMODE((where / name).stat().st_mode) == 0o666 & ~mask
 
 
 def test_a_save_of_another_configuration_is_refused_and_says_what_differs(tmp_path):
