@@ -63,7 +63,11 @@ def _signal_trials(n: int, seed: int, low: float, high: float) -> list[tuple[flo
 # -- signals ----------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize(("delay", "signum"), _signal_trials(8, seed=1, low=0.3, high=2.6))
+SIGNAL_TRIALS = int(os.environ.get("BENCH_SIGNAL_TRIALS", "8"))
+"""Signals sent at random moments into ``bench run`` (default 8; raise it for a long hunt)."""
+
+
+@pytest.mark.parametrize(("delay", "signum"), _signal_trials(SIGNAL_TRIALS, seed=1, low=0.3, high=2.6))
 def test_a_signal_during_bench_run_leaves_the_whole_run_or_nothing(tmp_path, delay, signum):
     out = tmp_path / "runs" / "r"
     done = _interrupt([*BENCH, *RUN, "--out", str(out)], delay, signum, tmp_path)
