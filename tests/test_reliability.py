@@ -81,6 +81,17 @@ def test_a_signal_during_bench_run_leaves_the_whole_run_or_nothing(tmp_path, del
     assert _hidden(tmp_path) == []
 
 
+@pytest.mark.parametrize("delay", [1.2, 1.6, 2.0])
+def test_a_run_killed_outright_leaves_at_most_a_temporary_that_the_next_run_removes(tmp_path, delay):
+    runs = tmp_path / "runs"
+    done = _interrupt([*BENCH, *RUN, "--out", str(runs / "killed")], delay, signal.SIGKILL, tmp_path)
+    assert done.returncode in (0, -signal.SIGKILL)
+    if (runs / "killed").exists():  # published before the kill (or not killed at all)
+        _complete_run(runs / "killed")
+    assert main([*RUN, "--out", str(runs / "next")]) == 0
+    assert _hidden(runs) == []
+
+
 SWEEP = ["sweep", "--presets", "table1-1,table1-2", "--seeds", "3,4", "--steps", "1100", "--no-progress"]
 
 
