@@ -260,6 +260,65 @@ def test_a_model_store_that_is_a_file_is_exit_2_before_training(tmp_path, capsys
     assert f"model store {store} is not a directory" in capsys.readouterr().err
 
 
+# -- every option of the other commands with extreme values -----------------------------------------
+
+OPTION_VALUES = (
+    *("1e308", "-1e308", "0", "-1", "nan", "inf", "", "x" * 300, "1,2", "none", "true"),
+    *("5e-324", "99999999999999999999", ",", "-0", "1e-308", "3", "a,,b"),
+)
+TRAIN_SETTINGS = (
+    *("actor_lr", "critic_lr", "hidden", "batch_size", "buffer_size", "gamma", "tau"),
+    *("exploration_noise", "policy_delay", "target_noise", "target_noise_clip", "learning_starts"),
+    *("gradient_steps", "plant.dt", "plant.a", "plant.x0", "nonsense"),
+)
+BASELINE = str(Path(__file__).resolve().parents[1] / "baselines" / "first_order.csv")
+
+
+def _argv(head: list[str], options: dict[str, str]) -> list[str]:
+    return [*head, *(part for option, value in options.items() for part in (option, value))]
+
+
+def _commands(tmp: Path) -> list[list[str]]:
+    """Each option of train, sweep, perf and reproduce set to each extreme value (the others valid;
+    900 training steps, refused as below learning_starts unless that is what changes), each
+    ``--set`` of train, and report and check on extreme paths and controller lists."""
+    store = str(tmp / "store")
+    train = {"--plant": "first_order", "--preset": "table1-1", "--seed": "0", "--steps": "900"}
+    train |= {"--threads": "1", "--trainer": "sb3", "--store": store}
+    sweep = {"--presets": "table1-1", "--seeds": "0", "--steps": "900", "--trainer": "population"}
+    sweep |= {"--executor": "local", "--controllers": "lqr", "--store": store, "--out": str(tmp / "o")}
+    perf = {"--population": "2", "--steps": "100", "--rounds": "1", "--threads": "1"}
+    perf |= {"--plant": "first_order", "--preset": "table1-1"}
+    reproduce = {"--table": "I", "--seeds": "0", "--steps": "900", "--store": store, "--out": str(tmp / "r")}
+    heads = {"train": ["train", "--no-progress"], "sweep": ["sweep", "--no-progress"]}
+    heads |= {"perf": ["perf", "training"], "reproduce": ["reproduce", "--no-progress"]}
+    commands = []
+    for name, options in {"train": train, "sweep": sweep, "perf": perf, "reproduce": reproduce}.items():
+        for option in options:
+            commands += [_argv(heads[name], {**options, option: value}) for value in OPTION_VALUES]
+    for key in TRAIN_SETTINGS:
+        commands += [[*_argv(heads["train"], train), "--set", f"{key}={v}"] for v in OPTION_VALUES]
+    for value in OPTION_VALUES:
+        commands += [["report", value], ["check", value, "--baseline", BASELINE]]
+        commands += [["check", BASELINE, "--baseline", value]]
+        commands += [["check", BASELINE, "--baseline", BASELINE, "--controllers", value]]
+    return commands
+
+
+def test_every_option_of_the_other_commands_with_extreme_values_exits_cleanly(tmp_path, capsys):
+    commands = _commands(tmp_path)
+    for argv in commands:
+        try:
+            code = main(argv)
+        except SystemExit as exc:  # argparse refused it
+            code = exc.code
+        err = capsys.readouterr().err
+        assert code in (0, 1, 2) and "Traceback" not in err, (argv, err)
+        assert code != 1 or argv[0] == "check", (argv, err)  # 1 only for a regression found
+    assert len(commands) > 700
+    assert _hidden(tmp_path) == []
+
+
 # -- the property test -------------------------------------------------------------------------------
 
 PLANT_KEYS = {
