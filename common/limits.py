@@ -30,6 +30,10 @@ MAX_VECTOR = 1000
 """Entries of one vector setting (``plant.x0``, ``lqr.Q``, ``place.poles``)."""
 MAX_BUFFER = 10_000_000
 """TD3 replay-buffer capacity in transitions (preallocated)."""
+MAX_REPLAY = 100_000_000
+"""Replay transitions one population group holds in memory (agents x ``buffer_size``, preallocated
+as float32 rows of 10 to 30 numbers here: 4 to 12 GB at the bound; the default, 64 agents x 100 000,
+is 6.4 million)."""
 MAX_WIDTH = 4096
 """Width of one hidden layer of the TD3 networks."""
 MAX_BATCH = 65_536

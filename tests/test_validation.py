@@ -371,3 +371,16 @@ def test_controller_lists_are_strict(tmp_path: Path, capsys):
         args = ["run", "--plant", "first_order", "--controllers", names, "--out", str(tmp_path / "r")]
         assert main([*args, "--no-progress"]) == 2
         assert message in capsys.readouterr().err
+
+
+def test_a_population_whose_replay_would_not_fit_is_refused_before_allocating():
+    from common.limits import MAX_REPLAY
+    from controllers.td3.population import train_population
+    from controllers.td3.settings import TD3Hyperparameters
+    from plants import make_plant
+
+    plant = make_plant("first_order")
+    specs = [(plant, "table1-1", seed) for seed in range(11)]
+    hyper = TD3Hyperparameters(buffer_size=MAX_REPLAY // 10)
+    with pytest.raises(ConfigError, match=r"11 agents trained together with buffer_size 10000000"):
+        train_population(specs, hyper, total_steps=2000)

@@ -49,6 +49,8 @@ import pandas as pd
 import torch
 from tqdm import tqdm
 
+from common import validate
+from common.limits import MAX_REPLAY, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.env import (
     BatchErrorObserver,
     StackedRewardWeights,
@@ -313,15 +315,22 @@ def train_population(
     hyper = TD3Hyperparameters() if hyper is None else hyper
     if not specs:
         raise ConfigError("train_population needs at least one (plant, preset, seed)")
-    if total_steps is not None and total_steps < 1:
-        raise ConfigError(f"total_steps must be an integer >= 1, got {total_steps}")
-    if threads < 1:
-        raise ConfigError(f"threads must be an integer >= 1, got {threads}")
+    if total_steps is not None:
+        total_steps = validate.integer(total_steps, "total_steps", low=1, high=MAX_TRAIN_STEPS)
+    threads = validate.integer(threads, "threads", low=1, high=MAX_THREADS)
+    groups = _groups(specs, total_steps)
+    largest = max(len(members) for members in groups)
+    if largest * hyper.buffer_size > MAX_REPLAY:
+        raise ConfigError(
+            f"{largest} agents trained together with buffer_size {hyper.buffer_size} would hold "
+            f"{largest * hyper.buffer_size:,} replay transitions in memory, more than {MAX_REPLAY:,}: "
+            "train fewer agents at once or lower buffer_size"
+        )
     by_index: dict[int, PopulationAgent] = {}
     previous_threads = torch.get_num_threads()
     torch.set_num_threads(threads)
     try:
-        for members in _groups(specs, total_steps):
+        for members in groups:
             records = _group(members, hyper, total_steps, threads, progress, on_steps)
             by_index.update((m.index, r) for m, r in zip(members, records, strict=True))
     finally:
