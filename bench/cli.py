@@ -74,7 +74,12 @@ def _parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--trainer", default="sb3", help="sb3 (the reference, default) or population (all seeds at once)"
     )
-    train.add_argument("--steps", type=int, default=None, help="environment steps (default: the preset's)")
+    train.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="environment steps (default: the preset's); another length is stored apart",
+    )
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
     train.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
     train.add_argument(
@@ -98,7 +103,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     sweep.add_argument("--controllers", default="td3,place,lqr,mpc", help="controllers evaluated per preset")
     sweep.add_argument(
-        "--steps", type=int, default=None, help="training steps per agent (default: the preset's)"
+        "--steps",
+        type=int,
+        default=None,
+        help="training steps per agent (default: the preset's); another length is another agent, stored and "
+        "evaluated apart",
     )
     sweep.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
     sweep.add_argument(
@@ -116,7 +125,11 @@ def _parser() -> argparse.ArgumentParser:
     )
     reproduce.add_argument("--store", type=_path, default=None, help="model store (default: models/)")
     reproduce.add_argument(
-        "--steps", type=int, default=None, help="training steps of agents trained now (default: the preset's)"
+        "--steps",
+        type=int,
+        default=None,
+        help="training steps of the agents evaluated (default: the preset's); another length is another agent, "
+        "stored and evaluated apart",
     )
     reproduce.add_argument(
         "--out", type=_path, default=None, help="output directory (default: runs/<time>-reproduce)"

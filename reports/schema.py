@@ -30,7 +30,9 @@ recomputing anything.
     column ``x_<state name>`` per state (see :func:`state_columns`). ``u`` is the applied
     (saturated) input, ``u_cmd`` the commanded one; ``e = y_ref - y`` is the tracking error
     (wrapped for angles); ``status`` is ``"ok"`` or the text of a failure; ``step_ms`` is the
-    controller's compute time of that step.
+    controller's compute time of that step. An episode the harness stopped (a diverging loop, a
+    non-finite command) ends with its stop sample: the state as reached, ``u`` and ``u_cmd`` empty,
+    ``status`` ``"stopped: <reason>"``. No cell holds an infinity.
 
 ``training_curves.csv`` (optional)
     For learned controllers: the return of every training episode, columns
