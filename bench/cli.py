@@ -128,8 +128,8 @@ def _parser() -> argparse.ArgumentParser:
         "--steps",
         type=int,
         default=None,
-        help="training steps of the agents evaluated (default: the preset's); another length is another agent, "
-        "stored and evaluated apart",
+        help="training steps of the agents evaluated (default: the preset's); another length is "
+        "another agent, stored and evaluated apart",
     )
     reproduce.add_argument(
         "--out", type=_path, default=None, help="output directory (default: runs/<time>-reproduce)"

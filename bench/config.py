@@ -2,7 +2,8 @@
 
 ``--set key=value`` overrides reach three places:
 
-- ``K=4``, ``seed=1``, ``threads=1``: the run itself (the specification ``e' + K e = 0``, the seed recorded with it, and the thread count);
+- ``K=4``, ``seed=1``, ``threads=1``: the run itself (the specification ``e' + K e = 0``, the seed
+  recorded with it, and the thread count);
 - ``plant.dt=0.01``, ``plant.x0=0.5,0``, ``plant.y_ref=1``, ``plant.u_low=-2``, ``plant.u_high=2``,
   ``plant.integrator=rk4``, and any named parameter such as ``plant.wn=2``: the plant;
 - ``<controller>.<field>=value``, e.g. ``lqr.Q=1,0.1`` or ``mpc.horizon=20``: a controller's settings.
