@@ -305,9 +305,7 @@ def _commands(tmp: Path) -> list[list[str]]:
     return commands
 
 
-def test_every_option_of_the_other_commands_with_extreme_values_exits_cleanly(
-    tmp_path, capsys, monkeypatch
-):
+def test_every_option_of_the_other_commands_with_extreme_values_exits_cleanly(tmp_path, capsys, monkeypatch):
     monkeypatch.chdir(tmp_path)  # relative paths among the values land here
     commands = _commands(tmp_path)
     for argv in commands:
