@@ -7,8 +7,8 @@ write leaves nothing behind.
 - Temporary names are ``.<name>.tmp-<pid>-<random>``: hidden, unique per process and call, and they
   say which process owns them.
 - A temporary whose process no longer exists (killed with SIGKILL, a power cut) is *stale*: every
-  staged write removes the stale temporaries beside its destination before it starts
-  (:func:`clean_stale`). A temporary of a live process is never touched. Process ids are those of
+  write (a file, a staged folder, a store entry) removes the stale temporaries beside its
+  destination before it starts (:func:`clean_stale`). A temporary of a live process is never touched. Process ids are those of
   this machine: do not share one output folder between machines.
 - The final rename never replaces another process's result: if the destination appeared meanwhile,
   a run folder is published under the next free name (``<name>-2``, ...), and a model-store entry is
@@ -135,6 +135,7 @@ def require_fresh(out: Path) -> None:
 def write_atomic(path: Path, data: bytes | str) -> Path:
     """Write ``data`` (text is UTF-8 encoded) to ``path`` through a temporary file and a rename."""
     make_directories(path.parent)
+    clean_stale(path.parent)
     payload = data.encode() if isinstance(data, str) else data
     temporary = temporary_path(path)
     try:

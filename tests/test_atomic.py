@@ -106,6 +106,13 @@ def test_stale_temporaries_of_dead_processes_are_removed_and_live_ones_kept(tmp_
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other.name, "next"])
 
 
+def test_a_file_write_removes_a_stale_temporary_beside_it(tmp_path):
+    stale = tmp_path / f".report.md.tmp-{_dead_pid()}-0123abcd"
+    stale.write_text("half a report")
+    write_atomic(tmp_path / "report.md", "whole")
+    assert [p.name for p in tmp_path.iterdir()] == ["report.md"]
+
+
 @pytest.mark.parametrize("mask", [0o022, 0o077])
 def test_permissions_follow_the_umask(tmp_path, mask):
     old = os.umask(mask)
