@@ -410,7 +410,7 @@ PATH_ERRNOS = frozenset(
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """Entry point of the ``bench`` console script; returns the exit status.
+    """The ``bench`` command line as a function (:func:`console` is the script); returns the exit status.
 
     Exit status: 0 done, 1 failed (or ``bench check`` found a regression), 2 bad input (a value,
     name, path or damaged file; the message says what is valid), 128 + N after signal N (130 for
