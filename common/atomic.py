@@ -8,8 +8,8 @@ write leaves nothing behind.
   say which process owns them.
 - A temporary whose process no longer exists (killed with SIGKILL, a power cut) is *stale*: every
   write (a file, a staged folder, a store entry) removes the stale temporaries beside its
-  destination before it starts (:func:`clean_stale`). A temporary of a live process is never touched. Process ids are those of
-  this machine: do not share one output folder between machines.
+  destination before it starts (:func:`clean_stale`). A temporary of a live process is never
+  touched. Process ids are those of this machine: do not share one output folder between machines.
 - The final rename never replaces another process's result: if the destination appeared meanwhile,
   a run folder is published under the next free name (``<name>-2``, ...), and a model-store entry is
   published under a lock (:func:`directory_lock`) by the store's own rule.
