@@ -474,5 +474,7 @@ def test_random_settings_exit_0_or_2_and_leave_a_whole_run_or_nothing(capsys, in
 def test_the_property_test_tried_its_inputs():
     """Runs after the property test (file order): it really tried ``EXAMPLES`` invocations, and
     they reached both outcomes (a run that completed and one refused), so it tested both paths."""
+    ran, refused = TRIED.count(0), TRIED.count(2)
+    print(f"property test: {len(TRIED)} inputs, {ran} ran (exit 0), {refused} refused (exit 2)")
     assert len(TRIED) >= EXAMPLES
     assert TRIED.count(0) >= EXAMPLES // 10 and TRIED.count(2) >= EXAMPLES // 10, TRIED
