@@ -13,8 +13,12 @@ MAX_STEPS = 100_000
 MAX_TRAIN_STEPS = 10_000_000
 """Environment steps of one training (``--steps`` of ``train``, ``sweep``, ``reproduce``, ``perf``):
 about 8 h of SB3 here; the paper's longest is 200 000."""
-MAX_HORIZON = 500
-"""MPC prediction horizon in samples: CasADi's set-up time and the QP's size grow with it (default 40)."""
+MAX_HORIZON = 200
+"""MPC prediction horizon in samples (default 40): CasADi's set-up of the condensed problem grows
+steeply with it (a linear plant's QP: about 2 s at 200, 20 s at 500, measured here)."""
+MAX_NLP_HORIZON = 100
+"""MPC horizon for a nonlinear plant, whose shooting NLP is set up in CasADi expressions that grow
+much faster (the pendulum: about 1 s at 50, 13 s at 100, 110 s at 150, measured here)."""
 MAX_POPULATION = 1024
 """Agents trained together (``bench perf training --population``, seeds of one ``bench train``):
 the stacked networks and replay buffers grow with it."""

@@ -41,6 +41,7 @@ from typing import Any
 import casadi as ca
 import numpy as np
 
+from common.limits import MAX_NLP_HORIZON
 from controllers.base import STATUS_OK, Feedforward, Specification
 from controllers.linear import design_point, lqr_design
 from controllers.lqr import weights
@@ -380,6 +381,12 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
     P = riccati if settings.terminal == "riccati" else np.zeros_like(riccati)
     model = plant.symbolic()
     solver = resolve_solver(settings.solver, plant, model)
+    if solver in NLP_SOLVERS and settings.horizon > MAX_NLP_HORIZON:
+        raise ConfigError(
+            f"mpc.horizon={settings.horizon} is beyond {MAX_NLP_HORIZON}, the bound for a shooting NLP "
+            f"(solver {solver}, on {plant.name!r}): its CasADi set-up grows steeply with the horizon "
+            f"(about 13 s at 100, 110 s at 150); give mpc.horizon <= {MAX_NLP_HORIZON}"
+        )
     design = {
         "horizon": settings.horizon,
         "Q": np.diag(Q).tolist(),

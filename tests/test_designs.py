@@ -187,3 +187,14 @@ def test_train_sizes_are_bounded(tmp_path, capsys, option, value, message):
     err = capsys.readouterr().err
     assert message in err and "Traceback" not in err
     assert not (tmp_path / "s").exists()
+
+
+def test_a_shooting_nlp_beyond_its_horizon_bound_is_refused_before_its_set_up(capsys):
+    from common.limits import MAX_NLP_HORIZON
+
+    started = time.perf_counter()
+    argv = ["run", "--plant", "pendulum", "--controllers", "mpc", "--no-progress"]
+    assert main([*argv, "--set", f"mpc.horizon={MAX_NLP_HORIZON + 50}"]) == 2
+    assert time.perf_counter() - started < 10  # CasADi's set-up at 150 takes about 110 s
+    err = capsys.readouterr().err
+    assert f"mpc.horizon={MAX_NLP_HORIZON + 50} is beyond {MAX_NLP_HORIZON}" in err and "Traceback" not in err
