@@ -181,7 +181,7 @@ class Plant:
         overflows ``wn**2`` on Python floats): that is a bad input, found here once, at ``x0`` with the
         middle of the input bounds, rather than as a traceback in whatever evaluates the plant first.
         """
-        x, u = np.asarray(self.x0), (np.asarray(self.u_low) + np.asarray(self.u_high)) / 2
+        x, u = np.asarray(self.x0), np.asarray(self.u_low) / 2 + np.asarray(self.u_high) / 2  # no overflow
         try:
             with np.errstate(all="ignore"):
                 values = np.concatenate([self.f(x, u), self.step(x, u), self.output(x)])
@@ -193,7 +193,8 @@ class Plant:
         if not np.all(np.isfinite(values)):
             raise ConfigError(
                 f"the dynamics of {self.name!r} are not finite at x0={list(self.x0)} with params "
-                f"{dict(self.params)} and dt={self.dt:g}: a parameter or dt is too large"
+                f"{dict(self.params)}, dt={self.dt:g} and the middle of the input bounds "
+                f"u={u.tolist()}: a parameter, dt or an input bound is too large"
             )
 
     # -- sizes and bounds -------------------------------------------------------------------------

@@ -350,7 +350,7 @@ def test_bad_set_values_exit_2_with_key_value_and_range(tmp_path, capsys, overri
         ("pendulum", "plant.l=0", "ZeroDivisionError"),
         ("second_order", "plant.wn=1e300", "OverflowError"),
         ("pendulum", "plant.g=1e308", "the dynamics of 'pendulum' are not finite at x0"),
-        ("first_order", "plant.dt=1e308", "a parameter or dt is too large"),
+        ("first_order", "plant.dt=1e308", "a parameter, dt or an input bound is too large"),
     ],
 )
 def test_finite_parameters_that_break_the_dynamics_exit_2(tmp_path, capsys, plant, override, message):
