@@ -250,8 +250,7 @@ def write_reproduction(rep: Reproduction, out: Path, *, command: str) -> Path:
     """Write the files listed in the module docstring into ``out`` atomically, then the report."""
     import reports
     from bench import provenance
-    from bench.runner import write_json
-    from common.atomic import StagedDirectory
+    from common.atomic import StagedDirectory, write_json
 
     with StagedDirectory(out) as stage:
         tmp = stage.path

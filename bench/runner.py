@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import datetime as dt
-import json
 import sys
 from collections.abc import Mapping
 from dataclasses import dataclass
@@ -28,7 +27,7 @@ from bench import provenance
 from bench.config import RunConfig
 from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
-from common.atomic import StagedDirectory, write_atomic
+from common.atomic import StagedDirectory, write_json
 from controllers import Learned, make_controller
 from plants import Plant
 
@@ -110,16 +109,6 @@ def default_out_dir(name: str, root: Path = Path("runs")) -> Path:
     while out.exists():
         out, n = root / f"{stamp}-{name}-{n}", n + 1
     return out
-
-
-def json_text(data: object) -> str:
-    """``data`` as indented JSON with sorted keys (stable text for identical content)."""
-    return json.dumps(data, indent=2, sort_keys=True) + "\n"
-
-
-def write_json(path: Path, data: object) -> None:
-    """Write :func:`json_text` of ``data`` to ``path`` (inside a staged folder, or atomically alone)."""
-    write_atomic(path, json_text(data))
 
 
 def write_run(result: RunResult, out: Path, *, command: str) -> Path:

@@ -390,8 +390,7 @@ def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> p
 def write_sweep(plan: SweepPlan, results: pd.DataFrame, out: Path, *, command: str) -> Path:
     """``results.csv`` (tidy), ``summary.csv`` and ``config.json`` (plan and provenance), atomically."""
     from bench import provenance
-    from bench.runner import write_json
-    from common.atomic import StagedDirectory
+    from common.atomic import StagedDirectory, write_json
 
     with StagedDirectory(out) as stage:
         tmp = stage.path

@@ -22,6 +22,7 @@ from __future__ import annotations
 import contextlib
 import errno
 import fcntl
+import json
 import os
 import re
 import shutil
@@ -154,6 +155,12 @@ def write_atomic(path: Path, data: bytes | str) -> Path:
     except OSError as exc:
         raise PathError.from_os(exc, path, "write") from None
     return path
+
+
+def write_json(path: Path, data: object) -> Path:
+    """``data`` as indented JSON with sorted keys (stable text for identical content), through
+    :func:`write_atomic`."""
+    return write_atomic(path, json.dumps(data, indent=2, sort_keys=True) + "\n")
 
 
 def _next_free(final: Path) -> Path:

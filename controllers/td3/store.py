@@ -60,6 +60,7 @@ from common.atomic import (
     require_fresh,
     temporary_path,
     write_atomic,
+    write_json,
 )
 from common.errors import PathError, StoredFileError
 from common.signals import shielded
@@ -400,6 +401,6 @@ def _stage(
             f"refusing to store under {target}: the agent's configuration says {recorded} "
             f"(steps {meta.get('steps')}), but the key is {asked}"
         )
-    write_atomic(staging / METADATA_FILE, json.dumps(meta, indent=2, sort_keys=True) + "\n")
+    write_json(staging / METADATA_FILE, meta)
     write_atomic(staging / CURVE_FILE, curve.to_csv(index=False))
     return meta
