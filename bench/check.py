@@ -199,9 +199,8 @@ def load_table(path: Path, what: str = "table") -> pd.DataFrame:
     """
     if not path.is_file():
         raise ConfigError(f"{what} {path} does not exist")
-    header = stored.read_text(path).partition("\n")[0].split(",")
-    keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in header]
-    table = stored.read_csv(path, text=(*keys, "notes"), numeric=(), what=what)
+    table = stored.read_csv(path, text=(*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS, "notes"), numeric=(), what=what)
+    keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in table.columns]
     if table.empty:
         raise ConfigError(f"{what} {path} has no rows")
     table[keys] = table[keys].fillna("")

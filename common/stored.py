@@ -18,7 +18,7 @@ import tomllib
 import zlib
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import pandas as pd
 
@@ -108,7 +108,7 @@ def read_csv(
     *,
     required: Sequence[str] = (),
     text: Sequence[str] = (),
-    numeric: Sequence[str] | None = None,
+    numeric: Sequence[str] | Literal["others"] | None = None,
     what: str = "CSV file",
 ) -> pd.DataFrame:
     """A complete CSV table with the ``required`` columns, checked cell by cell.
@@ -120,10 +120,10 @@ def read_csv(
     required : sequence of str
         Columns that must be present.
     text : sequence of str
-        Columns read as text (empty cells as ``""``).
-    numeric : sequence of str, optional
-        Columns that must hold numbers (empty or spelled ``nan`` is NaN); default: every required
-        column that is not text.
+        Columns read as text (empty cells as ``""``) where the file has them.
+    numeric : sequence of str, or "others", optional
+        Columns that must hold numbers (empty or spelled ``nan`` is NaN); ``"others"``: every column
+        of the file that is not text; default: every required column that is not text.
 
     Returns
     -------
@@ -149,7 +149,10 @@ def read_csv(
     for column in text:
         if column in frame.columns:
             frame[column] = frame[column].fillna("").astype(str)
-    checked = [c for c in required if c not in text] if numeric is None else list(numeric)
+    if numeric == "others":
+        checked = [str(c) for c in frame.columns if c not in text]
+    else:
+        checked = [c for c in required if c not in text] if numeric is None else list(numeric)
     bad = [problem for column in checked if (problem := _to_numeric(frame, column))]
     if bad:
         raise StoredFileError(f"{path}: not a number in column(s) {', '.join(bad)}")

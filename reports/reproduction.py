@@ -146,11 +146,6 @@ def render_reproduction(folder: str | Path, *, title: str | None = None) -> list
     return written
 
 
-def _header(file: Path) -> list[str]:
-    """The column names of a CSV file (the checked reader reads it whole afterwards)."""
-    return stored.read_text(file).partition("\n")[0].split(",")
-
-
 def _title(tables: list[str]) -> str:
     if len(tables) == 1:
         return f"Reproduction of the paper's Table {tables[0]}"
@@ -172,11 +167,11 @@ def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.Da
             path / "comparison.csv",
             required=_COMPARISON_TEXT + _COMPARISON_NUMBERS,
             text=_COMPARISON_TEXT,
-            numeric=[c for c in _header(path / "comparison.csv") if c not in _COMPARISON_TEXT],
+            numeric="others",
         )
         metric_numbers = (
             "seed",
-            *(m for m in METRIC_TABLE_COLUMNS if m not in ("plant", "controller", "notes")),
+            *(m for m in METRIC_TABLE_COLUMNS if m not in _METRIC_TEXT),
         )
         metrics = stored.read_csv(
             path / "metrics.csv",
@@ -186,10 +181,8 @@ def _read(path: Path) -> tuple[dict[str, Any], pd.DataFrame, pd.DataFrame, pd.Da
         trajectories = stored.read_csv(
             path / TRAJECTORIES_FILE,
             required=("preset", "controller", "k", "t"),
-            text=("preset", "controller", "status"),
-            numeric=[
-                c for c in _header(path / TRAJECTORIES_FILE) if c not in ("preset", "controller", "status")
-            ],
+            text=_TRAJECTORY_TEXT,
+            numeric="others",
         )
         curves_file = path / "training_curves.csv"
         has_curves = bool(stored.read_text(curves_file).strip())
