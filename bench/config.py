@@ -104,19 +104,6 @@ def parse_controllers(text: str) -> tuple[str, ...]:
     return validate.name_list(text, "--controllers", valid=list_controllers(), what="controller")
 
 
-def parse_float(text: str, key: str) -> float:
-    """A finite number (:func:`common.validate.number`)."""
-    return validate.number(text, key)
-
-
-def _int(text: str, key: str) -> int:
-    return validate.integer(text, key)
-
-
-def _bool(text: str, key: str) -> bool:
-    return validate.boolean(text, key)
-
-
 def _tuple(text: str, hint: Any, key: str) -> tuple[Any, ...]:
     (item, *_) = typing.get_args(hint) or (float,)
     if item is int:
@@ -136,7 +123,11 @@ def parse_value(text: str, hint: Any, key: str) -> Any:
         hint = next(a for a in args if a is not type(None))
     if typing.get_origin(hint) is tuple:
         return _tuple(text, hint, key)
-    parsers = {float: parse_float, int: _int, bool: _bool}
+    parsers: dict[Any, Callable[[str, str], Any]] = {
+        float: validate.number,
+        int: validate.integer,
+        bool: validate.boolean,
+    }
     if hint in parsers:
         return parsers[hint](text, key)
     return validate.text(text, key)
