@@ -216,13 +216,19 @@ def _record(
     with np.errstate(over="ignore", invalid="ignore"):
         y = plant.output(xs[:n])
         e = plant.error(r[:n], y)
-    for j in range(len(status)):  # an output or error beyond range ends the episode at that sample
+    # An output or error beyond range ends the episode at that sample: found for all rows at once (a
+    # loop per row here cost a third of the harness's time per step), explained for the first one.
+    ran = len(status)
+    bounds = np.where(plant.angle_outputs, np.inf, limit)
+    with np.errstate(invalid="ignore"):
+        fine = np.all(np.isfinite(y[:ran]) & (np.abs(y[:ran]) <= bounds), axis=1)
+    bad = np.flatnonzero(~(fine & np.all(np.isfinite(e[:ran]), axis=1)))
+    if bad.size:
+        j = int(bad[0])
         why = _out_of_range(y[j], plant.output_names, plant.angle_outputs, limit, "output")
-        why = why or ("" if np.all(np.isfinite(e[j])) else f"the error became {e[j].tolist()}")
-        if why:
-            stop, n = f"diverged at {_where(t[j], j, len(t))}: {why}", j + 1
-            step_s[j] = math.nan
-            break
+        why = why or f"the error became {e[j].tolist()}"
+        stop, n = f"diverged at {_where(t[j], j, len(t))}: {why}", j + 1
+        step_s[j] = math.nan
     if stop:
         u_cmds[n - 1], us[n - 1] = math.nan, math.nan
         status = [*status[: n - 1], f"stopped: {stop}"]
