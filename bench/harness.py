@@ -10,10 +10,21 @@ state or output that is not finite or exceeds :func:`divergence_limit` (the loop
 non-finite command (never applied to the plant), or a sample time beyond the float range. That is a
 result, not a failure of the run: the episode's record ends at the sample where it stopped, and its
 response metrics are NaN with the reason (:func:`bench.metrics.evaluate`).
+
+The plant the harness steps is the *truth* of the episode: the runner builds every controller on the
+nominal plant and may hand the harness a perturbed copy (a scenario's model error). The disturbances
+of a real loop enter through :class:`Disturbances`, drawn before the episode from one generator per
+episode (:mod:`bench.scenario`), so that every controller meets the same noise and loads:
+
+- measurement noise on the state the controller is given (the metrics use the true output);
+- a load (input) disturbance added to the applied input after the saturation, so that the command,
+  the applied input and the disturbance stay three records;
+- process noise added to the state after each update.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -35,6 +46,62 @@ DIVERGENCE_CEILING = 1e150
 1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``).
 A test condition that itself lies beyond it is held only to twice its own magnitude (or to staying
 finite, where that overflows)."""
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """The random inputs of one episode, drawn before it starts; ``None`` turns a part off.
+
+    Per sample ``k``, the controller is given ``x_meas = x + (noise_abs + noise_rel |x|) * noise_z[k]``
+    (element-wise, ``x`` the true state), the plant receives ``u + load[k]`` where ``u`` is the
+    saturated command, and ``process[k]`` is added to the state after the update.
+    """
+
+    noise_z: np.ndarray | None = None
+    """Standard-normal draws of the measurement noise, shape (steps, n_x)."""
+    noise_abs: np.ndarray | None = None
+    """Absolute standard deviation of the measurement noise per state, shape (n_x,) (state units)."""
+    noise_rel: np.ndarray | None = None
+    """Standard deviation per state as a fraction of the true ``|x_k|``, shape (n_x,)."""
+    load: np.ndarray | None = None
+    """Input disturbance added after the saturation, shape (steps, n_u) (input units)."""
+    process: np.ndarray | None = None
+    """Process noise added to the state after each update, shape (steps, n_x) (state units)."""
+
+    def check(self, plant: Plant, steps: int) -> None:
+        """Refuse arrays of the wrong shape or with non-finite entries for ``plant`` and ``steps``."""
+        shapes = {
+            "noise_z": (steps, plant.n_x),
+            "noise_abs": (plant.n_x,),
+            "noise_rel": (plant.n_x,),
+            "load": (steps, plant.n_u),
+            "process": (steps, plant.n_x),
+        }
+        for name, shape in shapes.items():
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if np.shape(value) != shape:
+                raise ValueError(f"Disturbances.{name} must have shape {shape}, got {np.shape(value)}")
+            if not np.all(np.isfinite(value)):
+                raise ValueError(f"Disturbances.{name} holds non-finite values")
+        if self.noise_z is not None and self.noise_abs is None and self.noise_rel is None:
+            raise ValueError("Disturbances.noise_z needs noise_abs or noise_rel (its standard deviations)")
+
+    def measured(self, x: np.ndarray, k: int) -> np.ndarray:
+        """The state the controller is given at sample ``k`` for the true state ``x`` (n_x,)."""
+        if self.noise_z is None:
+            return x
+        std = np.zeros_like(x)
+        if self.noise_abs is not None:
+            std = std + self.noise_abs
+        if self.noise_rel is not None:
+            std = std + self.noise_rel * np.abs(x)
+        return x + std * self.noise_z[k]
+
+
+NO_DISTURBANCES = Disturbances()
+"""An episode without noise or loads: the harness's arithmetic is then exactly the undisturbed loop's."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +141,25 @@ class Trajectory:
     """Sample time in s."""
     stop: str = ""
     """Why the harness ended the episode early, with the time and step (``""`` if it ran to the end)."""
+    x_meas: np.ndarray | None = None
+    """The states the controller was given (true state plus measurement noise), shape (n, n_x);
+    equal to ``x`` without noise (``None`` is read as ``x``: see :attr:`measured`)."""
+    d: np.ndarray | None = None
+    """Load disturbance added to the applied input, shape (n, n_u); ``None``: none (zeros)."""
+
+    @property
+    def measured(self) -> np.ndarray:
+        """The states the controller was given, shape (n, n_x)."""
+        return self.x if self.x_meas is None else self.x_meas
+
+    @property
+    def load(self) -> np.ndarray:
+        """The load disturbance per row, shape (n, n_u) (zeros without one; NaN at a stop sample)."""
+        if self.d is not None:
+            return self.d
+        d = np.zeros_like(self.u)
+        d[~np.isfinite(self.u)] = np.nan
+        return d
 
     @property
     def applied(self) -> int:
@@ -138,12 +224,15 @@ def simulate(
     *,
     x0: np.ndarray | None = None,
     reference: np.ndarray | None = None,
+    disturbances: Disturbances | None = None,
 ) -> Trajectory:
     """Run ``controller`` on ``plant`` in closed loop for ``steps`` samples, or until it must stop.
 
     Parameters
     ----------
     plant : Plant
+        The plant that is simulated (the episode's truth); the controller may have been designed on
+        another (the nominal model).
     controller : Controller
         Reset before the first step.
     steps : int
@@ -152,6 +241,9 @@ def simulate(
         Initial state; the plant's test condition by default.
     reference : ndarray, shape (n_y,) or (N, n_y), optional
         Output reference, constant or per step; the plant's default by default.
+    disturbances : Disturbances, optional
+        Measurement noise, load and process noise of the episode (:class:`Disturbances`); none by
+        default.
 
     Returns
     -------
@@ -162,10 +254,15 @@ def simulate(
     """
     if steps < 1:
         raise ValueError(f"steps must be >= 1, got {steps}")
+    dist = NO_DISTURBANCES if disturbances is None else disturbances
+    dist.check(plant, steps)
     r = _reference_rows(plant, reference, steps)
     x = np.asarray(plant.x0 if x0 is None else x0, dtype=float).reshape(plant.n_x)
     limit = divergence_limit(plant, x, r)
     xs, u_cmds, us = np.empty((steps, plant.n_x)), np.empty((steps, plant.n_u)), np.empty((steps, plant.n_u))
+    # Without a disturbance the loop below is exactly the undisturbed one: nothing is added, not zeros.
+    x_meas = np.empty((steps, plant.n_x)) if dist.noise_z is not None else None
+    load, process = dist.load, dist.process
     step_s, status = np.empty(steps), []
     with np.errstate(over="ignore"):  # an overflow to inf is detected below, not warned about
         t = np.arange(steps) * plant.dt
@@ -176,9 +273,14 @@ def simulate(
         stop = _state_stop(plant, x, float(t[k]), k, steps, limit)
         if stop:
             step_s[k] = math.nan
+            if x_meas is not None:
+                x_meas[k] = x  # nothing was measured: the controller was not asked
             break
+        seen = x if x_meas is None else dist.measured(x, k)
+        if x_meas is not None:
+            x_meas[k] = seen
         start = time.perf_counter()
-        u_cmd = np.asarray(controller.make_step(float(t[k]), x, r[k]), dtype=float).reshape(plant.n_u)
+        u_cmd = np.asarray(controller.make_step(float(t[k]), seen, r[k]), dtype=float).reshape(plant.n_u)
         step_s[k] = time.perf_counter() - start
         if not np.all(np.isfinite(u_cmd)):
             stop = (
@@ -190,8 +292,20 @@ def simulate(
         u_cmds[k], us[k] = u_cmd, u
         status.append(controller.status)
         with np.errstate(over="ignore", invalid="ignore"):  # non-finite states end the episode
-            x = plant.step(x, u)
-    return _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, stop, limit)
+            x = plant.step(x, u if load is None else u + load[k])
+            if process is not None:
+                x = x + process[k]
+    traj = _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, stop, limit)
+    n = len(traj.t)
+    extra: dict[str, np.ndarray] = {}
+    if x_meas is not None:
+        extra["x_meas"] = _finite_or_nan(x_meas[:n])
+    if load is not None:
+        d = np.array(load[:n], dtype=float)
+        if traj.stop:
+            d[n - 1] = math.nan  # no input was applied at the stop sample
+        extra["d"] = d
+    return dataclasses.replace(traj, **extra) if extra else traj
 
 
 def _state_stop(plant: Plant, x: np.ndarray, t: float, k: int, steps: int, limit: float) -> str:
