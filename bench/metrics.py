@@ -19,10 +19,13 @@ definitions below fix its thresholds so that every figure is in percent of the s
 - ``sat_frac``: fraction of the applied steps in which the command was clipped; ``step_ms_*``:
   controller compute time per step, median and 99th percentile.
 
-A response that never moves toward the reference, or a zero step, gives NaN with the reason in
-``notes``, never an invented number; so does an episode the harness stopped because the loop
-diverged or the controller returned a non-finite command (:attr:`bench.harness.Trajectory.stop`),
-and a sum that overflows the float range.
+A step smaller than a stated minimum (``min_step``, in output units: a scenario's ``min_step``, whose
+library default is 0.05) gives NaN step metrics and SSE with the reason, because percentages of a
+tiny step measure the transients of the initial state rather than a response to the step (a
+0.001 step with a 0.01 bump is a 1000 % overshoot). A response that never moves toward the
+reference, or a zero step, gives NaN with the reason in ``notes``, never an invented number; so
+does an episode the harness stopped because the loop diverged or the controller returned a
+non-finite command (:attr:`bench.harness.Trajectory.stop`), and a sum that overflows the float range.
 """
 
 from __future__ import annotations
@@ -40,6 +43,8 @@ SETTLING_BAND = 0.02
 """Settling band, as a fraction of the step size."""
 SETTLED_TAIL = 0.1
 """Fraction of the horizon at the end that must lie inside the band for a response to count as settled."""
+BELOW_MIN_STEP = "is below the minimum step size"
+"""Marker in ``notes`` of a response whose step was too small to be measured (:func:`step_metrics`)."""
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p99")
 """Columns that measure the machine rather than the closed loop: they differ between identical runs."""
 
@@ -104,7 +109,9 @@ def _undefined(sse: float, why: str) -> StepMetrics:
     return StepMetrics(math.nan, math.nan, math.nan, math.nan, sse, why)
 
 
-def step_metrics(t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = False) -> StepMetrics:
+def step_metrics(
+    t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = False, min_step: float = 0.0
+) -> StepMetrics:
     """Step-response metrics of a sampled response ``y`` (N,) at times ``t`` (N,) toward ``y_ref``.
 
     Parameters
@@ -117,6 +124,9 @@ def step_metrics(t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = Fa
         Reference.
     angle : bool
         The output is an angle in rad: unwrap it and measure toward the nearest copy of ``y_ref``.
+    min_step : float
+        Smallest ``|y_ref - y[0]|`` (output units) whose step metrics are computed; below it they
+        and the SSE are NaN with the reason.
     """
     t, y = np.asarray(t, dtype=float), np.asarray(y, dtype=float)
     if angle:
@@ -125,6 +135,9 @@ def step_metrics(t: np.ndarray, y: np.ndarray, y_ref: float, *, angle: bool = Fa
     step = y_ref - y[0]
     if step == 0:
         return StepMetrics(*(math.nan,) * 5, "zero step: the output starts on the reference")
+    if abs(step) < min_step:
+        why = f"step |y_r - y0| = {abs(step):.3g} {BELOW_MIN_STEP} {min_step:g}: step metrics undefined"
+        return StepMetrics(*(math.nan,) * 5, why)
     p = progress(y, y[0], y_ref)
     p_final = float(p[-1])
     sse = abs(1 - p_final) * 100
@@ -159,11 +172,11 @@ _EPISODE_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE"
 """The metrics of the response as a whole: undefined (NaN) for an episode the harness stopped."""
 
 
-def _response(traj: Trajectory, angle: bool) -> tuple[dict[str, float], list[str]]:
+def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str, float], list[str]]:
     """The step metrics, effort and IAE of a complete episode, or NaN with the reason if it stopped."""
     if traj.stop:
         return dict.fromkeys(_EPISODE_METRICS, math.nan), [traj.stop, "response metrics undefined"]
-    sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle)
+    sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle, min_step=min_step)
     values = {f.name: getattr(sm, f.name) for f in dataclasses.fields(StepMetrics) if f.name != "notes"}
     with np.errstate(over="ignore"):  # an overflow is reported below, not warned about
         values |= {
@@ -179,7 +192,7 @@ def _response(traj: Trajectory, angle: bool) -> tuple[dict[str, float], list[str
     return values, notes
 
 
-def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False) -> Metrics:
+def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False, min_step: float = 0.0) -> Metrics:
     """All metrics of one trajectory, on its first output and all its inputs.
 
     An episode the harness stopped (:attr:`bench.harness.Trajectory.stop`) has no response: its step
@@ -193,8 +206,10 @@ def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False) -> Metri
         Recorded in the row.
     angle : bool
         Whether the first output is an angle (see :func:`step_metrics`).
+    min_step : float
+        Smallest step with step metrics (see :func:`step_metrics`).
     """
-    values, notes = _response(traj, angle)
+    values, notes = _response(traj, angle, min_step)
     applied = traj.applied
     if traj.failed_steps:
         first = next(s for s in traj.status[:applied] if s != "ok")

@@ -12,7 +12,7 @@ import pytest
 
 import reports
 from bench.cli import main
-from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
+from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, Disturbances, divergence_limit, simulate
 from controllers import STATUS_OK, Specification, make_controller
 from plants import Plant, make_plant
 from plants.ops import Ops
@@ -182,3 +182,80 @@ def test_reference_per_step_and_reset_between_episodes():
     assert ctrl.calls == 5
     with pytest.raises(ValueError, match="reference must have shape"):
         simulate(plant, ctrl, 5, reference=np.zeros((4, 1)))
+
+
+class Recorder:
+    """A proportional controller that keeps every state it was given."""
+
+    def __init__(self, gain: float = 0.5) -> None:
+        self.name, self.status, self.gain, self.seen = "recorder", STATUS_OK, gain, []
+
+    def reset(self) -> None:
+        self.seen = []
+
+    def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        self.seen.append(np.array(x))
+        return np.array([-self.gain * x[0]])
+
+
+def test_measurement_noise_reaches_the_controller_and_not_the_plant():
+    plant, steps = make_plant("second_order"), 50
+    z = np.random.default_rng(3).standard_normal((steps, 2))
+    dist = Disturbances(noise_z=z, noise_abs=np.array([0.01, 0.0]), noise_rel=np.array([0.0, 0.1]))
+    ctrl = Recorder()
+    traj = simulate(plant, ctrl, steps, disturbances=dist)
+    seen = np.array(ctrl.seen)
+    # What the controller was given is the true state plus (abs + rel |x|) z, state by state.
+    np.testing.assert_array_equal(seen, traj.x_meas)
+    np.testing.assert_allclose(seen[:, 0] - traj.x[:, 0], 0.01 * z[:, 0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(seen[:, 1] - traj.x[:, 1], 0.1 * np.abs(traj.x[:, 1]) * z[:, 1], atol=1e-15)
+    # The plant moved with the commands computed from the noisy states; outputs are the true ones.
+    for k in range(steps - 1):
+        u = plant.saturate(np.array([-0.5 * seen[k, 0]]))
+        np.testing.assert_array_equal(traj.x[k + 1], plant.step(traj.x[k], u))
+    np.testing.assert_array_equal(traj.y[:, 0], traj.x[:, 0])
+
+
+def test_a_load_acts_after_the_saturation_and_is_recorded_apart():
+    plant, steps = make_plant("first_order"), 20
+    load = np.full((steps, 1), 0.2)
+    traj = simulate(plant, Constant(5.0), steps, disturbances=Disturbances(load=load))
+    np.testing.assert_array_equal(traj.u_cmd, 5.0)
+    np.testing.assert_array_equal(traj.u, 1.0)  # the command is saturated; the load is not
+    np.testing.assert_array_equal(traj.d, 0.2)
+    x = 1.0
+    for k in range(steps):
+        assert traj.x[k, 0] == pytest.approx(x, rel=1e-14)
+        x = x + 0.05 * (-2 * x + 3 * (1.0 + 0.2))  # the plant receives u + d = 1.2
+
+
+def test_process_noise_is_added_after_each_update():
+    plant, steps = make_plant("first_order"), 10
+    w = np.random.default_rng(0).normal(0, 0.01, (steps, 1))
+    traj = simulate(plant, Constant(0.0), steps, disturbances=Disturbances(process=w))
+    for k in range(steps - 1):
+        assert traj.x[k + 1, 0] == traj.x[k, 0] + 0.05 * (-2 * traj.x[k, 0]) + w[k, 0]
+
+
+def test_no_disturbances_is_bit_identical_to_the_plain_loop():
+    plant = make_plant("pendulum")
+    ctrl = make_controller("lqr", plant, spec=Specification(K=1.0))
+    plain = simulate(plant, ctrl, 100)
+    off = simulate(plant, ctrl, 100, disturbances=Disturbances())
+    for name in ("x", "y", "e", "u_cmd", "u"):
+        np.testing.assert_array_equal(getattr(plain, name), getattr(off, name))
+    np.testing.assert_array_equal(off.measured, off.x)
+    np.testing.assert_array_equal(off.load, 0.0)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("load", np.zeros((3, 1)), "load must have shape (10, 1)"),
+        ("process", np.full((10, 1), math.nan), "process holds non-finite"),
+        ("noise_z", np.zeros((10, 1)), "needs noise_abs or noise_rel"),
+    ],
+)
+def test_disturbances_of_the_wrong_shape_or_value_are_refused(field, value, message):
+    with pytest.raises(ValueError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        simulate(make_plant("first_order"), Constant(0.0), 10, disturbances=Disturbances(**{field: value}))

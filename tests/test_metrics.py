@@ -75,6 +75,21 @@ def test_zero_step_gives_nan():
     assert math.isnan(m.Tr) and math.isnan(m.SSE) and "zero step" in m.notes
 
 
+def test_a_step_below_the_minimum_has_no_step_metrics_instead_of_a_huge_percentage():
+    t = np.arange(400) * DT
+    # A 0.002 step whose output first swings 0.02 past it (an initial velocity): without the
+    # minimum this is an overshoot of hundreds of percent of the step.
+    y = 0.002 * (1 - np.exp(-t)) + 0.02 * t * np.exp(-3 * t) * 3
+    raw = step_metrics(t, y, 0.002)
+    assert raw.O > 250
+    small = step_metrics(t, y, 0.002, min_step=0.05)
+    assert all(math.isnan(v) for v in (small.Tr, small.Tr_10_90, small.Ts, small.O, small.SSE))
+    assert "step |y_r - y0| = 0.002 is below the minimum step size 0.05" in small.notes
+    # A step at the minimum is measured as before.
+    big = step_metrics(t, 25 * y, 0.05, min_step=0.05)
+    assert big.Tr == raw.Tr and big.SSE == pytest.approx(raw.SSE)
+
+
 def test_angle_response_is_measured_toward_the_copy_it_reached():
     t = np.arange(2000) * DT
     theta = -math.pi * (1 - np.exp(-t))  # swings to -pi, the same point as the reference pi
