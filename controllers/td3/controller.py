@@ -9,15 +9,23 @@ plant and never reads its dynamics; the observer does, once per reference: the t
 :func:`plants.equilibrium` (Newton's method on the plant's equations ``f(x, u) = 0``, ``g(x) = r``),
 as the model-based controllers' feedforward finds it. Beyond that the plant supplies its output map
 and error (to form ``e`` from ``x``), its sizes, input bounds and sample time.
+
+The actor network is evaluated by :class:`ActorNetwork`, not by SB3's ``model.predict``: the same
+arithmetic, bit for bit, without predict's per-call checks, conversions and module dispatch. A
+step's median on first_order, one thread, is 0.062 ms against 0.196 ms through ``predict``; the
+network takes 0.023 ms of it and the observer most of the rest (``benchmarks/test_bench_policy.py``).
 """
 
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+from torch.nn import functional
 
 from controllers.base import STATUS_OK, Specification
 from controllers.settings import TD3Settings
@@ -25,6 +33,97 @@ from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.presets import Preset, default_preset, get_preset
 from controllers.td3.store import ModelStore, ModelStoreError, model_key
 from plants import ConfigError, Plant
+
+Layer = Callable[[torch.Tensor], torch.Tensor]
+
+
+class ActorNetwork:
+    """The deterministic actor of an SB3 TD3 model, giving exactly ``model.predict``'s actions.
+
+    ``model.predict(obs, deterministic=True)`` on a flat Box observation does, per call: eval mode,
+    ``np.array`` and a reshape to (1, n_obs), ``torch.as_tensor``, ``.float()`` (SB3's
+    ``preprocess_obs``), the ``FlattenExtractor`` (a view), the actor's ``mu`` network (linear layers,
+    activations, ``tanh``), ``.numpy()``, ``policy.unscale_action`` (the action space is a Box and the
+    TD3 actor squashes, so SB3 unscales and does not clip) and a squeeze. This class does the same
+    operations in the same dtypes: the observation cast to float32, each ``nn.Linear`` applied with
+    :func:`torch.nn.functional.linear` (what ``nn.Linear.forward`` calls: the same kernel and bits)
+    on its weight and bias read once, the activations as ``torch`` functions, under
+    :func:`torch.inference_mode`, then SB3's own ``unscale_action``. Eval mode is not needed: only
+    layers without a training mode (linear, ReLU, tanh) are accepted. Torch's thread count is left as
+    the caller set it.
+
+    A numpy evaluation of the same network is about twice as fast but not bit-identical (numpy's
+    ``matmul`` sums in another order: up to 2e-5 apart on the shipped agents), so torch is kept.
+
+    Parameters
+    ----------
+    model : stable_baselines3.TD3
+        A loaded TD3 model (:meth:`controllers.td3.store.ModelStore.load`).
+
+    Raises
+    ------
+    ModelStoreError
+        If the actor is not a flat-Box MLP of linear, ReLU and tanh layers that squashes its output,
+        with a Box action space.
+    """
+
+    def __init__(self, model: Any) -> None:
+        from gymnasium import spaces
+        from stable_baselines3.common.torch_layers import FlattenExtractor
+
+        policy, actor = model.policy, model.policy.actor
+        obs_space, act_space = policy.observation_space, policy.action_space
+        supported = (
+            isinstance(obs_space, spaces.Box)
+            and len(obs_space.shape) == 1
+            and isinstance(act_space, spaces.Box)
+            and isinstance(actor.features_extractor, FlattenExtractor)
+            and policy.squash_output
+        )
+        if not supported:
+            raise ModelStoreError(
+                f"the policy's actor ({type(actor.features_extractor).__name__} on {obs_space}, "
+                f"actions {act_space}, squash_output={policy.squash_output}) cannot be evaluated "
+                "directly: supported is a FlattenExtractor on a 1-D Box, a Box action space and a "
+                "squashed (tanh) output, as the TD3 trainers of this project make"
+            )
+        self.observation_size = int(obs_space.shape[0])
+        """Length of one observation."""
+        self._layers = [_functional(module) for module in actor.mu]
+        self._unscale = policy.unscale_action
+
+    def action(self, obs: np.ndarray) -> np.ndarray:
+        """``model.predict(obs, deterministic=True)[0]``: float32 action (n_u,) for ``obs`` (n_obs,)."""
+        return self.actions(np.reshape(obs, (1, self.observation_size)))[0]
+
+    def actions(self, obs: np.ndarray) -> np.ndarray:
+        """Float32 actions (B, n_u) for observations ``obs`` (B, n_obs), in one network call.
+
+        A row of a batch of B > 1 can differ from :meth:`action` of that row in the last bits of
+        float32 (MKL takes another matrix kernel for more than one row; up to 4e-5 on the shipped
+        agents): a loop that batches episodes is not bit-identical with one that steps them apart.
+        """
+        x = torch.from_numpy(np.ascontiguousarray(obs, dtype=np.float32))
+        with torch.inference_mode():
+            for layer in self._layers:
+                x = layer(x)
+            a = x.numpy()
+        return np.asarray(self._unscale(a))
+
+
+def _functional(module: torch.nn.Module) -> Layer:
+    """``module`` as a function with the same arithmetic and no module dispatch."""
+    if isinstance(module, torch.nn.Linear):
+        weight, bias = module.weight.detach(), module.bias.detach() if module.bias is not None else None
+        return lambda x: functional.linear(x, weight, bias)
+    if isinstance(module, torch.nn.ReLU):
+        return torch.relu
+    if isinstance(module, torch.nn.Tanh):
+        return torch.tanh
+    raise ModelStoreError(
+        f"the policy's actor holds a {type(module).__name__} layer; direct evaluation supports "
+        "Linear, ReLU and Tanh"
+    )
 
 
 class TD3Controller:
@@ -60,6 +159,8 @@ class TD3Controller:
         }
         self._plant = plant
         self._observer = ErrorObserver(plant, preset.K)
+        self.policy = ActorNetwork(model)
+        """The actor, evaluated as ``model.predict(obs, deterministic=True)`` is, bit for bit."""
         self._fresh = True
 
     def training_curve(self) -> list[dict[str, float]]:
@@ -76,8 +177,7 @@ class TD3Controller:
             obs, self._fresh = self._observer.reset(x, r), False
         else:
             obs = self._observer.observe(x, r)
-        action, _ = self.model.predict(obs, deterministic=True)
-        return scale_action(self._plant, np.asarray(action, dtype=float))
+        return scale_action(self._plant, np.asarray(self.policy.action(obs), dtype=float))
 
 
 def resolve_preset(plant: Plant, name: str | None) -> Preset:
