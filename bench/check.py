@@ -2,8 +2,11 @@
 
 ``bench check DIR --baseline FILE`` reads ``DIR/metrics.csv`` (as ``bench run`` writes it; a CSV file
 may be named directly instead) and a baseline table of the same schema, pairs their rows by key
-(``plant, controller`` and, where the tables have them, ``preset`` and ``seed``) and compares every
-checked metric. A value passes if
+(``plant, controller`` and, where the tables have them, :data:`OPTIONAL_KEY_COLUMNS`: ``preset``,
+``seed``, ``scenario``, ``episode``, ``vary_value``) and compares every checked metric. A key column
+that only one table has is ignored when that table holds a single value in it (a ``bench run`` table,
+scenario ``nominal`` and episode 0, against a baseline written before those columns existed); with
+several values the rows cannot be paired, an error. A value passes if
 
     ``|new - base| <= abs + rel * |base|``
 
@@ -29,6 +32,8 @@ the same values with the same reasons, a test keeps them equal) are:
 - ``sat_frac``: abs 0.01, rel 0. A fraction of steps: 1 % of them (2 of 200) may change side of the
   bound.
 - ``failed_steps``: abs 0, rel 0. A count: one more or one fewer failed solve is a change.
+- ``success``: abs 0, rel 0. The verdict against the spec (1, 0, empty = not judged), compared where
+  both tables have it (``bench robust``); the reason beside it, ``failure``, is text and not compared.
 
 The timing columns (``step_ms_median``, ``step_ms_p99``) measure the machine, not the loop: they are
 not checked unless a tolerances file lists them.
@@ -54,10 +59,17 @@ from plants import ConfigError
 
 KEY_COLUMNS = ("plant", "controller")
 """Columns that identify a row in every metric table."""
-OPTIONAL_KEY_COLUMNS = ("preset", "seed")
-"""Columns that identify a row too where a table has them (reproduction tables)."""
-METRIC_COLUMNS = tuple(f.name for f in dataclasses.fields(Metrics) if f.name not in (*KEY_COLUMNS, "notes"))
-"""Every numeric column of ``metrics.csv``: what a tolerance may be given for."""
+OPTIONAL_KEY_COLUMNS = ("preset", "seed", "scenario", "episode", "vary_value")
+"""Columns that identify a row too where a table has them (reproduction and robustness tables)."""
+TEXT_COLUMNS = ("notes", "failure")
+"""Columns of explanations: read as text, never compared."""
+OPTIONAL_METRICS = ("success",)
+"""Checked columns that only some tables have (``bench robust``'s verdicts): compared where both have them."""
+METRIC_COLUMNS = (
+    *(f.name for f in dataclasses.fields(Metrics) if f.name not in (*KEY_COLUMNS, *TEXT_COLUMNS)),
+    *OPTIONAL_METRICS,
+)
+"""Every numeric column of a metric table: what a tolerance may be given for."""
 TABLE_NAME = "metrics.csv"
 """The metric table inside a run directory."""
 
@@ -98,6 +110,7 @@ DEFAULT_TOLERANCES: Mapping[str, Tolerance] = {
         0.01, 0.0, "a fraction of steps: 1 % of them (2 of 200) may change side of the bound"
     ),
     "failed_steps": Tolerance(0.0, 0.0, "a count: one more or one fewer failed solve is a change"),
+    "success": Tolerance(0.0, 0.0, "a verdict on the spec (1, 0, empty = not judged): any change counts"),
 }
 """Tolerance per checked metric; the timing columns are left out on purpose (they measure the machine)."""
 
@@ -114,6 +127,8 @@ class CheckResult:
     """The metric table that was checked."""
     baseline: Path
     """The baseline it was checked against."""
+    ignored_keys: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    """Key columns present in one table only, with the single value that table holds (not paired)."""
 
     @property
     def regressions(self) -> pd.DataFrame:
@@ -199,7 +214,9 @@ def load_table(path: Path, what: str = "table") -> pd.DataFrame:
     """
     if not path.is_file():
         raise ConfigError(f"{what} {path} does not exist")
-    table = stored.read_csv(path, text=(*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS, "notes"), numeric=(), what=what)
+    table = stored.read_csv(
+        path, text=(*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS, *TEXT_COLUMNS), numeric=(), what=what
+    )
     keys = [c for c in (*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS) if c in table.columns]
     if table.empty:
         raise ConfigError(f"{what} {path} has no rows")
@@ -218,23 +235,41 @@ def _require_columns(table: pd.DataFrame, columns: Sequence[str], path: Path) ->
             raise ConfigError(f"column {c} of {path} holds values that are not numbers")
 
 
-def key_columns(table: pd.DataFrame, baseline: pd.DataFrame, paths: tuple[Path, Path]) -> list[str]:
-    """The columns that pair rows: ``plant, controller`` and the optional keys both tables have.
+def _holders(
+    column: str, frames: tuple[pd.DataFrame, pd.DataFrame], paths: tuple[Path, Path]
+) -> list[tuple[Path, pd.DataFrame]]:
+    return [(path, frame) for frame, path in zip(frames, paths, strict=True) if column in frame]
+
+
+def key_columns(
+    table: pd.DataFrame, baseline: pd.DataFrame, paths: tuple[Path, Path]
+) -> tuple[list[str], dict[str, str]]:
+    """The columns that pair rows (``plant, controller`` and the optional keys both tables have), and
+    the optional keys only one table has, each with the single value it holds there (ignored).
 
     Raises
     ------
     ConfigError
-        If only one of the tables has an optional key column (a reproduction table against a plain
-        baseline, or the reverse).
+        If a key column that only one table has holds more than one value there (a reproduction or
+        robustness table against a plain baseline, or the reverse).
     """
-    ours = [c for c in OPTIONAL_KEY_COLUMNS if c in table.columns]
-    theirs = [c for c in OPTIONAL_KEY_COLUMNS if c in baseline.columns]
-    if ours != theirs:
-        raise ConfigError(
-            f"the tables are keyed differently: {paths[0]} has key columns "
-            f"{', '.join([*KEY_COLUMNS, *ours])}, {paths[1]} has {', '.join([*KEY_COLUMNS, *theirs])}"
-        )
-    return [*KEY_COLUMNS, *ours]
+    keys, ignored = list(KEY_COLUMNS), {}
+    for column in OPTIONAL_KEY_COLUMNS:
+        having = _holders(column, (table, baseline), paths)
+        if len(having) == 2:
+            keys.append(column)
+        elif having:
+            [(path, frame)] = having
+            values = list(dict.fromkeys(frame[column]))
+            if len(values) > 1:
+                shown = ", ".join(map(repr, values[:5])) + (", ..." if len(values) > 5 else "")
+                raise ConfigError(
+                    f"the tables are keyed differently: key column {column} is in {path} only, where it "
+                    f"holds {len(values)} values ({shown}), so its rows cannot be paired with the other "
+                    "table's (a key column in one table only is ignored when it holds a single value)"
+                )
+            ignored[column] = values[0] if values else ""
+    return keys, ignored
 
 
 def parse_controllers(text: str) -> list[str]:
@@ -315,6 +350,23 @@ def compare(table: pd.DataFrame, baseline: pd.DataFrame, tolerances: Mapping[str
     return pd.concat(frames).sort_index(kind="stable").reset_index(drop=True)
 
 
+def _checked(
+    tol: Mapping[str, Tolerance], table: pd.DataFrame, baseline: pd.DataFrame, paths: tuple[Path, Path]
+) -> dict[str, Tolerance]:
+    """``tol`` without the :data:`OPTIONAL_METRICS` that neither table has; one table only: an error."""
+    checked = dict(tol)
+    for metric in OPTIONAL_METRICS:
+        having = _holders(metric, (table, baseline), paths)
+        if not having:
+            checked.pop(metric, None)
+        elif len(having) == 1 and metric in checked:
+            raise ConfigError(
+                f"column {metric} is in {having[0][0]} only: a table judged against a spec "
+                "(bench robust) compares only with a baseline judged too"
+            )
+    return checked
+
+
 def check(
     where: Path,
     baseline: Path,
@@ -344,14 +396,15 @@ def check(
     path = table_path(where)
     paths = (path, baseline)
     new, base = load_table(path, "table"), load_table(baseline, "baseline")
+    tol = _checked(tol, new, base, paths)
     _require_columns(new, [*KEY_COLUMNS, *tol], path)
     _require_columns(base, [*KEY_COLUMNS, *tol], baseline)
-    keys = key_columns(new, base, paths)
+    keys, ignored = key_columns(new, base, paths)
     if controllers is not None:
         names = parse_controllers(controllers)
         new, base = select_controllers(new, names, path), select_controllers(base, names, baseline)
     ours, theirs = align(new, base, keys, paths)
-    return CheckResult(compare(ours, theirs, tol), path, baseline)
+    return CheckResult(compare(ours, theirs, tol), path, baseline, ignored)
 
 
 def format_report(result: CheckResult) -> str:
@@ -364,6 +417,9 @@ def format_report(result: CheckResult) -> str:
             status=np.where(moved["passed"], "within", "REGRESSION")
         )
         lines.append(shown.to_string(index=False, float_format=lambda v: f"{v:.6g}", na_rep="NaN"))
+    if result.ignored_keys:
+        pairs = ", ".join(f"{c} = {v!r}" for c, v in result.ignored_keys.items())
+        lines.append(f"ignored key column(s) that one table holds with a single value: {pairs}")
     n_values, n_bad = len(table), len(result.regressions)
     against = f"{result.table} against {result.baseline}"
     if n_bad:

@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench.check import DEFAULT_TOLERANCES, METRIC_COLUMNS, load_tolerances, read_tolerances
+from bench.check import DEFAULT_TOLERANCES, METRIC_COLUMNS, Tolerance, load_tolerances, read_tolerances
 from bench.cli import main
 
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
@@ -245,9 +245,94 @@ def test_different_presets_or_key_columns_exit_2(tmp_path, capsys):
     assert "keyed differently" in capsys.readouterr().err
 
 
-def test_metric_columns_are_those_of_bench_run():
+def test_metric_columns_are_those_of_bench_run_and_robust():
     assert set(DEFAULT_TOLERANCES) <= set(METRIC_COLUMNS)
     assert set(METRIC_COLUMNS) - set(DEFAULT_TOLERANCES) == {"step_ms_median", "step_ms_p99"}
+    assert DEFAULT_TOLERANCES["success"] == Tolerance(0.0, 0.0, DEFAULT_TOLERANCES["success"].why)
+
+
+def _episodes(rows: list[dict[str, object]], episodes: int = 3, **keys: object) -> list[dict[str, object]]:
+    """Robustness rows: every row of ``rows`` per episode, judged (success 1) with an empty failure."""
+    return [
+        {
+            "scenario": "mismatch",
+            "episode": e,
+            **keys,
+            **r,
+            "IAE": float(r["IAE"]) + e,
+            "success": 1.0,
+            "failure": "",
+        }
+        for e in range(episodes)
+        for r in rows
+    ]
+
+
+def test_episode_tables_pair_rows_by_episode_in_any_order(tmp_path, capsys):
+    base = _episodes(ROWS)
+    assert _check(tmp_path, base[::-1], baseline=base) == 0
+    assert "OK: 66 values" in capsys.readouterr().out  # 6 rows x (10 metrics + success)
+    moved = [{**r, "IAE": 9.0} if (r["controller"], r["episode"]) == ("lqr", 2) else r for r in base]
+    assert _check(tmp_path, moved, baseline=base) == 1
+    [line] = [ln for ln in capsys.readouterr().out.splitlines() if "REGRESSION" in ln and " IAE " in ln]
+    assert line.split()[:4] == ["first_order", "lqr", "mismatch", "2"]
+
+
+def test_a_changed_verdict_is_a_regression_and_its_reason_is_not_compared(tmp_path, capsys):
+    base = _episodes(ROWS)
+    failed = [{**r, "success": 0.0, "failure": "SSE = 3 > 2"} if r["episode"] == 1 else r for r in base]
+    assert _check(tmp_path, failed, baseline=base) == 1
+    lines = [ln for ln in capsys.readouterr().out.splitlines() if "REGRESSION" in ln and "success" in ln]
+    assert len(lines) == 2 and all(ln.split()[3] == "1" for ln in lines)  # place and lqr of episode 1
+    reworded = [{**r, "failure": "another reason"} for r in base]
+    assert _check(tmp_path, reworded, baseline=base) == 0
+    not_judged = [{**r, "success": math.nan} if r["episode"] == 0 else r for r in base]
+    assert _check(tmp_path, not_judged, baseline=not_judged) == 0  # not judged on both sides
+    assert _check(tmp_path, not_judged, baseline=base) == 1
+
+
+def test_a_verdict_column_in_one_table_only_exits_2(tmp_path, capsys):
+    judged = [{**r, "success": 1.0} for r in ROWS]
+    assert _check(tmp_path, judged) == 2
+    err = capsys.readouterr().err
+    assert "column success is in" in err and "run/metrics.csv only" in err
+
+
+def test_a_key_column_with_a_single_value_in_one_table_only_is_ignored(tmp_path, capsys):
+    # bench run now writes scenario and episode; the baselines were written before those columns
+    run = [{"scenario": "nominal", "episode": 0, **r} for r in ROWS]
+    assert _check(tmp_path, run) == 0
+    out = capsys.readouterr().out
+    assert (
+        "ignored key column(s) that one table holds with a single value: scenario = 'nominal', episode = '0'"
+        in out
+    )
+    assert out.splitlines()[-1].startswith("OK: 20 values")
+    assert _check(tmp_path, ROWS, baseline=run) == 0  # either side
+    moved = [{**r, "IAE": 1.0} for r in run]
+    assert _check(tmp_path, moved) == 1  # ignored as a key, the values are still compared
+
+
+def test_a_key_column_with_several_values_in_one_table_only_exits_2(tmp_path, capsys):
+    assert _check(tmp_path, _episodes(ROWS, 2), baseline=_episodes(ROWS, 2, vary_value=0.5)) == 0
+    capsys.readouterr()
+    assert _check(tmp_path, _episodes(ROWS, 2, vary_value=0.5), baseline=_episodes(ROWS, 2)) == 0
+    capsys.readouterr()
+    several = [*_episodes(ROWS, 2, vary_value=0.5), *_episodes(ROWS, 2, vary_value=1.0)]
+    assert _check(tmp_path, several, baseline=_episodes(ROWS, 2)) == 2
+    err = capsys.readouterr().err
+    assert "keyed differently: key column vary_value is in" in err and "holds 2 values ('0.5', '1.0')" in err
+    assert "ignored when it holds a single value" in err
+    judged = [{**r, "success": 1.0} for r in ROWS]
+    several = [{**r, "episode": e} for e in range(2) for r in judged]
+    assert _check(tmp_path, judged, baseline=several) == 2
+    assert "key column episode is in" in capsys.readouterr().err
+
+
+def test_episodes_in_one_table_only_are_listed(tmp_path, capsys):
+    assert _check(tmp_path, _episodes(ROWS, 3), baseline=_episodes(ROWS, 2)) == 2
+    err = capsys.readouterr().err
+    assert "only in" in err and "first_order/lqr/mismatch/2" in err and "first_order/place/mismatch/2" in err
 
 
 @pytest.mark.parametrize("plant", PLANTS)
