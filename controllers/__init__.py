@@ -1,17 +1,23 @@
-"""Controllers behind one interface: pole placement, LQR, MPC and the learned TD3 agent."""
+"""Controllers behind one interface: pole placement, LQR, MPC, PID and the learned TD3 agent."""
 
 from controllers.base import STATUS_OK, Controller, Feedforward, Learned, Specification
 from controllers.registry import (
+    CLASSICAL,
     CONTROLLERS,
+    ENTRY_POINT_GROUP,
     ControllerEntry,
     get_controller,
     list_controllers,
     make_controller,
+    register_controller,
+    unregister_controller,
 )
-from controllers.settings import LQRSettings, MPCSettings, PlaceSettings, TD3Settings
+from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
 
 __all__ = [
+    "CLASSICAL",
     "CONTROLLERS",
+    "ENTRY_POINT_GROUP",
     "STATUS_OK",
     "Controller",
     "ControllerEntry",
@@ -19,10 +25,13 @@ __all__ = [
     "LQRSettings",
     "Learned",
     "MPCSettings",
+    "PIDSettings",
     "PlaceSettings",
     "Specification",
     "TD3Settings",
     "get_controller",
     "list_controllers",
     "make_controller",
+    "register_controller",
+    "unregister_controller",
 ]

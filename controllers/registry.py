@@ -1,19 +1,47 @@
-"""Controllers by name, each with its settings class and a lazily imported factory.
+"""Controllers by name: the built-in ones, those registered in code, and those of installed packages.
 
-A factory has the signature ``make(plant, settings, spec) -> Controller``. It is imported only when
-its controller is built, so ``bench list`` does not load CasADi or torch.
+A factory has the signature ``make(plant, settings, spec) -> Controller`` (:class:`~controllers.base.
+Controller`); ``settings`` is an instance of the controller's frozen settings dataclass, whose every
+field is overridable as ``--set <name>.<field>=<value>`` in ``bench run`` and ``bench robust``. A
+factory given as an import string is imported only when its controller is built, so ``bench list``
+does not load CasADi or torch.
+
+A package adds controllers without editing this project in either of two ways:
+
+- at run time, ``register_controller("mine", make_mine, MineSettings, model_based=True,
+  description="...")``, with ``make_mine`` a callable or its import string ``"my_pkg.ctrl:make"``;
+- at install time, an entry point in the group ``response_shaping_bench.controllers`` whose name is
+  the controller's name and whose value is the import string of a :class:`ControllerEntry`, or of a
+  function without arguments that returns one, e.g. in ``pyproject.toml``::
+
+      [project.entry-points."response_shaping_bench.controllers"]
+      mine = "my_pkg.bench_entry:ENTRY"
+
+  The module it names is imported when the controller is first looked up or listed (its settings
+  class and description are needed then), so keep it light and give the entry's factory as an
+  import string. The registry names the entry by the entry point's name.
+
+Built-in and run-time registrations take precedence over an entry point of the same name.
+:data:`CLASSICAL` is the one list of the classical baselines that ``bench reproduce`` runs beside
+TD3 (its report reads the names back from the stored plan).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import importlib
-from collections.abc import Callable
+import keyword
+from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
+from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
+from common import validate
 from controllers.base import Controller, Specification
-from controllers.settings import LQRSettings, MPCSettings, PlaceSettings, TD3Settings
+from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
 from plants import ConfigError, Plant
+
+ENTRY_POINT_GROUP = "response_shaping_bench.controllers"
 
 Factory = Callable[[Plant, Any, Specification], Controller]
 
@@ -23,77 +51,255 @@ class ControllerEntry:
     """One registered controller family."""
 
     name: str
-    """Registry name used on the command line."""
-    factory: str
-    """Import string ``"module:function"`` of the factory."""
+    """Registry name used on the command line (letters, digits and underscores)."""
+    factory: str | Factory
+    """The factory, or its import string ``"module:function"`` (imported when first built)."""
     settings: type
-    """Frozen dataclass of its settings."""
+    """Frozen dataclass of its settings; every field has a default."""
     model_based: bool
     """Whether it reads the plant's model (TD3 does not)."""
     description: str
     """One line for ``bench list``."""
 
     def load(self) -> Factory:
-        """Import and return the factory."""
-        module, _, attr = self.factory.partition(":")
-        factory: Factory = getattr(importlib.import_module(module), attr)
+        """The factory, imported if it was given as an import string.
+
+        Raises
+        ------
+        ConfigError
+            If the import string is malformed, its module cannot be imported or lacks the name.
+        """
+        if not isinstance(self.factory, str):
+            return self.factory
+        module, sep, attr = self.factory.partition(":")
+        if not sep or not module or not attr:
+            raise ConfigError(
+                f"factory of controller {self.name!r} must be 'module:function', got {self.factory!r}"
+            )
+        try:
+            factory: Factory = getattr(importlib.import_module(module), attr)
+        except (ImportError, AttributeError) as exc:
+            raise ConfigError(
+                f"cannot load the factory {self.factory!r} of controller {self.name!r}: {exc}"
+            ) from None
         return factory
 
 
-CONTROLLERS: dict[str, ControllerEntry] = {
-    e.name: e
-    for e in (
-        ControllerEntry(
-            "place",
-            "controllers.place:make",
-            PlaceSettings,
-            True,
-            "pole placement (python-control place), poles from K",
-        ),
-        ControllerEntry(
-            "lqr",
-            "controllers.lqr:make",
-            LQRSettings,
-            True,
-            "LQR (python-control dlqr/lqr) with reference feed-forward",
-        ),
-        ControllerEntry(
-            "mpc",
-            "controllers.mpc:make",
-            MPCSettings,
-            True,
-            "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
-        ),
-        ControllerEntry(
-            "td3",
-            "controllers.td3.controller:make",
-            TD3Settings,
-            False,
-            "the paper's TD3 response-shaping agent, from the model store",
-        ),
-    )
-}
+_BUILT_IN = (
+    ControllerEntry(
+        "place",
+        "controllers.place:make",
+        PlaceSettings,
+        True,
+        "pole placement (python-control place), poles from K",
+    ),
+    ControllerEntry(
+        "lqr",
+        "controllers.lqr:make",
+        LQRSettings,
+        True,
+        "LQR (python-control dlqr/lqr) with reference feed-forward",
+    ),
+    ControllerEntry(
+        "mpc",
+        "controllers.mpc:make",
+        MPCSettings,
+        True,
+        "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
+    ),
+    ControllerEntry(
+        "pid",
+        "controllers.pid:make",
+        PIDSettings,
+        True,
+        "PID with anti-windup; default gains from the model's linearisation and K (IMC or poles)",
+    ),
+    ControllerEntry(
+        "td3",
+        "controllers.td3.controller:make",
+        TD3Settings,
+        False,
+        "the paper's TD3 response-shaping agent, from the model store",
+    ),
+)
+
+CLASSICAL: tuple[str, ...] = ("place", "lqr", "mpc", "pid")
+"""The classical baselines ``bench reproduce`` runs beside TD3, each designed for the entry's K."""
+
+_REGISTRY: dict[str, ControllerEntry] = {e.name: e for e in _BUILT_IN}
+_PENDING: dict[str, EntryPoint] = {}
+"""Entry points found but not yet imported, by name."""
+_entry_points_loaded = False
+
+
+def _find_entry_points() -> None:
+    global _entry_points_loaded
+    if _entry_points_loaded:
+        return
+    _entry_points_loaded = True
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
+        if ep.name not in _REGISTRY:
+            _PENDING.setdefault(ep.name, ep)
+
+
+def _resolve(name: str) -> ControllerEntry:
+    """The entry of ``name``, importing its entry point on first use."""
+    ep = _PENDING.pop(name, None)
+    if ep is None:
+        return _REGISTRY[name]
+    where = f"entry point {name} = {ep.value!r} (group {ENTRY_POINT_GROUP})"
+    try:
+        loaded = ep.load()
+        entry = loaded() if callable(loaded) and not isinstance(loaded, ControllerEntry) else loaded
+    except Exception as exc:  # a broken third-party package: say which entry point, whatever failed
+        raise ConfigError(f"cannot load the {where}: {type(exc).__name__}: {exc}") from None
+    if not isinstance(entry, ControllerEntry):
+        raise ConfigError(f"the {where} gives {type(entry).__name__}, not a ControllerEntry")
+    entry = dataclasses.replace(entry, name=name)
+    _check(entry)
+    _REGISTRY[name] = entry
+    return entry
+
+
+def _check(entry: ControllerEntry) -> None:
+    """Refuse an entry the CLI could not use; the message says what is valid."""
+    if not entry.name.isidentifier() or keyword.iskeyword(entry.name):
+        raise ConfigError(f"controller name must be letters, digits and underscores, got {entry.name!r}")
+    settings = entry.settings
+    if not (isinstance(settings, type) and dataclasses.is_dataclass(settings)):
+        raise ConfigError(f"settings of controller {entry.name!r} must be a dataclass type, got {settings!r}")
+    if not settings.__dataclass_params__.frozen:  # type: ignore[attr-defined]
+        raise ConfigError(
+            f"settings {settings.__name__} of controller {entry.name!r} must be frozen "
+            "(@dataclass(frozen=True)): they are recorded with every result"
+        )
+    if not (callable(entry.factory) or isinstance(entry.factory, str)):
+        raise ConfigError(
+            f"factory of controller {entry.name!r} must be a callable or a 'module:function' string, "
+            f"got {entry.factory!r}"
+        )
+    if not isinstance(entry.model_based, bool):
+        raise ConfigError(f"model_based of controller {entry.name!r} must be True or False")
+    validate.text(entry.description, f"description of controller {entry.name!r}")
+
+
+def register_controller(
+    name: str,
+    factory: str | Factory,
+    settings: type,
+    *,
+    model_based: bool,
+    description: str,
+    overwrite: bool = False,
+) -> ControllerEntry:
+    """Make a controller available by ``name`` to :func:`make_controller`, the harness and ``bench``.
+
+    Parameters
+    ----------
+    name : str
+        Registry name (letters, digits and underscores).
+    factory : callable or str
+        ``make(plant, settings, spec) -> Controller``, or its import string ``"module:function"``.
+    settings : type
+        Frozen dataclass of the controller's settings; every field needs a default.
+    model_based : bool
+        Whether the controller reads the plant's model.
+    description : str
+        One line for ``bench list``.
+    overwrite : bool
+        Replace an existing registration instead of raising.
+
+    Returns
+    -------
+    ControllerEntry
+        The registered entry.
+    """
+    entry = ControllerEntry(name, factory, settings, model_based, description)
+    _check(entry)
+    _find_entry_points()
+    if name in list_controllers() and not overwrite:
+        raise ConfigError(f"controller {name!r} is already registered (pass overwrite=True to replace it)")
+    _PENDING.pop(name, None)
+    _REGISTRY[name] = entry
+    return entry
+
+
+def unregister_controller(name: str) -> None:
+    """Remove a registration (tests use it to clean up); an unknown name is ignored."""
+    _REGISTRY.pop(name, None)
+    _PENDING.pop(name, None)
 
 
 def list_controllers() -> list[str]:
-    """Names of every registered controller, in registration order."""
-    return list(CONTROLLERS)
+    """Names of every registered controller: built-in and run-time ones in registration order, then
+    those of entry points."""
+    _find_entry_points()
+    return [*_REGISTRY, *(n for n in _PENDING if n not in _REGISTRY)]
 
 
 def get_controller(name: str) -> ControllerEntry:
-    """The entry registered as ``name``; an unknown name raises with the valid ones."""
-    try:
-        return CONTROLLERS[name]
-    except KeyError:
-        raise ConfigError(f"unknown controller {name!r}; valid: {', '.join(CONTROLLERS)}") from None
+    """The entry registered as ``name``.
+
+    Raises
+    ------
+    ConfigError
+        If no controller has that name (the message lists the valid ones), or its entry point
+        cannot be loaded.
+    """
+    if name not in list_controllers():
+        raise ConfigError(f"unknown controller {name!r}; valid: {', '.join(list_controllers())}")
+    return _resolve(name)
+
+
+class _Controllers(Mapping[str, ControllerEntry]):
+    """Read-only live view of the registry (register with :func:`register_controller`)."""
+
+    def __getitem__(self, name: str) -> ControllerEntry:
+        if name not in list_controllers():
+            raise KeyError(name)
+        return _resolve(name)
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(list_controllers())
+
+    def __len__(self) -> int:
+        return len(list_controllers())
+
+
+CONTROLLERS: Mapping[str, ControllerEntry] = _Controllers()
+"""Every registered controller by name, in the order of :func:`list_controllers` (a live view)."""
 
 
 def make_controller(
     name: str, plant: Plant, settings: Any = None, spec: Specification | None = None
 ) -> Controller:
-    """Build controller ``name`` for ``plant`` with ``settings`` (defaults if ``None``)."""
+    """Build controller ``name`` for ``plant`` with ``settings`` (defaults if ``None``).
+
+    Raises
+    ------
+    ConfigError
+        For an unknown name, settings of the wrong class, a design the controller refuses, or a
+        factory that does not return a :class:`~controllers.base.Controller`. The controller's
+        ``name`` is set to ``name`` (results are labelled by it).
+    """
     entry = get_controller(name)
     settings = entry.settings() if settings is None else settings
     if not isinstance(settings, entry.settings):
         raise ConfigError(f"{name} needs {entry.settings.__name__}, got {type(settings).__name__}")
-    return entry.load()(plant, settings, spec or Specification())
+    controller = entry.load()(plant, settings, spec or Specification())
+    if not isinstance(controller, Controller):
+        raise ConfigError(
+            f"the factory of controller {name!r} returned {type(controller).__name__}, which lacks "
+            "name, status, design, reset() or make_step() (see controllers.base.Controller)"
+        )
+    if controller.name != name:
+        # Results are labelled by the name the controller was asked for, also when one factory
+        # serves several registrations (as plants are).
+        try:
+            controller.name = name
+        except AttributeError:
+            raise ConfigError(
+                f"controller {name!r} built a controller named {controller.name!r} whose name cannot be "
+                f"set: name it {name!r}"
+            ) from None
+    return controller

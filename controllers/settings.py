@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from common import validate
+from common.errors import ConfigError
 from common.limits import MAX_HORIZON, MAX_TRAIN_STEPS
 
 
@@ -82,6 +83,66 @@ class MPCSettings:
         solver = validate.choice(self.solver, "mpc.solver", ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt"))
         object.__setattr__(self, "terminal", terminal)
         object.__setattr__(self, "solver", solver)
+
+
+PID_ANTIWINDUP = ("back-calculation", "conditional", "none")
+"""Anti-windup schemes of :class:`PIDSettings` (see :mod:`controllers.pid` for why back-calculation)."""
+PID_RULES = ("auto", "imc", "place")
+"""Tuning rules of :class:`PIDSettings` (see :func:`controllers.pid.derive_gains`)."""
+
+
+def _optional(settings: object, field: str, key: str, *, unit: str, strict: bool = False) -> None:
+    """Validate (and store as a float) an optional number ``>= 0`` (``> 0`` if ``strict``)."""
+    value = getattr(settings, field)
+    if value is not None:
+        object.__setattr__(settings, field, validate.number(value, key, low=0, low_open=strict, unit=unit))
+
+
+@dataclass(frozen=True)
+class PIDSettings:
+    """PID with the derivative on the measurement, a first-order derivative filter and anti-windup.
+
+    ``u = kp e + ki ∫e dt - kd s/(tf s + 1) y`` with ``e = r - y``. A gain left ``None`` comes from
+    ``rule`` on the plant's linearisation at the reference and the specification's K
+    (:func:`controllers.pid.derive_gains`); given gains replace the rule's one by one.
+    """
+
+    kp: float | None = None
+    """Proportional gain (input units per output unit), >= 0. ``None``: from ``rule``."""
+    ki: float | None = None
+    """Integral gain (input units per output unit and second), >= 0; 0 is a PD. ``None``: from ``rule``."""
+    kd: float | None = None
+    """Derivative gain (input units · s per output unit), >= 0; 0 is a PI. ``None``: from ``rule``."""
+    tf: float | None = None
+    """Time constant of the derivative's first-order filter in s, >= 0 (0: unfiltered backward
+    difference). ``None``: ``0.1 / K``, a decade above the designed closed-loop rate."""
+    antiwindup: str = "back-calculation"
+    """What the integrator does while the input saturates: ``back-calculation`` (it tracks the
+    saturated input with time constant ``tt``), ``conditional`` (it stops while integrating would
+    push the command further beyond the bound) or ``none`` (it integrates regardless: windup)."""
+    tt: float | None = None
+    """Tracking time constant of ``back-calculation`` in s, > 0 (at least one sample is used).
+    ``None``: ``sqrt(Ti Td)`` (Åström & Hägglund), ``Ti`` for a PI. Only with back-calculation."""
+    rule: str = "auto"
+    """Tuning rule of the gains left ``None``: ``imc`` (direct synthesis, pole-zero cancellation;
+    stable, damped first- and second-order linearisations), ``place`` (the closed-loop poles at
+    ``(-K, -1.5 K, -2 K)``, a PI's at ``(-K, -1.5 K)``) or ``auto`` (``imc`` where it applies,
+    else ``place``)."""
+
+    def __post_init__(self) -> None:
+        _optional(self, "kp", "pid.kp", unit="input per output unit")
+        _optional(self, "ki", "pid.ki", unit="input per output unit and second")
+        _optional(self, "kd", "pid.kd", unit="input · s per output unit")
+        _optional(self, "tf", "pid.tf", unit="s")
+        _optional(self, "tt", "pid.tt", unit="s", strict=True)
+        antiwindup = validate.choice(self.antiwindup, "pid.antiwindup", PID_ANTIWINDUP)
+        object.__setattr__(self, "antiwindup", antiwindup)
+        object.__setattr__(self, "rule", validate.choice(self.rule, "pid.rule", PID_RULES))
+        if self.tt is not None and antiwindup != "back-calculation":
+            raise ConfigError(
+                f"pid.tt is the tracking time of antiwindup=back-calculation and has no effect with "
+                f"antiwindup={antiwindup}: leave pid.tt unset (none) or choose back-calculation"
+            )
 
 
 TD3_TRAINERS = ("population", "sb3")

@@ -181,8 +181,8 @@ def test_invalid_settings_are_refused():
         make_controller("lqr", plant, LQRSettings(Q=(1.0,)))
     with pytest.raises(ConfigError, match="K must be"):
         Specification(K=0.0)
-    with pytest.raises(ConfigError, match="valid: place, lqr, mpc"):
-        make_controller("pid", plant)
+    with pytest.raises(ConfigError, match="valid: place, lqr, mpc, pid, td3"):
+        make_controller("pd", plant)
 
 
 def _tank_rhs(x: list, u: list, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:

@@ -366,7 +366,7 @@ def test_controller_lists_are_strict(tmp_path: Path, capsys):
     for names, message in (
         ("lqr,lqr", "--controllers lists lqr more than once"),
         ("lqr,,place", "--controllers has an empty entry"),
-        ("lqr,pid", "unknown controller(s) pid in --controllers; valid: place, lqr, mpc, td3"),
+        ("lqr,pd", "unknown controller(s) pd in --controllers; valid: place, lqr, mpc, pid, td3"),
     ):
         args = ["run", "--plant", "first_order", "--controllers", names, "--out", str(tmp_path / "r")]
         assert main([*args, "--no-progress"]) == 2

@@ -1,0 +1,325 @@
+"""PID: the baseline every control engineer tries first, with gains from the linearisation and K.
+
+The law, on the error ``e = r - y`` (wrapped to the shortest angle on an angle output) and the
+output ``y`` of the measured state the harness passes::
+
+    u = kp e + I - D,    I' = ki e (+ anti-windup),    tf D' + D = kd y'
+
+- **Derivative on the measurement**, not on the error: a reference step then gives no derivative
+  kick (an impulse in ``u``), and the closed loop's poles are those of the textbook PID.
+- **First-order derivative filter** ``1 / (tf s + 1)`` with ``tf = 0.1 / K`` unless given: its pole
+  lies a decade above the designed closed-loop rate ``K`` (about 6° of phase at ``K``), so it barely
+  moves the designed loop, while the derivative's gain to measurement noise is bounded at
+  ``kd / tf``. It is discretised by backward Euler, ``D_k = (tf D_{k-1} + kd (y_k - y_{k-1})) /
+  (tf + dt)``, whose pole ``tf / (tf + dt)`` is stable for every ratio ``tf / dt`` (the filter is
+  often faster than a sample: ``tf = 0.025`` s at ``K = 4``, ``dt = 0.05`` s). The first step, with
+  no previous measurement, has ``D = 0``.
+- **Integrator** by forward Euler on the sample time, ``I_{k+1} = I_k + dt ki e_k``, starting at 0
+  (no bias): from rest at the zero-input equilibrium the discrete loop is exactly the designed one.
+- **Anti-windup by back-calculation** (default): ``I' = ki e + (sat(u) - u) / tt``. While the input
+  saturates the integrator is driven toward the value at which the command re-enters the bounds,
+  with time constant ``tt``, and released smoothly as the command re-enters them. It is the scheme
+  Åström & Hägglund recommend: a continuous law (no switch at the bound for measurement noise to
+  toggle, as conditional integration has), which keeps the integrator bounded whatever the filtered
+  derivative does during saturation. Their rule of thumb for the tracking time, ``tt = sqrt(Ti
+  Td)`` with ``Ti = kp / ki`` and ``Td = kd / kp`` (i.e. ``sqrt(kd / ki)``), and for a PI (no
+  ``Td``) ``tt = Ti``, is the default; ``tt`` is floored at one sample, since the forward-Euler
+  tracking update overshoots for ``dt / tt > 1`` (and diverges beyond 2). ``conditional`` and
+  ``none`` are the alternatives (the latter for comparison: it winds up). The rule's ``tt`` is slow
+  on these plants (0.5 s for the first-order PI, 1 s for the second-order PID): in the windup tests
+  at K = 4 the overshoot is 14.4 % without anti-windup, 5.2 % with back-calculation and 0.5 % with
+  conditional integration (``first_order`` from -1 to 0.6), and 44.2, 25.5 and 17.7 %
+  (``second_order`` from rest to 0.8); ``pid.tt=0.1`` brings back-calculation to 0.0 and 16.3 %.
+
+The controller predicts the actuator with ``plant.saturate`` (the one saturation function) only to
+update its integrator; it returns the *unsaturated* command, which the harness saturates.
+
+Default gains (:func:`derive_gains`) come from the continuous-time linearisation at the steady state
+of the reference, as a transfer function (python-control ``ss2tf``), and the specification's K:
+
+- ``imc`` (direct synthesis / IMC with lambda = 1/K, pole-zero cancellation), for a stable
+  first-order linearisation ``b / (s + a)``: a PI with ``kp = K / b``, ``ki = K a / b``, so that the
+  loop gain is ``K / s`` and the error obeys exactly ``e' + K e = 0``; for a stable, damped (zeta >=
+  0.3) second-order one without zeros ``beta / (s^2 + a1 s + a0)``: ``kd = K / beta``, ``kp = K a1 /
+  beta``, ``ki = K a0 / beta``, whose characteristic polynomial is ``(s + K)(s^2 + a1 s + a0)``. With
+  the derivative on the measurement the plant's own (damped) poles remain in the reference response
+  (``y / r = K (a1 s + a0) / ((s + K)(s^2 + a1 s + a0))``) and in the response to an initial state,
+  which is why the rule asks for damping. The price is visible on ``second_order`` (``1 / (s^2 + s +
+  1)``): its pole pair ``-0.5 ± 0.87j`` sets a 2 % settling time of about 8 s whatever K (overshoot
+  31-42 % from its initial state [1, 0] for K = 1 to 6), where ``pid.rule=place`` settles in 2.5 s
+  at K = 4, with gains that grow as K^2 and K^3 (kp = 233, ki = 648 at K = 6, where the sampled loop
+  limit-cycles on the bound).
+- ``place`` otherwise (the pendulum hanging linearises to ``3 / (s^2 + 15)``, undamped; an unstable
+  plant): the PID loop's three closed-loop poles at ``(-K, -1.5 K, -2 K)`` (a PI's two at ``(-K,
+  -1.5 K)``, the pole-placement controller's rule, :func:`controllers.place.default_poles`), by
+  matching ``s (s^2 + a1 s + a0) + beta (kd s^2 + kp s + ki)`` to ``(s + K)(s + 1.5 K)(s + 2 K)``.
+
+Higher orders and zeros have no rule here: give ``kp``, ``ki`` and ``kd``. With all three given the
+model is not read at all.
+
+References
+----------
+K. J. Åström and T. Hägglund, *Advanced PID Control*, ISA, 2006, ch. 3 (the derivative filter,
+set-point weighting and windup); D. E. Rivera, M. Morari and S. Skogestad, "Internal model control. 4.
+PID controller design", *Ind. Eng. Chem. Process Des. Dev.* 25 (1986) 252-265.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import control
+import numpy as np
+
+from controllers.base import STATUS_OK, Specification
+from controllers.linear import design_point
+from controllers.place import default_poles
+from controllers.settings import PIDSettings
+from plants import ConfigError, Plant
+
+MIN_DAMPING = 0.3
+"""Least damping ratio of a second-order linearisation that ``imc`` cancels: a cancelled pole pair
+stays in the response to a reference step (derivative on the measurement) and to load disturbances,
+so a lightly damped one would ring there."""
+FILTER_RATIO = 0.1
+"""The derivative filter's time constant in units of the designed closed-loop time constant ``1 / K``."""
+_NEGLIGIBLE = 1e-12
+"""Relative size below which a transfer-function coefficient is round-off (``ss2tf``'s zeros)."""
+
+
+@dataclass(frozen=True)
+class Gains:
+    """PID gains and the rule that produced them."""
+
+    kp: float
+    """Proportional gain."""
+    ki: float
+    """Integral gain, 1/s."""
+    kd: float
+    """Derivative gain, s."""
+    rule: str
+    """``imc``, ``place`` or ``given`` (all three gains from the settings)."""
+    poles: tuple[float, ...] | None = None
+    """The closed-loop poles ``place`` put the loop on (1/s); ``None`` for the others."""
+
+
+def _require_siso(plant: Plant) -> None:
+    if plant.n_u != 1 or plant.n_y != 1:
+        raise ConfigError(
+            f"pid is single-input single-output; {plant.name!r} has {plant.n_u} inputs and "
+            f"{plant.n_y} outputs: use place, lqr or mpc"
+        )
+
+
+def transfer_function(plant: Plant) -> tuple[np.ndarray, np.ndarray]:
+    """``(num, den)`` of the continuous linearisation at the reference, ``den`` monic.
+
+    Coefficients in descending powers of ``s``; leading round-off zeros of ``num`` are dropped.
+
+    Raises
+    ------
+    ConfigError
+        If the plant is not single-input single-output, or has no steady state at its reference
+        or is not controllable there (:func:`controllers.linear.design_point`).
+    """
+    _require_siso(plant)
+    lin = design_point(plant, discrete=False)
+    tf = control.ss2tf(lin.A, lin.B, lin.C, lin.D)
+    num = np.atleast_1d(np.asarray(tf.num[0][0], dtype=float))
+    den = np.atleast_1d(np.asarray(tf.den[0][0], dtype=float))
+    num, den = num / den[0], den / den[0]
+    scale = max(np.abs(num).max(), np.abs(den).max())
+    num = np.where(np.abs(num) > _NEGLIGIBLE * scale, num, 0.0)
+    den = np.where(np.abs(den) > _NEGLIGIBLE * scale, den, 0.0)
+    nonzero = np.flatnonzero(num)
+    return (num[nonzero[0] :] if nonzero.size else np.zeros(1)), den
+
+
+def _poly(c: np.ndarray) -> str:
+    """``[1, 0, 15]`` -> ``"s^2 + 15"`` (coefficients in descending powers of ``s``)."""
+    terms = []
+    for power, v in zip(range(len(c) - 1, -1, -1), c, strict=True):
+        if v == 0:
+            continue
+        s = "" if power == 0 else "s" if power == 1 else f"s^{power}"
+        coefficient = f"{v:.6g}" if (v != 1 or not s) else ""
+        terms.append(f"{coefficient} {s}".strip())
+    return " + ".join(terms).replace("+ -", "- ") or "0"
+
+
+def _describe(num: np.ndarray, den: np.ndarray) -> str:
+    """The transfer function as text, e.g. ``"3 / (s^2 + 15)"``."""
+    top = _poly(num)
+    return f"{top if len(num) == 1 else f'({top})'} / ({_poly(den)})"
+
+
+def _imc_applies(den: np.ndarray) -> str:
+    """Why ``imc`` cannot cancel the poles of ``den`` (empty when it can)."""
+    if len(den) == 2:
+        return "" if den[1] > 0 else f"the pole {-den[1]:.6g} is not stable"
+    a1, a0 = den[1], den[2]
+    if a1 <= 0 or a0 <= 0:
+        return "its poles are not stable"
+    zeta = a1 / (2 * math.sqrt(a0))
+    return "" if zeta >= MIN_DAMPING else f"its damping ratio {zeta:.3g} is below {MIN_DAMPING}"
+
+
+def derive_gains(num: np.ndarray, den: np.ndarray, K: float, rule: str = "auto") -> Gains:
+    """PID gains for the linearisation ``num / den`` and the specification's rate ``K`` (1/s).
+
+    Parameters
+    ----------
+    num, den : ndarray
+        Transfer function in descending powers of ``s``, ``den`` monic (:func:`transfer_function`).
+    K : float
+        Designed error-decay rate, 1/s.
+    rule : str
+        ``imc``, ``place`` or ``auto`` (``imc`` where it applies, else ``place``); see the module.
+
+    Raises
+    ------
+    ConfigError
+        For a linearisation with zeros or of order other than 1 and 2, or ``imc`` on poles it may
+        not cancel; the message says what to give instead.
+    """
+    order = len(den) - 1
+    if len(num) != 1 or order not in (1, 2):
+        raise ConfigError(
+            f"pid derives its gains for first- and second-order linearisations without zeros; this "
+            f"plant's is {_describe(num, den)}: give pid.kp, pid.ki and pid.kd"
+        )
+    why_not = _imc_applies(den)
+    if rule == "imc" and why_not:
+        raise ConfigError(
+            f"pid.rule=imc cancels the plant's poles, but for {_describe(num, den)} {why_not}: "
+            "use pid.rule=place (or auto)"
+        )
+    gain = float(num[0])
+    if rule == "imc" or (rule == "auto" and not why_not):
+        if order == 1:
+            return Gains(K / gain, float(K * den[1] / gain), 0.0, "imc")
+        return Gains(float(K * den[1] / gain), float(K * den[2] / gain), K / gain, "imc")
+    poles = default_poles(order + 1, K)
+    target = np.real(np.poly(poles))  # monic, degree order + 1
+    if order == 1:  # s (s + a) + b (kp s + ki)
+        return Gains(float((target[1] - den[1]) / gain), float(target[2] / gain), 0.0, "place", poles)
+    # s (s^2 + a1 s + a0) + beta (kd s^2 + kp s + ki)
+    kd, kp, ki = (target[1] - den[1]) / gain, (target[2] - den[2]) / gain, target[3] / gain
+    return Gains(float(kp), float(ki), float(kd), "place", poles)
+
+
+def tracking_time(gains: Gains, K: float) -> float | None:
+    """Back-calculation's tracking time constant (s): ``sqrt(Ti Td)``, ``Ti`` for a PI.
+
+    ``sqrt(Ti Td) = sqrt(kd / ki)`` is defined also where ``kp <= 0`` (the pendulum's ``place``
+    gains for small K). Without integral action there is nothing to track (``None``); a pure
+    integral controller has no time constant in its gains and gets the designed one, ``1 / K``.
+    """
+    kp, ki, kd = gains.kp, gains.ki, gains.kd
+    if ki == 0:
+        return None
+    if kd != 0 and kd / ki > 0:
+        return math.sqrt(kd / ki)
+    if kp / ki > 0:
+        return float(kp / ki)
+    return 1.0 / K
+
+
+class PID:
+    """The discrete PID of the module docstring, for a single-input single-output plant."""
+
+    def __init__(
+        self,
+        plant: Plant,
+        gains: Gains,
+        tf: float,
+        tt: float | None,
+        antiwindup: str,
+        design: Mapping[str, Any],
+    ) -> None:
+        self.name = "pid"
+        self.status = STATUS_OK
+        self.design = dict(design)
+        self.plant = plant
+        self.gains = gains
+        dt = plant.dt
+        self._dt = dt
+        self._filter, self._dgain = tf / (tf + dt), gains.kd / (tf + dt)
+        self._antiwindup = antiwindup if gains.ki != 0 else "none"
+        self._track = 0.0 if tt is None else dt / tt
+        self.reset()
+
+    def reset(self) -> None:
+        """Clear the integrator, the derivative filter and the previous measurement."""
+        self._integral = 0.0
+        self._derivative = 0.0
+        self._y_prev: np.ndarray | None = None
+
+    def make_step(self, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
+        """Commanded (unsaturated) input, shape (1,), for the measured state ``x`` (n_x,)."""
+        plant, g = self.plant, self.gains
+        y = plant.output(x)
+        e = float(plant.error(r, y)[0])
+        if self._y_prev is not None:  # the first step has no previous measurement: D stays 0
+            dy = float(plant.error(y, self._y_prev)[0])  # y_k - y_{k-1}, wrapped on an angle
+            self._derivative = self._filter * self._derivative + self._dgain * dy
+        self._y_prev = y
+        u = np.array([g.kp * e + self._integral - self._derivative])
+        self._integral += self._integral_step(e, u)
+        return u
+
+    def _integral_step(self, e: float, u: np.ndarray) -> float:
+        """The forward-Euler increment of the integrator for this step, with anti-windup."""
+        increment = self._dt * self.gains.ki * e
+        if self._antiwindup == "none":
+            return increment
+        excess = float(u[0] - self.plant.saturate(u)[0])  # > 0 above the upper bound
+        if self._antiwindup == "back-calculation":
+            return increment - self._track * excess
+        return 0.0 if excess * increment > 0 else increment  # conditional: never deeper into saturation
+
+
+def make(plant: Plant, settings: PIDSettings, spec: Specification) -> PID:
+    """Build the PID for ``plant``: the gains left ``None`` from ``settings.rule`` and ``spec.K``.
+
+    Raises
+    ------
+    ConfigError
+        For a plant that is not single-input single-output, or whose gains cannot be derived
+        (see :func:`derive_gains`) while some are not given.
+    """
+    given = {k: getattr(settings, k) for k in ("kp", "ki", "kd") if getattr(settings, k) is not None}
+    if len(given) == 3:
+        _require_siso(plant)
+        gains = Gains(given["kp"], given["ki"], given["kd"], "given")
+        tf_model: dict[str, Any] | None = None
+    else:
+        num, den = transfer_function(plant)
+        try:
+            rule_gains = derive_gains(num, den, spec.K, settings.rule)
+        except ConfigError as exc:
+            raise ConfigError(f"{plant.name!r}: {exc}") from None
+        derived = {"kp": rule_gains.kp, "ki": rule_gains.ki, "kd": rule_gains.kd} | given
+        gains = Gains(derived["kp"], derived["ki"], derived["kd"], rule_gains.rule, rule_gains.poles)
+        tf_model = {"num": num.tolist(), "den": den.tolist(), "text": _describe(num, den)}
+    tf = FILTER_RATIO / spec.K if settings.tf is None else settings.tf
+    tt = None
+    if settings.antiwindup == "back-calculation":
+        rule_tt = tracking_time(gains, spec.K) if settings.tt is None else settings.tt
+        tt = None if rule_tt is None else max(rule_tt, plant.dt)
+    design = {
+        "rule": gains.rule,
+        "given": sorted(given),
+        "kp": gains.kp,
+        "ki": gains.ki,
+        "kd": gains.kd,
+        "tf": tf,
+        "antiwindup": settings.antiwindup,
+        "tt": tt,
+        "poles": None if gains.poles is None else list(gains.poles),
+        "plant_tf": tf_model,
+    }
+    return PID(plant, gains, tf, tt, settings.antiwindup, design)
