@@ -1,9 +1,10 @@
 """``bench reproduce``: the paper's Tables I-III from the model store, beside the published values.
 
 For every entry of a table the TD3 agents of all seeds (trained with the population trainer where
-the store lacks them) and the classical controllers (pole placement at the entry's K, LQR and MPC
-with their documented default weights, which do not depend on K) are run under the paper's test
-conditions (the preset's plant, initial state, reference and episode length) through the one harness.
+the store lacks them) and the classical controllers of :data:`controllers.registry.CLASSICAL`
+(pole placement and PID at the entry's K, LQR and MPC with their documented default weights, which
+do not depend on K) are run under the paper's test conditions (the preset's plant, initial state,
+reference and episode length) through the one harness.
 The published metrics are compared with the median across seeds under the tolerances of
 :data:`TOLERANCES`, and everything is written to an output folder from which ``bench report``
 renders the report again without recomputing anything.
@@ -43,10 +44,8 @@ from bench.config import resolve
 from bench.runner import RunResult, run, trajectory_table
 from bench.stats import interval
 from bench.sweep import SweepPlan, to_dict, train_missing
+from controllers.registry import CLASSICAL
 from controllers.td3.presets import Preset, get_preset
-
-CLASSICAL = ("place", "lqr", "mpc")
-"""The baselines run beside TD3, each designed for the entry's K."""
 
 MARKER_FILE = "reproduction.json"
 """The file that marks a folder as a reproduction (``bench report`` dispatches on it)."""
@@ -166,9 +165,9 @@ def _front(table: pd.DataFrame, columns: list[str]) -> pd.DataFrame:
 def compare(metrics: pd.DataFrame, presets: tuple[str, ...], *, seed: int = 0) -> pd.DataFrame:
     """Per entry and published metric: paper, our TD3 median and interval, difference and verdict.
 
-    The classical controllers' values (one per entry) are joined as ``place``, ``lqr`` and ``mpc``
-    columns, so that each row reads "what the paper got, what TD3 gets here, what a classical design
-    for the same K gets".
+    The classical controllers' values (one per entry) are joined as one column each, named as in
+    :data:`~controllers.registry.CLASSICAL` (``place``, ``lqr``, ``mpc``, ``pid``), so that each
+    row reads "what the paper got, what TD3 gets here, what a classical design for the same K gets".
     """
     rows = []
     for name in presets:

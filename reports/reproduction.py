@@ -53,7 +53,7 @@ class ComparisonRow:
     verdict: str
     reason: str
     classical: tuple[str, ...]
-    """The place, lqr and mpc values of the same metric, in that order."""
+    """The classical controllers' values of the same metric, in the order of ``Reproduction.classical``."""
     sort_keys: tuple[str, ...]
     """Numeric sort keys of paper, ours, diff (for the sortable HTML table)."""
 
@@ -102,16 +102,17 @@ def render_reproduction(folder: str | Path, *, title: str | None = None) -> list
 
     path = Path(folder)
     meta, comparison, metrics, trajectories, curves = _read(path)
-    classical = ("place", "lqr", "mpc")
+    classical = _classical(path, meta, comparison)
     sections = []
     for table in sorted(comparison["table"].unique(), key=lambda t: ("I", "II", "III").index(t)):
         rows = comparison[comparison["table"] == table]
         figures = _figures(str(table), rows, metrics, trajectories, curves)
         judged = rows[rows["verdict"].isin(["match", "differs", "not matched"])]
+        values = rows[list(classical)].to_numpy(dtype=float)
         sections.append(
             TableSection(
                 str(table),
-                tuple(_row(r, classical) for r in rows.itertuples(index=False)),
+                tuple(_row(r, v) for r, v in zip(rows.itertuples(index=False), values, strict=True)),
                 int((judged["verdict"] == "match").sum()),
                 len(judged),
                 figures,
@@ -206,7 +207,24 @@ def _number(value: float) -> str:
     return format_value(value, ".4g")
 
 
-def _row(r: Any, classical: tuple[str, ...]) -> ComparisonRow:
+def _classical(path: Path, meta: dict[str, Any], comparison: pd.DataFrame) -> tuple[str, ...]:
+    """The classical controllers of the stored plan (every controller but TD3), in its order; each
+    has a column of ``comparison.csv``."""
+    plan = meta["plan"]
+    controllers = plan.get("controllers") if isinstance(plan, dict) else None
+    if not isinstance(controllers, list) or not all(isinstance(c, str) for c in controllers):
+        raise ReportError(f"{path / MARKER_FILE}: plan.controllers must be a list of names")
+    classical = tuple(c for c in controllers if c != "td3")
+    missing = [c for c in classical if c not in comparison.columns]
+    if missing:
+        raise ReportError(
+            f"{path / 'comparison.csv'} lacks the column(s) {', '.join(missing)} of the plan's "
+            f"controllers {', '.join(controllers)}"
+        )
+    return classical
+
+
+def _row(r: Any, classical: np.ndarray) -> ComparisonRow:
     ours = _number(r.median)
     if math.isfinite(r.median) and r.n > 1:
         ours += f" [{_number(r.low)}, {_number(r.high)}]"
@@ -221,7 +239,7 @@ def _row(r: Any, classical: tuple[str, ...]) -> ComparisonRow:
         tolerance=r.tolerance,
         verdict=r.verdict,
         reason=r.reason,
-        classical=tuple(_number(getattr(r, name)) for name in classical),
+        classical=tuple(_number(float(v)) for v in classical),
         sort_keys=(sort_key(r.paper), sort_key(r.median), sort_key(r.diff)),
     )
 

@@ -11,6 +11,7 @@ import pytest
 
 from bench.cli import main
 from bench.reproduce import TOLERANCES, compare
+from controllers import CLASSICAL
 from controllers.td3.presets import get_preset
 
 RUN_COLUMNS = ["plant", "controller", "Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE"]
@@ -31,6 +32,10 @@ def _metrics(preset: str, td3: dict[str, list[float]], classical: float = 1.0) -
             | {m: classical for m in ("Tr", "Ts", "O", "SSE", "CE_abs", "CE_sq")}
         )
     return pd.DataFrame(rows)
+
+
+def row_of(comparison: pd.DataFrame, preset: str, metric: str) -> pd.Series:
+    return comparison[(comparison.preset == preset) & (comparison.metric == metric)].iloc[0]
 
 
 def test_verdicts_follow_the_stated_tolerances():
@@ -65,7 +70,7 @@ def test_reproduce_writes_the_tables_and_bench_report_renders_them_again(tmp_pat
     assert "14 agents: 14 trained now" in capsys.readouterr().out
     metrics = pd.read_csv(out / "metrics.csv")
     assert list(metrics.columns[:2]) == ["preset", "seed"] and set(RUN_COLUMNS) <= set(metrics.columns)
-    assert len(metrics) == 7 * (3 + 2)
+    assert len(metrics) == 7 * (len(CLASSICAL) + 2)
     assert metrics.loc[metrics.controller == "td3", "seed"].tolist() == [0, 1] * 7
     assert metrics.loc[metrics.controller != "td3", "seed"].isna().all()
     # The classical rows are bench run's rows for the same preset.
@@ -80,6 +85,9 @@ def test_reproduce_writes_the_tables_and_bench_report_renders_them_again(tmp_pat
     td3_tr = metrics[(metrics.preset == "table1-2") & (metrics.controller == "td3")]["Tr"]
     row = comparison[(comparison.preset == "table1-2") & (comparison.metric == "Tr")].iloc[0]
     assert row["median"] == pytest.approx(np.median(td3_tr))
+    assert set(CLASSICAL) <= set(comparison.columns)
+    pid = metrics[(metrics.preset == "table1-3") & (metrics.controller == "pid")].iloc[0]
+    assert row_of(comparison, "table1-3", "Tr")["pid"] == pid["Tr"]
     for name in ("report.md", "report.html", "figures/tableI-training.png", "figures/tableI-error.png"):
         assert (out / name).is_file(), name
     before = (out / "report.md").read_text(), (out / "report.html").read_text()
@@ -87,6 +95,7 @@ def test_reproduce_writes_the_tables_and_bench_report_renders_them_again(tmp_pat
     assert main(["report", str(out)]) == 0
     assert ((out / "report.md").read_text(), (out / "report.html").read_text()) == before
     assert "Table I" in before[0] and "table1-7" in before[0]
+    assert "| place | lqr | mpc | pid |" in before[0]  # the classical columns, named by the stored plan
     # A second reproduction finds every agent stored.
     assert main([*args, "--out", str(tmp_path / "again"), "--no-progress"]) == 0
     assert "0 trained now" in capsys.readouterr().out
