@@ -16,20 +16,19 @@ output ``y`` of the measured state the harness passes::
   no previous measurement, has ``D = 0``.
 - **Integrator** by forward Euler on the sample time, ``I_{k+1} = I_k + dt ki e_k``, starting at 0
   (no bias): from rest at the zero-input equilibrium the discrete loop is exactly the designed one.
-- **Anti-windup by back-calculation** (default): ``I' = ki e + (sat(u) - u) / tt``. While the input
-  saturates the integrator is driven toward the value at which the command re-enters the bounds,
-  with time constant ``tt``, and released smoothly as the command re-enters them. It is the scheme
-  Åström & Hägglund recommend: a continuous law (no switch at the bound for measurement noise to
-  toggle, as conditional integration has), which keeps the integrator bounded whatever the filtered
-  derivative does during saturation. Their rule of thumb for the tracking time, ``tt = sqrt(Ti
-  Td)`` with ``Ti = kp / ki`` and ``Td = kd / kp`` (i.e. ``sqrt(kd / ki)``), and for a PI (no
-  ``Td``) ``tt = Ti``, is the default; ``tt`` is floored at one sample, since the forward-Euler
-  tracking update overshoots for ``dt / tt > 1`` (and diverges beyond 2). ``conditional`` and
-  ``none`` are the alternatives (the latter for comparison: it winds up). The rule's ``tt`` is slow
-  on these plants (0.5 s for the first-order PI, 1 s for the second-order PID): in the windup tests
-  at K = 4 the overshoot is 14.4 % without anti-windup, 5.2 % with back-calculation and 0.5 % with
-  conditional integration (``first_order`` from -1 to 0.6), and 44.2, 25.5 and 17.7 %
-  (``second_order`` from rest to 0.8); ``pid.tt=0.1`` brings back-calculation to 0.0 and 16.3 %.
+- **Anti-windup by conditional integration** (default): the integrator holds its value on a step
+  where the command lies beyond a bound and integrating would push it further out; otherwise it
+  integrates. It was chosen over back-calculation, ``I' = ki e + (sat(u) - u) / tt``, on measured
+  figures: with Åström & Hägglund's rule of thumb for the tracking time (``tt = sqrt(Ti Td)``, ``Ti``
+  for a PI; 0.5 s for the first-order PI, 1 s for the second-order PID here) back-calculation
+  releases the integrator too slowly. In the windup tests at K = 4 the overshoot is 14.4 % without
+  anti-windup, 5.2 % with back-calculation and 0.5 % with conditional integration (``first_order``
+  from -1 to 0.6), and 44.2, 25.5 and 17.7 % (``second_order`` from rest to 0.8); over 20 episodes
+  with sensor noise the median overshoot was 24.3 % against 6.7 %, so the switch at the bound that
+  noise could toggle did not cost anything measurable. Back-calculation stays available
+  (``pid.antiwindup=back-calculation``, ``pid.tt=0.1`` brings it to 0.0 and 16.3 % in the two tests;
+  ``tt`` is floored at one sample, since the forward-Euler tracking update overshoots for
+  ``dt / tt > 1``), and ``none`` is there for comparison: it winds up.
 
 The controller predicts the actuator with ``plant.saturate`` (the one saturation function) only to
 update its integrator; it returns the *unsaturated* command, which the harness saturates.

@@ -86,7 +86,7 @@ class MPCSettings:
 
 
 PID_ANTIWINDUP = ("back-calculation", "conditional", "none")
-"""Anti-windup schemes of :class:`PIDSettings` (see :mod:`controllers.pid` for why back-calculation)."""
+"""Anti-windup schemes of :class:`PIDSettings` (see :mod:`controllers.pid` for why conditional)."""
 PID_RULES = ("auto", "imc", "place")
 """Tuning rules of :class:`PIDSettings` (see :func:`controllers.pid.derive_gains`)."""
 
@@ -116,10 +116,10 @@ class PIDSettings:
     tf: float | None = None
     """Time constant of the derivative's first-order filter in s, >= 0 (0: unfiltered backward
     difference). ``None``: ``0.1 / K``, a decade above the designed closed-loop rate."""
-    antiwindup: str = "back-calculation"
-    """What the integrator does while the input saturates: ``back-calculation`` (it tracks the
-    saturated input with time constant ``tt``), ``conditional`` (it stops while integrating would
-    push the command further beyond the bound) or ``none`` (it integrates regardless: windup)."""
+    antiwindup: str = "conditional"
+    """What the integrator does while the input saturates: ``conditional`` (the default: it stops
+    while integrating would push the command further beyond the bound), ``back-calculation`` (it tracks the
+    saturated input with time constant ``tt``) or ``none`` (it integrates regardless: windup)."""
     tt: float | None = None
     """Tracking time constant of ``back-calculation`` in s, > 0 (at least one sample is used).
     ``None``: ``sqrt(Ti Td)`` (Åström & Hägglund), ``Ti`` for a PI. Only with back-calculation."""
