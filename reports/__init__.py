@@ -1,14 +1,20 @@
-"""Markdown and self-contained HTML reports rendered only from a run's stored result files.
+"""Markdown and self-contained HTML reports rendered only from stored result files.
 
-The package is a pure function of the files in a run directory (``config.json``, ``metrics.csv``,
-``trajectories.csv``; their schema is documented in :mod:`reports.schema`). It recomputes nothing and
-imports nothing from ``bench``, ``plants`` or ``controllers``, so the command line can call it
+The package is a pure function of the files in a folder: a run directory (``config.json``,
+``metrics.csv``, ``trajectories.csv``), a robust folder (``bench robust``: ``config.json`` with
+``"kind": "robust"``, ``episodes.csv``, ``metrics.csv``, ``trajectories.csv.gz``, ``summary.csv``)
+or a reproduction folder; the schemas are documented in :mod:`reports.schema`. It recomputes nothing
+and imports nothing from ``bench``, ``plants`` or ``controllers``, so the command line can call it
 without an import cycle.
 
 >>> import reports
 >>> run = reports.read_run("runs/example")  # doctest: +SKIP
 >>> reports.render("runs/example", title="Pendulum swing-up")  # doctest: +SKIP
 [PosixPath('runs/example/figures/error.png'), ..., PosixPath('runs/example/report.html')]
+>>> reports.is_robust("runs/robust-example")  # doctest: +SKIP
+True
+>>> reports.render_robust("runs/robust-example")  # doctest: +SKIP
+[PosixPath('runs/robust-example/figures/metric-Tr.png'), ..., PosixPath('runs/robust-example/report.html')]
 
 Only single-input single-output runs are supported: the trajectory schema has one output column
 ``y`` and one input column ``u``, and :func:`read_run` rejects a configuration with more.
@@ -18,5 +24,18 @@ from reports.errors import ReportError
 from reports.reading import Run, read_run
 from reports.render import render
 from reports.reproduction import is_reproduction, render_reproduction
+from reports.robust import is_robust, render_robust
+from reports.robust_reading import Robust, read_robust
 
-__all__ = ["ReportError", "Run", "is_reproduction", "read_run", "render", "render_reproduction"]
+__all__ = [
+    "ReportError",
+    "Robust",
+    "Run",
+    "is_reproduction",
+    "is_robust",
+    "read_robust",
+    "read_run",
+    "render",
+    "render_reproduction",
+    "render_robust",
+]

@@ -56,7 +56,7 @@ def build_report(run: Run, figures: tuple[FigureFile, ...], title: str | None) -
     fields = ("created", "git_revision", "python", "platform", "threads", "seed")
     return Report(
         title=title if title is not None else f"Benchmark report: {config['plant']['name']}",
-        summary=_summary(config),
+        summary=_summary(config) + _episode(run),
         metrics=METRICS,
         rows=metric_rows(run.metrics),
         figures=figures,
@@ -89,6 +89,35 @@ def _summary(config: dict[str, Any]) -> tuple[Item, ...]:
         Item("input bounds", ", ".join(f"{_text(lo)} ≤ {name} ≤ {_text(hi)}" for lo, name, hi in bounds)),
         Item("parameters", _assignments(list(plant["params"]), list(plant["params"].values())) or "none"),
     )
+
+
+def _episode(run: Run) -> tuple[Item, ...]:
+    """The scenario and episode a run replayed, where its files record them (newer runs): the
+    ``scenario`` and ``episode`` columns of ``metrics.csv`` and ``config.json``'s ``episode_drawn``
+    (the simulated plant's parameters, initial state and reference of that episode)."""
+    items = []
+    for column, label in (("scenario", "scenario"), ("episode", "episode")):
+        if column in run.metrics:
+            values = dict.fromkeys(_text(_plain(v)) for v in run.metrics[column])
+            items.append(Item(label, ", ".join(values)))
+    drawn = run.config.get("episode_drawn")
+    if isinstance(drawn, dict):
+        labels = {"seed": "episode seed", "params": "simulated plant (truth)", "x0": "episode x0"}
+        labels["reference"] = "episode reference"
+        for key, label in labels.items():
+            if key in drawn:
+                value = drawn[key]
+                items.append(Item(label, _settings(value) if isinstance(value, dict) else _text(value)))
+    return tuple(items)
+
+
+def _plain(value: Any) -> Any:
+    """A table cell as a JSON-like value: a whole float as an int (an episode index), NaN as None."""
+    if isinstance(value, float):
+        if value != value:
+            return None
+        return int(value) if value.is_integer() else value
+    return value
 
 
 def _assignments(names: Sequence[str], values: Sequence[Any]) -> str:

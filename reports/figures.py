@@ -22,6 +22,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 
 from reports.reading import Run
+from reports.schema import LOAD_COLUMN
 
 _SIZE_IN = (8.0, 3.4)
 _DPI = 100
@@ -122,7 +123,9 @@ def _output(run: Run, output: str) -> bytes:
 def _input(run: Run, inputs: str) -> tuple[str, bytes]:
     """The caption and image of the input figure."""
     low, high = run.config["plant"]["u_low"][0], run.config["plant"]["u_high"][0]
-    drawn = np.concatenate([_column(run, "u"), _column(run, "u_cmd")])
+    load = _load_rows(run)
+    loads = _values(load, LOAD_COLUMN) if len(load) else np.empty(0)
+    drawn = np.concatenate([_column(run, "u"), _column(run, "u_cmd"), loads])
     bounds = _bounds_drawn(low, high, drawn)
     tview = _view(_column(run, "t"))
     uview = _input_view(low, high, drawn) if bounds else _view(drawn)
@@ -138,6 +141,10 @@ def _input(run: Run, inputs: str) -> tuple[str, bytes]:
         Line2D([], [], color="black", linestyle="--", linewidth=0.8, label="commanded u_cmd"),
     ]
     caption = f"Applied input {inputs} (solid) and commanded input (dashed)"
+    if len(load):
+        t, d = tview.draw(_values(load, "t")), uview.draw(loads)
+        handles += ax.plot(t, d, color="black", linestyle=":", linewidth=1.2, label="load d")
+        caption += ", the load disturbance d (dotted) added to the applied input"
     if bounds:
         for bound in (low, high):
             ax.axhline(bound / uview.unit, color=_BOUND_COLOR, linestyle=_BOUND_DASH, linewidth=1.0)
@@ -155,6 +162,17 @@ def _input(run: Run, inputs: str) -> tuple[str, bytes]:
     _frame(ax, tview, uview)
     fig.legend(handles=handles, loc="outside right upper")
     return caption, _png(fig)
+
+
+def _load_rows(run: Run) -> pd.DataFrame:
+    """The rows of the load disturbance ``d`` to draw (one controller's: every controller gets the same
+    draws), or none where the run has no ``d`` column or no load acted."""
+    if LOAD_COLUMN not in run.trajectories:
+        return run.trajectories.iloc[:0]
+    longest = max(run.controllers, key=lambda name: len(run.trajectory(name)))
+    rows = run.trajectory(longest)
+    acted = np.nan_to_num(_values(rows, LOAD_COLUMN)) != 0
+    return rows if acted.any() else rows.iloc[:0]
 
 
 def _bounds_drawn(low: float, high: float, drawn: np.ndarray) -> bool:

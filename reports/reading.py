@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -14,17 +15,20 @@ from reports.errors import ReportError
 from reports.schema import (
     CONFIG_FILE,
     CONFIG_TYPES,
+    LOAD_COLUMN,
     METRIC_TABLE_COLUMNS,
     METRICS_FILE,
+    RUN_METRIC_OPTIONAL,
     TRAINING_COLUMNS,
     TRAINING_FILE,
     TRAJECTORIES_FILE,
     TRAJECTORY_COLUMNS,
     TRAJECTORY_TEXT,
+    measured_columns,
     state_columns,
 )
 
-_METRIC_TEXT = ("plant", "controller", "notes")
+_METRIC_TEXT = ("plant", "controller", "notes", "scenario")
 _FILES = f"{CONFIG_FILE}, {METRICS_FILE} and {TRAJECTORIES_FILE}"
 _MISSING = object()
 
@@ -42,9 +46,11 @@ class Run:
     """``config.json`` as parsed (keys and types as in :mod:`reports.schema`)."""
     metrics: pd.DataFrame
     """``metrics.csv``: one row per controller; metric columns float, NaN where not computed;
-    ``plant``, ``controller`` and ``notes`` text (``notes`` ``""`` where empty)."""
+    ``plant``, ``controller`` and ``notes`` text (``notes`` ``""`` where empty); ``scenario`` (text)
+    and ``episode`` (float) where the file has them."""
     trajectories: pd.DataFrame
-    """``trajectories.csv`` in long format; ``controller`` and ``status`` text, the rest numeric."""
+    """``trajectories.csv`` in long format; ``controller`` and ``status`` text, the rest numeric; the
+    optional ``xm_<state>`` and ``d`` columns where the file has them."""
     training: pd.DataFrame | None = None
     """``training_curves.csv`` (return per training episode of learned controllers), if present."""
 
@@ -82,35 +88,46 @@ def read_run(run_dir: str | Path) -> Run:
     path = Path(run_dir)
     if not path.is_dir():
         raise ReportError(f"run directory {path} does not exist or is not a directory")
-    config = _read_config(path / CONFIG_FILE)
-    metrics = _read_table(path / METRICS_FILE, METRIC_TABLE_COLUMNS, _METRIC_TEXT)
-    states = state_columns(config["plant"]["state_names"])
-    trajectories = _read_table(path / TRAJECTORIES_FILE, TRAJECTORY_COLUMNS + states, TRAJECTORY_TEXT)
+    config = read_config(path / CONFIG_FILE)
+    metrics = read_table(path / METRICS_FILE, METRIC_TABLE_COLUMNS, _METRIC_TEXT, RUN_METRIC_OPTIONAL)
+    names = config["plant"]["state_names"]
+    trajectories = read_table(
+        path / TRAJECTORIES_FILE,
+        TRAJECTORY_COLUMNS + state_columns(names),
+        TRAJECTORY_TEXT,
+        (*measured_columns(names), LOAD_COLUMN),
+    )
     _check_agreement(path, config, metrics, trajectories)
     training = None
     if (path / TRAINING_FILE).exists():
-        training = _read_table(path / TRAINING_FILE, TRAINING_COLUMNS, ("controller",))
+        training = read_table(path / TRAINING_FILE, TRAINING_COLUMNS, ("controller",))
     return Run(path=path, config=config, metrics=metrics, trajectories=trajectories, training=training)
 
 
-def _read_config(file: Path) -> dict[str, Any]:
+def read_config(
+    file: Path, types: Mapping[str, tuple[type, ...]] = CONFIG_TYPES, files: str = _FILES
+) -> dict[str, Any]:
+    """``config.json`` checked against ``types`` (dotted key -> JSON types) and for a SISO plant.
+
+    ``files`` names what the folder holds, for the message when the file is missing.
+    """
     if not file.is_file():
-        raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
+        raise ReportError(f"{file}: file missing; the folder holds {files}")
     try:
         config: dict[str, Any] = stored.read_json(file)
     except StoredFileError as exc:
         raise ReportError(str(exc)) from None
-    problems = _config_key_problems(config) or _plant_problems(config["plant"])
+    problems = _config_key_problems(config, types) or _plant_problems(config["plant"])
     if problems:
         raise ReportError(f"{file}: " + "; ".join(problems))
     return config
 
 
-def _config_key_problems(config: dict[str, Any]) -> list[str]:
+def _config_key_problems(config: dict[str, Any], types_of: Mapping[str, tuple[type, ...]]) -> list[str]:
     missing: list[str] = []
     wrong: list[str] = []
     failed: set[str] = set()
-    for key, types in CONFIG_TYPES.items():
+    for key, types in types_of.items():
         if key.rpartition(".")[0] in failed:
             failed.add(key)
             continue
@@ -159,14 +176,35 @@ def _plant_problems(plant: dict[str, Any]) -> list[str]:
     return problems
 
 
-def _read_table(file: Path, required: tuple[str, ...], text: tuple[str, ...]) -> pd.DataFrame:
+def read_table(
+    file: Path,
+    required: tuple[str, ...],
+    text: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+    files: str = _FILES,
+) -> pd.DataFrame:
+    """The ``required`` columns of a CSV file and those of ``optional`` that it has, checked.
+
+    Columns in ``text`` are text (``""`` where empty), every other one kept must hold numbers (NaN
+    where empty). Columns of neither list are dropped: a newer writer may add some.
+    """
     if not file.is_file():
-        raise ReportError(f"{file}: file missing; a run directory holds {_FILES}")
+        raise ReportError(f"{file}: file missing; the folder holds {files}")
     try:
         frame = stored.read_csv(file, required=required, text=text)
     except StoredFileError as exc:
         raise ReportError(str(exc)) from None
-    return frame.loc[:, list(required)].copy()
+    present = [column for column in optional if column in frame.columns and column not in required]
+    # The checked reader converted the required numbers; an optional column is a number column only
+    # if pandas could parse every cell of it as one (empty cells are NaN).
+    wrong = [c for c in present if c not in text and not pd.api.types.is_numeric_dtype(frame[c])]
+    if wrong:
+        raise ReportError(f"{file}: not a number in column(s) {', '.join(wrong)}")
+    kept = frame.loc[:, [*required, *present]].copy()
+    for column in present:
+        if column not in text:
+            kept[column] = kept[column].astype(float)
+    return kept
 
 
 def _check_agreement(path: Path, config: dict[str, Any], metrics: pd.DataFrame, traj: pd.DataFrame) -> None:

@@ -1,8 +1,12 @@
-"""The stored result files of one run: what the reports package reads, and nothing else.
+"""The stored result files the reports package reads, and nothing else: run and robust folders.
 
-A run directory holds three files, written by the benchmark runner and read here without
-recomputing anything.
+Two kinds of folder are rendered, each from its files alone, without recomputing anything: a run
+folder (``bench run``; :func:`reports.render`) and a robust folder (``bench robust``;
+:func:`reports.render_robust`, recognised by ``config.json`` ``"kind": "robust"``). A reproduction
+folder has its own reader (:mod:`reports.reproduction`).
 
+Run folder
+----------
 ``config.json``
     The resolved settings of the run::
 
@@ -13,6 +17,7 @@ recomputing anything.
          "steps": int,
          "controllers": {name: {setting: value}},
          "designs": {name: {quantity: value}},   (optional: the resolved design, e.g. gains)
+         "scenario": {"name": str, ...},          (optional: the scenario of the episode replayed)
          "provenance": {"created": iso-time str, "git_revision": str, "python": str,
                         "platform": str, "threads": int, "seed": int,
                         "packages": {name: version}, "command": str}}
@@ -21,28 +26,72 @@ recomputing anything.
     state and ``y_ref`` one per output.
 
 ``metrics.csv``
-    One row per controller, columns :data:`METRIC_TABLE_COLUMNS`; the metric columns and their
-    units are :data:`METRICS`. A metric that could not be computed is an empty cell (NaN), and the
-    ``notes`` column says why (it may be empty otherwise).
+    One row per controller, columns :data:`METRIC_TABLE_COLUMNS`, and optionally
+    :data:`RUN_METRIC_OPTIONAL` (``scenario``: the scenario's name, ``episode``: the index of the
+    episode replayed; folders written before scenarios existed lack them). The metric columns and
+    their units are :data:`METRICS`. A metric that could not be computed is an empty cell (NaN), and
+    the ``notes`` column says why (it may be empty otherwise).
 
 ``trajectories.csv``
     Long format, one row per controller and step, columns :data:`TRAJECTORY_COLUMNS` plus one
-    column ``x_<state name>`` per state (see :func:`state_columns`). ``u`` is the applied
-    (saturated) input, ``u_cmd`` the commanded one; ``e = y_ref - y`` is the tracking error
-    (wrapped for angles); ``status`` is ``"ok"`` or the text of a failure; ``step_ms`` is the
-    controller's compute time of that step. An episode the harness stopped (a diverging loop, a
-    non-finite command) ends with its stop sample: the state as reached, ``u`` and ``u_cmd`` empty,
-    ``status`` ``"stopped: <reason>"``. No cell holds an infinity.
+    column ``x_<state name>`` per state (see :func:`state_columns`), and optionally one column
+    ``xm_<state name>`` per state (:func:`measured_columns`: the state as the controller was given
+    it, with measurement noise) and ``d`` (the load disturbance added to the applied input; empty at
+    a stop sample). ``u`` is the applied (saturated) input, ``u_cmd`` the commanded one; ``e = y_ref
+    - y`` is the tracking error (wrapped for angles), of the true output; ``status`` is ``"ok"`` or
+    the text of a failure; ``step_ms`` is the controller's compute time of that step. An episode the
+    harness stopped (a diverging loop, a non-finite command) ends with its stop sample: the state as
+    reached, ``u`` and ``u_cmd`` empty, ``status`` ``"stopped: <reason>"``. No cell holds an
+    infinity.
 
 ``training_curves.csv`` (optional)
     For learned controllers: the return of every training episode, columns
     :data:`TRAINING_COLUMNS` (``steps`` counts environment steps at the end of the episode).
 
+Robust folder
+-------------
+``config.json``
+    The keys of :data:`ROBUST_CONFIG_TYPES`: ``"kind": "robust"``, ``plant`` (the nominal plant, as
+    in a run folder), ``scenario`` (the scenario resolved for the plant: ``name``, ``description``
+    and its parts ``truth``, ``initial``, ``reference``, ``noise``, ``load``, ``process``,
+    ``min_step``), ``spec`` (``{"text": "SSE<=2", ...}``, the success specification), ``steps``,
+    ``episodes`` (per controller), ``seed``, ``vary`` (``null``, or ``{"parameter": str, "values":
+    [float]}`` for a robustness grid), ``controllers``, ``provenance`` (as in a run folder; its
+    ``command`` is the ``bench robust`` command line, whose ``--set`` overrides the replay commands
+    repeat). Optional: ``designs``, ``preset``, ``spec_K`` (``{"K": float}`` or a number) or
+    ``spec.K``, ``spec.requires`` (what success requires besides the constraints), ``scenario_arg``
+    (the scenario as given on the command line: a name or a ``.toml`` path), ``episodes_drawn``, and
+    ``worst_episodes``: ``{controller: {"episode": int, "vary_value": float | null, "command": str,
+    ...}}``, ``bench robust``'s choice of each controller's worst episode and the ``bench run``
+    command that replays it (the report shows these; without them it chooses by the same rule).
+
+``episodes.csv``
+    One row per episode (and grid value): :data:`EPISODE_COLUMNS`, optionally ``vary_value``, then
+    ``p_<parameter>`` per truth parameter, ``x0_<state>`` and ``r`` (or ``r_<output>``), as drawn.
+
+``metrics.csv``
+    One row per controller, scenario and episode (and grid value): :data:`ROBUST_METRIC_COLUMNS`,
+    optionally ``vary_value``. ``success`` is 1, 0 or empty (the episode was not judged: its step
+    was below the scenario's ``min_step``); ``failure`` says why an episode failed. Rows with
+    ``scenario`` ``"nominal"`` are the same episodes re-run on the nominal truth without
+    disturbances (the reference of the degradation); the report shows the scenario's own rows.
+
+``trajectories.csv.gz``
+    Long format as a run's trajectories, the scenario's rows only, with the key columns
+    ``controller``, ``scenario``, ``episode`` (optionally ``vary_value``): :data:`ROBUST_TRAJECTORY_COLUMNS`
+    and ``x_<state>``; optionally ``xm_<state>`` and ``d``.
+
+``summary.csv``
+    One row per controller (and grid value) and metric, :data:`SUMMARY_COLUMNS`, optionally
+    ``vary_value``: the statistics over the episodes, with 95 % bootstrap intervals. The rows with
+    ``metric`` ``"success"`` hold the success rate as ``mean`` (interval ``mean_low``,
+    ``mean_high``) over the ``n`` judged episodes.
+
 Notes
 -----
 The trajectory columns hold one output and one input per row, so the schema describes
-single-input single-output runs; :func:`reports.read_run` rejects a ``config.json`` that lists more
-than one input or output rather than plot half of it.
+single-input single-output runs; the readers reject a ``config.json`` that lists more than one input
+or output rather than plot half of it.
 """
 
 from __future__ import annotations
@@ -54,6 +103,13 @@ from types import MappingProxyType
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 TRAJECTORIES_FILE = "trajectories.csv"
+ROBUST_KIND = "robust"
+"""``config.json`` ``"kind"`` of a robust folder."""
+EPISODES_FILE = "episodes.csv"
+ROBUST_TRAJECTORIES_FILE = "trajectories.csv.gz"
+SUMMARY_FILE = "summary.csv"
+VARY_COLUMN = "vary_value"
+"""The optional key column of a robustness grid: the value of the varied truth parameter."""
 TRAINING_FILE = "training_curves.csv"
 TRAINING_COLUMNS: tuple[str, ...] = ("controller", "episode", "steps", "return")
 """Every column of the optional ``training_curves.csv``."""
@@ -97,6 +153,9 @@ METRICS: tuple[Metric, ...] = (
 METRIC_TABLE_COLUMNS: tuple[str, ...] = ("plant", "controller", *(m.column for m in METRICS), "notes")
 """Every column ``metrics.csv`` must have."""
 
+RUN_METRIC_OPTIONAL: tuple[str, ...] = ("scenario", "episode")
+"""Columns of a run's ``metrics.csv`` that newer runs write (the scenario and the episode replayed)."""
+
 TRAJECTORY_COLUMNS: tuple[str, ...] = (
     "controller",
     "k",
@@ -113,6 +172,9 @@ TRAJECTORY_COLUMNS: tuple[str, ...] = (
 
 TRAJECTORY_TEXT: tuple[str, ...] = ("controller", "status")
 """The text columns of ``trajectories.csv``; every other column is numeric."""
+
+LOAD_COLUMN = "d"
+"""The optional load-disturbance column of the trajectories."""
 
 NUMBER = (int, float)
 CONFIG_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
@@ -150,3 +212,79 @@ CONFIG_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
 def state_columns(state_names: list[str]) -> tuple[str, ...]:
     """Names of the state columns of ``trajectories.csv``: ``x_<state name>`` per state."""
     return tuple(f"x_{name}" for name in state_names)
+
+
+def measured_columns(state_names: list[str]) -> tuple[str, ...]:
+    """Names of the optional measured-state columns of the trajectories: ``xm_<state name>`` per state."""
+    return tuple(f"xm_{name}" for name in state_names)
+
+
+def _robust_config_types() -> dict[str, tuple[type, ...]]:
+    run = dict(CONFIG_TYPES)
+    del run["spec.K"]  # the success spec replaces K's place; K is optional in a robust folder
+    return {
+        "kind": (str,),
+        **run,
+        "spec.text": (str,),
+        "scenario": (dict,),
+        "scenario.name": (str,),
+        "episodes": (int,),
+        "seed": (int,),
+        "vary": (dict, type(None)),
+    }
+
+
+ROBUST_CONFIG_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(_robust_config_types())
+"""Every key a robust folder's ``config.json`` must have, as a dotted path, with its JSON types."""
+
+ROBUST_METRIC_TEXT: tuple[str, ...] = ("plant", "controller", "scenario", "notes", "failure")
+"""The text columns of a robust folder's ``metrics.csv``; every other column is numeric."""
+
+ROBUST_METRIC_COLUMNS: tuple[str, ...] = (
+    "plant",
+    "controller",
+    "scenario",
+    "episode",
+    *(m.column for m in METRICS),
+    "notes",
+    "success",
+    "failure",
+)
+"""Every column a robust folder's ``metrics.csv`` must have."""
+
+ROBUST_TRAJECTORY_TEXT: tuple[str, ...] = ("controller", "scenario", "status")
+"""The text columns of ``trajectories.csv.gz``; every other column is numeric."""
+
+ROBUST_TRAJECTORY_COLUMNS: tuple[str, ...] = ("controller", "scenario", "episode", *TRAJECTORY_COLUMNS[1:])
+"""Every column ``trajectories.csv.gz`` must have besides the ``x_<state>`` ones."""
+
+EPISODE_COLUMNS: tuple[str, ...] = ("episode", "seed")
+"""Every column ``episodes.csv`` must have (the drawn values follow as ``p_*``, ``x0_*``, ``r*``)."""
+
+SUMMARY_TEXT: tuple[str, ...] = ("controller", "metric")
+"""The text columns of ``summary.csv``."""
+
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "controller",
+    "metric",
+    "n",
+    "mean",
+    "mean_low",
+    "mean_high",
+    "median",
+    "median_low",
+    "median_high",
+    "p90",
+    "worst",
+    "cvar10",
+    "nominal_median",
+    "degradation",
+)
+"""Every column ``summary.csv`` must have."""
+
+SUMMARY_OPTIONAL: tuple[str, ...] = ("episodes",)
+"""Numeric columns of ``summary.csv`` shown where it has them (``episodes``: all the episodes of the row;
+``n`` counts those with a value, or the judged ones of ``success``)."""
+
+SUCCESS = "success"
+"""The ``metric`` of the success-rate rows of ``summary.csv`` (and the 1/0 column of ``metrics.csv``)."""

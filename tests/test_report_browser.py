@@ -133,7 +133,10 @@ def test_metric_table_has_one_row_per_controller(visit: Visit, metrics: pd.DataF
     page = visit.page
     assert _controllers(page) == list(metrics["controller"]) == list(CONTROLLERS)
     columns = _headers(page)
-    assert columns == [c for c in metrics.columns if c != "plant"]
+    # The plant, and the scenario and episode a run replays, are shown above the table, not in it.
+    assert columns == [c for c in metrics.columns if c not in ("plant", "scenario", "episode")]
+    run = page.locator("#run").inner_text()
+    assert "scenario\nnominal" in run.replace("\t", "\n") and "episode\n0" in run.replace("\t", "\n")
     # Each numeric cell sorts by the value stored in metrics.csv, exactly.
     for name in columns[1:-1]:
         index = columns.index(name) + 1
@@ -206,3 +209,77 @@ def test_shipped_reproduction_report_loads_offline_with_every_table_and_figure(b
     assert paper == sorted(paper)
     context.close()
     assert problems == []
+
+
+# -- the robust report (bench robust) ---------------------------------------------------------------------
+
+ROBUST_SORTED = ("n", "mean", "median", "p90", "worst", "degradation")
+"""Numeric columns of the robust report's summary table whose sorting is checked."""
+
+
+@pytest.fixture(scope="module")
+def robust_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("browser-robust") / "robust"
+    args = ["robust", "--plant", "first_order", "--controllers", "place,lqr", "--scenario", "combined"]
+    assert main([*args, "--episodes", "4", "--out", str(out), "--no-progress"]) == 0
+    return out
+
+
+@pytest.fixture
+def robust_page(browser: Browser, robust_dir: Path) -> Iterator[Visit]:
+    context = browser.new_context(viewport={"width": 1280, "height": 900})
+    page = context.new_page()
+    visit = Visit(page)
+
+    def offline(route: Route) -> None:
+        if route.request.url.startswith("file:"):
+            route.continue_()
+        else:
+            visit.problems.append(f"network request: {route.request.url}")
+            route.abort()
+
+    context.route("**/*", offline)
+    page.on("console", lambda m: visit.problems.append(m.text) if m.type == "error" else None)
+    page.on("pageerror", lambda e: visit.problems.append(str(e)))
+    page.on("requestfailed", lambda r: visit.problems.append(f"failed to load: {r.url[:80]}"))
+    page.goto((robust_dir / "report.html").as_uri(), wait_until="load")
+    yield visit
+    context.close()
+
+
+def _summary_keys(page: Page) -> list[tuple[str, str]]:
+    """(controller, metric) of each row of the summary table, in the order shown."""
+    cells = page.locator("#summary-table tbody tr").evaluate_all(
+        "rows => rows.map(r => [r.cells[0].textContent.trim(), r.cells[1].textContent.trim()])"
+    )
+    return [(c, m) for c, m in cells]
+
+
+def test_robust_report_opens_offline_with_every_figure(robust_page: Visit, robust_dir: Path) -> None:
+    page = robust_page.page
+    images = page.evaluate("Array.from(document.images, i => i.complete && i.naturalWidth > 0)")
+    assert len(images) == len(list((robust_dir / "figures").glob("*.png"))) and all(images)
+    summary = pd.read_csv(robust_dir / "summary.csv")
+    assert _summary_keys(page) == list(zip(summary["controller"], summary["metric"], strict=True))
+    rates = page.locator("#success-rate tbody tr > td:nth-of-type(1)").evaluate_all(
+        "cells => cells.map(c => parseFloat(c.getAttribute('data-sort')))"
+    )
+    assert rates == list(summary.loc[summary["metric"] == "success", "mean"])
+    assert page.locator("code.replay").count() == 2
+    assert robust_page.problems == []
+
+
+@pytest.mark.parametrize("column", ROBUST_SORTED)
+def test_robust_summary_table_sorts_by_a_clicked_column(
+    robust_page: Visit, robust_dir: Path, column: str
+) -> None:
+    page = robust_page.page
+    summary = pd.read_csv(robust_dir / "summary.csv")
+    headers = [t.strip().split(" ")[0] for t in page.locator("#summary-table thead th").all_text_contents()]
+    header = page.locator("#summary-table thead th").nth(headers.index(column))
+    for ascending in (True, False):
+        header.locator("button").click()
+        assert header.get_attribute("aria-sort") == ("ascending" if ascending else "descending")
+        expected = summary.sort_values(column, ascending=ascending, kind="stable", na_position="last")
+        assert _summary_keys(page) == list(zip(expected["controller"], expected["metric"], strict=True))
+    assert robust_page.problems == []

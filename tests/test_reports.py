@@ -366,3 +366,72 @@ def test_bench_run_renders_reports_of_extreme_runs(tmp_path: Path, settings: lis
     assert (out / "figures" / "input.png").read_bytes().startswith(PNG_SIGNATURE)
     for name in ("metrics.csv", "trajectories.csv"):
         assert "inf" not in (out / name).read_text(encoding="utf-8").lower()
+
+
+# -- run folders of newer runs: the scenario, the episode, the measured state and the load ----------------
+
+
+def _with_scenario_columns(run_dir: Path, load: float) -> pd.DataFrame:
+    """Add what ``bench run --scenario`` writes: ``scenario`` and ``episode`` in metrics.csv, ``xm_x``
+    and ``d`` (a load step of ``load`` from t = 1 s) in trajectories.csv; returns the trajectories."""
+    metrics = _metrics()
+    metrics.insert(2, "scenario", "load-step")
+    metrics.insert(3, "episode", 3)
+    metrics.to_csv(run_dir / "metrics.csv", index=False)
+    trajectories = _trajectories()
+    trajectories["xm_x"] = trajectories["x_x"] + 0.01
+    trajectories["d"] = np.where(trajectories["t"] >= 1.0, load, 0.0)
+    trajectories.to_csv(run_dir / "trajectories.csv", index=False)
+    return trajectories
+
+
+def test_new_run_columns_are_read_and_shown(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run")
+    trajectories = _with_scenario_columns(run_dir, load=0.3)
+    run = reports.read_run(run_dir)
+    assert list(run.metrics["scenario"]) == ["load-step"] * 2 and list(run.metrics["episode"]) == [3.0, 3.0]
+    assert np.array_equal(run.trajectories["d"].to_numpy(), trajectories["d"].to_numpy())
+    assert np.array_equal(run.trajectories["xm_x"].to_numpy(), trajectories["xm_x"].to_numpy())
+    reports.render(run_dir)
+    markdown = (run_dir / "report.md").read_text(encoding="utf-8")
+    assert "- **scenario**: load-step\n" in markdown and "- **episode**: 3\n" in markdown
+    assert "the load disturbance d (dotted)" in _input_caption(run_dir)
+
+
+def test_a_run_without_load_or_new_columns_draws_no_load(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run")
+    _with_scenario_columns(run_dir, load=0.0)
+    reports.render(run_dir)
+    assert "load disturbance" not in _input_caption(run_dir)
+    old = write_run(tmp_path / "old")  # a folder from before scenarios: no scenario, episode, xm_x or d
+    reports.render(old)
+    markdown = (old / "report.md").read_text(encoding="utf-8")
+    assert "**scenario**" not in markdown and "load disturbance" not in _input_caption(old)
+
+
+def test_a_non_number_in_a_new_column_is_named(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run")
+    trajectories = _with_scenario_columns(run_dir, load=0.3)
+    trajectories["d"] = trajectories["d"].astype(object)
+    trajectories.loc[4, "d"] = "load"
+    trajectories.to_csv(run_dir / "trajectories.csv", index=False)
+    with pytest.raises(ReportError, match=r"trajectories\.csv: not a number in column\(s\) d"):
+        reports.render(run_dir)
+
+
+def test_the_drawn_episode_of_a_scenario_run_is_shown(tmp_path: Path) -> None:
+    run_dir = write_run(tmp_path / "run")
+    config = _config()
+    config["episode_drawn"] = {
+        "episode": 3,
+        "seed": 7,
+        "params": {"a": 1.3},
+        "x0": [0.25],
+        "reference": [0.8],
+    }
+    (run_dir / "config.json").write_text(json.dumps(config), encoding="utf-8")
+    reports.render(run_dir)
+    markdown = (run_dir / "report.md").read_text(encoding="utf-8")
+    for text in ("**episode seed**: 7", "**simulated plant (truth)**: a = 1.3", "**episode x0**: 0.25"):
+        assert text in markdown
+    assert "**episode reference**: 0.8" in markdown

@@ -1,0 +1,267 @@
+"""Read a robust folder (``bench robust``) into a :class:`Robust` record, checked against the schema.
+
+The schema is documented in :mod:`reports.schema`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from common import stored
+from common.errors import StoredFileError
+from reports.errors import ReportError
+from reports.reading import read_config, read_table
+from reports.schema import (
+    CONFIG_FILE,
+    EPISODE_COLUMNS,
+    EPISODES_FILE,
+    LOAD_COLUMN,
+    METRICS_FILE,
+    ROBUST_CONFIG_TYPES,
+    ROBUST_KIND,
+    ROBUST_METRIC_COLUMNS,
+    ROBUST_METRIC_TEXT,
+    ROBUST_TRAJECTORIES_FILE,
+    ROBUST_TRAJECTORY_COLUMNS,
+    ROBUST_TRAJECTORY_TEXT,
+    SUMMARY_COLUMNS,
+    SUMMARY_FILE,
+    SUMMARY_OPTIONAL,
+    SUMMARY_TEXT,
+    VARY_COLUMN,
+    measured_columns,
+    state_columns,
+)
+
+ROBUST_FILES = (
+    f"{CONFIG_FILE}, {EPISODES_FILE}, {METRICS_FILE}, {ROBUST_TRAJECTORIES_FILE} and {SUMMARY_FILE}"
+)
+"""The files of a robust folder, as the messages name them."""
+_DRAWN_PREFIXES = ("p_", "x0_", "r")
+"""The drawn columns of ``episodes.csv``: truth parameters, initial state, reference."""
+
+
+@dataclass(frozen=True, eq=False)
+class Robust:
+    """The stored results of one ``bench robust`` folder, parsed and checked.
+
+    The tables are read-only by convention; the renderer never changes or recomputes them.
+    """
+
+    path: Path
+    """The folder."""
+    config: dict[str, Any]
+    """``config.json`` as parsed (keys and types as in :data:`~reports.schema.ROBUST_CONFIG_TYPES`)."""
+    episodes: pd.DataFrame
+    """``episodes.csv``: one row per episode (and grid value), every column numeric."""
+    metrics: pd.DataFrame
+    """``metrics.csv``, every row (the nominal re-runs too); ``episode``, ``success`` and the metrics
+    float, ``plant``, ``controller``, ``scenario``, ``notes``, ``failure`` text."""
+    trajectories: pd.DataFrame
+    """``trajectories.csv.gz`` in long format (the scenario's episodes)."""
+    summary: pd.DataFrame
+    """``summary.csv``: the statistics per controller (and grid value) and metric."""
+
+    @property
+    def controllers(self) -> tuple[str, ...]:
+        """Controller names in the order they ran: of their first rows in ``metrics.csv`` (the keys
+        of ``config.json`` are sorted)."""
+        return tuple(dict.fromkeys(self.scenario_metrics()["controller"]))
+
+    @property
+    def worst(self) -> dict[str, dict[str, Any]]:
+        """``config.json``'s ``worst_episodes`` (controller -> ``{"episode", "vary_value", "command",
+        ...}``: ``bench robust``'s choice of each controller's worst episode), or ``{}``."""
+        worst: dict[str, dict[str, Any]] = self.config.get("worst_episodes") or {}
+        return worst
+
+    @property
+    def scenario(self) -> str:
+        """The scenario's name."""
+        return str(self.config["scenario"]["name"])
+
+    @property
+    def vary(self) -> dict[str, Any] | None:
+        """The robustness grid (``{"parameter": str, "values": [float]}``), or ``None``."""
+        vary: dict[str, Any] | None = self.config["vary"]
+        return vary
+
+    @property
+    def keys(self) -> tuple[str, ...]:
+        """The columns naming one episode of one controller: ``episode``, and ``vary_value`` in a grid."""
+        return ("episode", VARY_COLUMN) if VARY_COLUMN in self.metrics else ("episode",)
+
+    def scenario_metrics(self) -> pd.DataFrame:
+        """The rows of ``metrics.csv`` of the scenario's own episodes (not the nominal re-runs)."""
+        return self.metrics[self.metrics["scenario"] == self.scenario]
+
+    def controller_trajectories(self, controller: str) -> pd.DataFrame:
+        """The trajectory rows of the scenario's episodes of one controller."""
+        rows = self.trajectories
+        return rows[(rows["controller"] == controller) & (rows["scenario"] == self.scenario)]
+
+    def trajectory(self, controller: str, key: tuple[float, ...]) -> pd.DataFrame:
+        """The rows of one episode (values of :attr:`keys`) of one controller, ordered by ``k``."""
+        rows = self.controller_trajectories(controller)
+        for column, value in zip(self.keys, key, strict=True):
+            rows = rows[rows[column] == value]
+        return rows.sort_values("k", kind="stable")
+
+
+def is_robust(folder: str | Path) -> bool:
+    """Whether ``folder`` holds a robust folder: its ``config.json`` says ``"kind": "robust"``.
+
+    An unreadable or missing ``config.json`` is not a robust folder (the run reader then says what is
+    wrong with it).
+    """
+    try:
+        config = stored.read_json(Path(folder) / CONFIG_FILE)
+    except StoredFileError:
+        return False
+    return bool(config.get("kind") == ROBUST_KIND)
+
+
+def read_robust(folder: str | Path) -> Robust:
+    """Read and check the result files of one robust folder.
+
+    Parameters
+    ----------
+    folder : str or Path
+        Directory written by ``bench robust`` (the files of :mod:`reports.schema`).
+
+    Returns
+    -------
+    Robust
+        The parsed configuration and tables.
+
+    Raises
+    ------
+    ReportError
+        If a file is missing or unreadable, lacks keys or columns of the schema, holds a non-number in
+        a numeric column, describes a plant with more than one input or output, or the files disagree
+        on the plant, the controllers or the episodes.
+    """
+    path = Path(folder)
+    if not path.is_dir():
+        raise ReportError(f"robust folder {path} does not exist or is not a directory")
+    config = read_config(path / CONFIG_FILE, ROBUST_CONFIG_TYPES, ROBUST_FILES)
+    _check_config(path / CONFIG_FILE, config)
+    names = config["plant"]["state_names"]
+    optional = (VARY_COLUMN,)
+    episodes = _read_episodes(path / EPISODES_FILE)
+    metrics = read_table(
+        path / METRICS_FILE, ROBUST_METRIC_COLUMNS, ROBUST_METRIC_TEXT, optional, ROBUST_FILES
+    )
+    trajectories = read_table(
+        path / ROBUST_TRAJECTORIES_FILE,
+        ROBUST_TRAJECTORY_COLUMNS + state_columns(names),
+        ROBUST_TRAJECTORY_TEXT,
+        (*optional, *measured_columns(names), LOAD_COLUMN),
+        ROBUST_FILES,
+    )
+    summary = read_table(
+        path / SUMMARY_FILE, SUMMARY_COLUMNS, SUMMARY_TEXT, (*optional, *SUMMARY_OPTIONAL), ROBUST_FILES
+    )
+    robust = Robust(path, config, episodes, metrics, trajectories, summary)
+    _check_agreement(robust)
+    return robust
+
+
+def _check_config(file: Path, config: dict[str, Any]) -> None:
+    if config["kind"] != ROBUST_KIND:
+        raise ReportError(f"{file}: kind is {config['kind']!r}; a robust folder has kind {ROBUST_KIND!r}")
+    vary = config["vary"]
+    if vary is not None:
+        values = vary.get("values")
+        if not isinstance(vary.get("parameter"), str) or not values or not _numbers(values):
+            expected = '{"parameter": <name>, "values": [<number>, ...]}'
+            raise ReportError(f"{file}: vary must be null or {expected}, got {vary!r}")
+    worst = config.get("worst_episodes", {})
+    entries = worst.values() if isinstance(worst, dict) else [None]
+    for entry in entries:
+        if not (
+            isinstance(entry, dict)
+            and _numbers([entry.get("episode")])
+            and isinstance(entry.get("command"), str)
+            and (entry.get("vary_value") is None or _numbers([entry["vary_value"]]))
+        ):
+            raise ReportError(
+                f'{file}: worst_episodes must map each controller to {{"episode": <int>, "vary_value": '
+                f'<number or null>, "command": <str>, ...}}, got {entry!r}'
+            )
+
+
+def _numbers(values: Any) -> bool:
+    """Whether ``values`` is a list of JSON numbers (not booleans)."""
+    return isinstance(values, list) and all(
+        isinstance(v, int | float) and not isinstance(v, bool) for v in values
+    )
+
+
+def _read_episodes(file: Path) -> pd.DataFrame:
+    if not file.is_file():
+        raise ReportError(f"{file}: file missing; the folder holds {ROBUST_FILES}")
+    try:
+        return stored.read_csv(file, required=EPISODE_COLUMNS, numeric="others")
+    except StoredFileError as exc:
+        raise ReportError(str(exc)) from None
+
+
+def drawn_columns(episodes: pd.DataFrame) -> tuple[str, ...]:
+    """The columns of ``episodes.csv`` that hold drawn values (``p_*``, ``x0_*``, ``r``, ``r_*``)."""
+    return tuple(str(c) for c in episodes.columns if str(c).startswith(_DRAWN_PREFIXES))
+
+
+def _check_agreement(robust: Robust) -> None:
+    path, config = robust.path, robust.config
+    plant = config["plant"]["name"]
+    others = sorted(set(robust.metrics["plant"]) - {plant})
+    if others:
+        raise ReportError(
+            f"{path / METRICS_FILE}: rows for plant(s) {', '.join(others)}, "
+            f"but {CONFIG_FILE} is for {plant!r}"
+        )
+    rows = robust.scenario_metrics()
+    if not len(rows):
+        raise ReportError(f"{path / METRICS_FILE}: no rows of the scenario {robust.scenario!r}")
+    if "vary_value" in robust.keys and config["vary"] is None:
+        raise ReportError(f"{path / METRICS_FILE}: has {VARY_COLUMN} but {CONFIG_FILE} has no vary")
+    keys = ["controller", "scenario", *robust.keys]
+    repeated = robust.metrics.duplicated(keys)
+    if repeated.any():
+        first = robust.metrics.loc[:, keys].iloc[repeated.to_numpy().argmax()]
+        where = ", ".join(f"{k} {_plain(v)}" for k, v in first.items())
+        raise ReportError(f"{path / METRICS_FILE}: more than one row for {where}")
+    found = {
+        CONFIG_FILE: sorted(config["controllers"]),
+        METRICS_FILE: sorted(set(rows["controller"])),
+        ROBUST_TRAJECTORIES_FILE: sorted(set(robust.trajectories["controller"])),
+    }
+    if len({tuple(v) for v in found.values()}) > 1:
+        listing = "; ".join(f"{file} has {', '.join(v) or 'none'}" for file, v in found.items())
+        raise ReportError(f"{path}: the files name different controllers: {listing}")
+    if VARY_COLUMN in robust.keys and VARY_COLUMN not in robust.trajectories:
+        raise ReportError(
+            f"{path / ROBUST_TRAJECTORIES_FILE}: missing column {VARY_COLUMN} (metrics.csv has it)"
+        )
+    columns = ["controller", "scenario", *robust.keys, "k"]
+    samples = robust.trajectories.duplicated(columns)
+    if samples.any():
+        first = robust.trajectories.loc[:, columns].iloc[samples.to_numpy().argmax()]
+        where = ", ".join(f"{k} {_plain(v)}" for k, v in first.items())
+        raise ReportError(f"{path / ROBUST_TRAJECTORIES_FILE}: more than one row for {where}")
+    unknown = sorted(set(robust.summary["controller"]) - set(robust.controllers))
+    if unknown:
+        raise ReportError(f"{path / SUMMARY_FILE}: rows for controller(s) {', '.join(unknown)} not run")
+
+
+def _plain(value: Any) -> Any:
+    """A key cell as printed: whole floats (episode indices) as ints."""
+    if isinstance(value, float | np.floating) and float(value).is_integer():
+        return int(value)
+    return value
