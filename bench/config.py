@@ -8,6 +8,13 @@
   ``plant.integrator=rk4``, and any named parameter such as ``plant.wn=2``: the plant;
 - ``<controller>.<field>=value``, e.g. ``lqr.Q=1,0.1`` or ``mpc.horizon=20``: a controller's settings.
 
+The plant these build is the *nominal* one: every controller is designed on it. What the harness
+simulates is an episode of a scenario (:mod:`bench.scenario`): ``bench run --scenario S --seed N
+--episode I`` runs episode ``I`` of seed ``N`` (the default, the ``nominal`` scenario's episode 0, is
+the nominal plant from its ``x0`` to its ``y_ref`` without disturbances), and ``--truth
+plant.<parameter>=value`` sets a parameter of that episode's simulated plant only (the replay of a
+robustness grid's episode).
+
 Values are parsed by the type of the field they set; tuples are comma-separated, ``none`` restores a
 derived default; every value goes through :mod:`common.validate` (non-finite numbers, empty list
 entries and out-of-range sizes are refused).
@@ -22,8 +29,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
+from bench.scenario import Scenario, load_scenario
 from common import validate
-from common.limits import MAX_STEPS, MAX_THREADS
+from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS
 from controllers import Specification, get_controller, list_controllers
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
@@ -63,9 +71,10 @@ class RunConfig:
     preset: str | None = None
     """Paper preset named with ``--preset``: it sets K, the horizon and the TD3 policy."""
     seed: int = 0
-    """Recorded in ``config.json`` (and its provenance) and nothing else: no part of a ``bench run``
-    draws random numbers from it. The classical controllers are deterministic, and the stored TD3
-    policy is chosen by its own training seed, ``td3.seed``."""
+    """The seed of the scenario's episodes (``--seed``, or ``--set seed=``): episode ``i`` draws its
+    truth, start, reference and disturbances from ``SeedSequence([seed, i])``. Nothing else draws from
+    it (the nominal scenario draws nothing): the classical controllers are deterministic, and the
+    stored TD3 policy is chosen by its own training seed, ``td3.seed``."""
     threads: int = 1
     """Threads the numerical libraries may use during the run (BLAS through threadpoolctl; torch's
     ``set_num_threads`` for learned controllers): the count can change results, so it is fixed and
@@ -74,6 +83,13 @@ class RunConfig:
     """Plant fields and parameters changed from the plant's defaults."""
     settings: Mapping[str, Any] = field(default_factory=dict)
     """Settings dataclass per controller name."""
+    scenario: Scenario = field(default_factory=lambda: load_scenario("nominal"))
+    """The scenario whose episode runs, resolved for the plant; the library's ``nominal`` by default."""
+    episode: int = 0
+    """The index of the episode that runs (``--episode``)."""
+    truth: Mapping[str, float] = field(default_factory=dict)
+    """Parameters of the episode's simulated plant set to fixed values (``--truth``); the design
+    (:meth:`build_plant`) does not see them."""
 
     def build_plant(self) -> Plant:
         """The plant with the overrides applied (validated)."""
@@ -89,6 +105,9 @@ class RunConfig:
             "threads": self.threads,
             "plant_overrides": dict(self.plant_overrides),
             "controllers": {n: dataclasses.asdict(s) for n, s in self.settings.items()},
+            "scenario": self.scenario.to_dict(),
+            "episode": self.episode,
+            "truth_overrides": dict(self.truth),
         }
 
 
@@ -176,6 +195,36 @@ def _settings_override(current: Any, field_name: str, value: str, key: str) -> A
     return dataclasses.replace(current, **{field_name: parse_value(value, hints[field_name], key)})
 
 
+def parse_truth(assignments: Sequence[str], nominal: Plant) -> dict[str, float]:
+    """``["plant.zeta=0.3"]`` (``--truth``) -> ``{"zeta": 0.3}``: named parameters of the plant."""
+    truth: dict[str, float] = {}
+    for assignment in assignments:
+        key, sep, value = assignment.partition("=")
+        name = key.strip().removeprefix("plant.")
+        if not sep or not key.strip().startswith("plant.") or name not in nominal.params:
+            valid = ", ".join(f"plant.{p}" for p in nominal.params) or "none (the plant has no parameters)"
+            raise ConfigError(f"--truth takes plant.<parameter>=value, got {assignment!r}; valid: {valid}")
+        truth[name] = validate.number(value, f"--truth {key.strip()}")
+    return truth
+
+
+def _episode_fields(
+    nominal: Plant, run_seed: int | None, seed: object, scenario: str, episode: object, truth: Sequence[str]
+) -> dict[str, Any]:
+    """The seed, scenario, episode and truth overrides of a run, validated."""
+    chosen = 0 if run_seed is None else run_seed
+    if seed is not None:
+        chosen = validate.seed(seed, "--seed")
+        if run_seed is not None and run_seed != chosen:
+            raise ConfigError(f"--seed {chosen} and --set seed={run_seed} disagree; give the seed once")
+    return {
+        "seed": chosen,
+        "scenario": load_scenario(validate.text(scenario, "--scenario")).for_plant(nominal.name),
+        "episode": validate.integer(episode, "--episode", low=0, high=MAX_SEED),
+        "truth": parse_truth(truth, nominal),
+    }
+
+
 def resolve(
     plant: str,
     controllers: str,
@@ -183,8 +232,15 @@ def resolve(
     steps: int | None = None,
     preset: str | None = None,
     overrides: Sequence[str] = (),
+    scenario: str = "nominal",
+    seed: object = None,
+    episode: object = 0,
+    truth: Sequence[str] = (),
 ) -> RunConfig:
     """Build a validated :class:`RunConfig` from command-line style inputs.
+
+    ``seed`` (``--seed``) and ``--set seed=`` name the same seed: giving both with different values
+    is refused.
 
     Raises
     ------
@@ -200,7 +256,7 @@ def resolve(
         K, default_steps = chosen.K, chosen.episode_steps
         if "td3" in settings:
             settings["td3"] = dataclasses.replace(settings["td3"], preset=preset)
-    run: dict[str, Any] = {"K": K, "seed": 0, "threads": 1}
+    run: dict[str, Any] = {"K": K, "seed": None, "threads": 1}
     plant_overrides: dict[str, Any] = {}
     for assignment in overrides:
         key, value = split_assignment(assignment)
@@ -218,8 +274,7 @@ def resolve(
             raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
     steps = validate.integer(default_steps if steps is None else steps, "--steps", low=2, high=MAX_STEPS)
     spec = Specification(K=run["K"])
-    config = RunConfig(
-        plant, names, steps, spec, preset, run["seed"], run["threads"], plant_overrides, settings
-    )
-    config.build_plant()  # validate the overrides now, before anything runs
-    return config
+    config = RunConfig(plant, names, steps, spec, preset, 0, run["threads"], plant_overrides, settings)
+    nominal = config.build_plant()  # validate the overrides now, before anything runs
+    fields = _episode_fields(nominal, run["seed"], seed, scenario, episode, truth)
+    return dataclasses.replace(config, **fields)

@@ -1,8 +1,14 @@
 """Run a configuration end to end: build, simulate, score, and write the results atomically.
 
-A run directory holds ``config.json`` (the resolved configuration and provenance), ``metrics.csv``
-(one row per controller), ``trajectories.csv`` (long format, one row per controller and step) and the
-reports rendered from those files. Everything is written into a hidden temporary folder beside the
+The controllers are built on the nominal plant; the loop runs one episode of the configuration's
+scenario (:class:`bench.scenario.Episode`: its truth, initial state, reference and disturbances),
+by default the nominal scenario's episode 0, which is the nominal plant from its ``x0`` to its
+``y_ref`` without disturbances.
+
+A run directory holds ``config.json`` (the resolved configuration, the drawn episode and
+provenance), ``metrics.csv`` (one row per controller, keyed by ``scenario`` and ``episode``),
+``trajectories.csv`` (long format, one row per controller and step) and the reports rendered from
+those files. Everything is written into a hidden temporary folder beside the
 destination and renamed into place at the end (:class:`common.atomic.StagedDirectory`), so an
 interrupted or failed run leaves nothing behind.
 """
@@ -12,7 +18,7 @@ from __future__ import annotations
 import dataclasses
 import datetime as dt
 import sys
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,8 +33,9 @@ from bench import provenance
 from bench.config import RunConfig
 from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
+from bench.scenario import Episode, draw_episodes
 from common.atomic import StagedDirectory, write_json
-from controllers import Learned, make_controller
+from controllers import Controller, Learned, make_controller
 from plants import Plant
 
 
@@ -47,36 +54,79 @@ class RunResult:
     """Return per training episode of the learned controllers (may be empty)."""
     out: Path | None
     """The run directory, or ``None`` if nothing was written."""
+    episode: Episode | None = None
+    """The episode that ran (its truth, start, reference and disturbances)."""
+
+
+def build_controllers(config: RunConfig, plant: Plant) -> list[Controller]:
+    """Each controller of ``config``, built on ``plant`` (the nominal one), in order.
+
+    A learned controller loads torch, whose thread count changes its bits: it is set to the run's.
+    """
+    controllers = [make_controller(n, plant, config.settings[n], config.spec) for n in config.controllers]
+    if "torch" in sys.modules:
+        import torch
+
+        torch.set_num_threads(config.threads)
+    return controllers
+
+
+def draw_episode(config: RunConfig, plant: Plant) -> Episode:
+    """The episode of ``config`` (its scenario, seed, index and truth overrides) on the nominal ``plant``."""
+    (episode,) = draw_episodes(
+        config.scenario,
+        plant,
+        config.steps,
+        seed=config.seed,
+        episodes=[config.episode],
+        truth_overrides=config.truth,
+    )
+    return episode
 
 
 def simulate_all(
     config: RunConfig, *, progress: bool = False
-) -> tuple[Plant, list[Trajectory], dict[str, Mapping[str, Any]], list[dict[str, Any]]]:
-    """Build the plant and each controller and run every closed loop.
+) -> tuple[Plant, Episode, list[Trajectory], dict[str, Mapping[str, Any]], list[dict[str, Any]]]:
+    """Build the nominal plant and each controller on it, and run every closed loop on the episode.
 
-    Returns the plant, one trajectory per controller, each controller's resolved design, and the
-    training curves of the learned controllers (rows of ``training_curves.csv``). A loop that diverges,
-    or a controller that returns a non-finite command, ends only its own episode (the harness records
-    why in :attr:`bench.harness.Trajectory.stop`): the other controllers still run.
+    Returns the nominal plant, the episode, one trajectory per controller, each controller's
+    resolved design, and the training curves of the learned controllers (rows of
+    ``training_curves.csv``). A loop that diverges, or a controller that returns a non-finite
+    command, ends only its own episode (the harness records why in
+    :attr:`bench.harness.Trajectory.stop`): the other controllers still run.
     """
     plant = config.build_plant()
-    controllers = [make_controller(n, plant, config.settings[n], config.spec) for n in config.controllers]
-    if "torch" in sys.modules:  # a learned controller loaded torch: its thread count changes its bits
-        import torch
-
-        torch.set_num_threads(config.threads)
+    episode = draw_episode(config, plant)
+    controllers = build_controllers(config, plant)
     trajectories, designs, curves = [], {}, []
     for controller in tqdm(controllers, desc="controllers", disable=not progress, file=sys.stderr):
         name = controller.name
-        trajectories.append(simulate(plant, controller, config.steps))
+        trajectories.append(
+            simulate(
+                episode.truth,
+                controller,
+                config.steps,
+                x0=episode.x0,
+                reference=episode.reference,
+                disturbances=episode.disturbances,
+            )
+        )
         designs[name] = controller.design
         if isinstance(controller, Learned):
             curves += [{"controller": name, **row} for row in controller.training_curve()]
-    return plant, trajectories, designs, curves
+    return plant, episode, trajectories, designs, curves
 
 
-def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFrame:
-    """Long-format table: one row per controller and step (the schema of ``trajectories.csv``)."""
+def trajectory_table(
+    plant: Plant, trajectories: list[Trajectory], keys: Sequence[Mapping[str, Any]] | None = None
+) -> pd.DataFrame:
+    """Long-format table: one row per controller and step (the schema of ``trajectories.csv``).
+
+    Columns: the ``keys`` of each trajectory if given (else its ``controller``), ``k``, ``t``,
+    ``x_<state>``, ``xm_<state>`` (the state the controller was given), ``y``, ``r``, ``e``,
+    ``u_cmd``, ``u``, ``d`` (the load added to ``u``), ``status``, ``step_ms``; a channel of several
+    components is one column per component (``y_<output>``, ``u_<input>``, ...).
+    """
 
     def channel(name: str, arr: np.ndarray, names: tuple[str, ...]) -> dict[str, object]:
         if arr.shape[1] == 1:
@@ -84,14 +134,17 @@ def trajectory_table(plant: Plant, trajectories: list[Trajectory]) -> pd.DataFra
         return {f"{name}_{n}": arr[:, i] for i, n in enumerate(names)}
 
     frames = []
-    for tr in trajectories:
-        cols: dict[str, object] = {"controller": tr.controller, "k": range(len(tr.t)), "t": tr.t}
+    for j, tr in enumerate(trajectories):
+        cols: dict[str, object] = dict(keys[j]) if keys is not None else {"controller": tr.controller}
+        cols |= {"k": range(len(tr.t)), "t": tr.t}
         cols.update({f"x_{n}": tr.x[:, i] for i, n in enumerate(plant.state_names)})
+        cols.update({f"xm_{n}": tr.measured[:, i] for i, n in enumerate(plant.state_names)})
         cols.update(channel("y", tr.y, plant.output_names))
         cols.update(channel("r", tr.r, plant.output_names))
         cols.update(channel("e", tr.e, plant.output_names))
         cols.update(channel("u_cmd", tr.u_cmd, plant.input_names))
         cols.update(channel("u", tr.u, plant.input_names))
+        cols.update(channel("d", tr.load, plant.input_names))
         cols.update({"status": tr.status, "step_ms": tr.step_s * 1e3})
         frames.append(pd.DataFrame(cols))
     return pd.concat(frames, ignore_index=True)
@@ -119,6 +172,7 @@ def write_run(result: RunResult, out: Path, *, command: str) -> Path:
         config = {
             "plant": result.plant.describe(),
             **result.config.to_dict(),
+            "episode_drawn": None if result.episode is None else result.episode.describe(),
             "designs": result.designs,
             "provenance": provenance.collect(
                 seed=result.config.seed, threads=result.config.threads, command=command
@@ -152,11 +206,23 @@ def run(
         Show a progress bar on stderr.
     """
     with threadpool_limits(limits=config.threads):
-        plant, trajectories, designs, curves = simulate_all(config, progress=progress)
-    angle = plant.angle_outputs[0]
-    rows = [dataclasses.asdict(evaluate(tr, plant.name, angle=angle)) for tr in trajectories]
+        plant, episode, trajectories, designs, curves = simulate_all(config, progress=progress)
+    angle, min_step = plant.angle_outputs[0], config.scenario.min_step
+    keys = {"scenario": config.scenario.name, "episode": config.episode}
+    rows = [
+        _keyed(dataclasses.asdict(evaluate(tr, plant.name, angle=angle, min_step=min_step)), keys)
+        for tr in trajectories
+    ]
     training = pd.DataFrame(curves, columns=["controller", "episode", "steps", "return"])
-    result = RunResult(config, plant, pd.DataFrame(rows), tuple(trajectories), designs, training, out)
+    result = RunResult(
+        config, plant, pd.DataFrame(rows), tuple(trajectories), designs, training, out, episode
+    )
     if out is not None:
         result = dataclasses.replace(result, out=write_run(result, out, command=command))
     return result
+
+
+def _keyed(row: dict[str, Any], keys: Mapping[str, Any]) -> dict[str, Any]:
+    """A metric row with the key columns ``keys`` after ``plant`` and ``controller``."""
+    head = {k: row[k] for k in ("plant", "controller")}
+    return {**head, **keys, **{k: v for k, v in row.items() if k not in head}}
