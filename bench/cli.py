@@ -1,8 +1,10 @@
 """The ``bench`` command line.
 
-``bench list`` shows what can be run; ``bench run`` runs controllers on a plant, prints the metric
-table and writes a run directory. Bad input exits with status 2 and a message that says what was
-wrong and what is valid, without a traceback and without leaving a partial output directory.
+``bench list`` shows what can be run; ``bench run`` runs controllers on a plant (one episode of a
+scenario, by default the nominal one), prints the metric table and writes a run directory;
+``bench robust`` runs them on many episodes of a scenario, judged on a specification. Bad input
+exits with status 2 and a message that says what was wrong and what is valid, without a traceback
+and without leaving a partial output directory.
 """
 
 from __future__ import annotations
@@ -64,7 +66,23 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--preset", default=None, help="paper preset (see `bench list`): sets K, horizon, TD3 policy"
     )
+    run.add_argument(
+        "--scenario",
+        default="nominal",
+        help="scenario whose episode runs: a library name (see `bench list`) or a .toml path "
+        "(default nominal)",
+    )
+    run.add_argument("--seed", default=None, help="seed of the scenario's episodes (default 0)")
+    run.add_argument("--episode", default="0", help="index of the episode that runs (default 0)")
+    run.add_argument(
+        "--truth",
+        action="append",
+        default=[],
+        metavar="plant.PARAM=VALUE",
+        help="set a parameter of the simulated plant only, not of the design (replays a --vary episode)",
+    )
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    _robust_parser(sub)
     train = sub.add_parser("train", help="train the TD3 agent for a preset and store it")
     train.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     train.add_argument("--preset", required=True, help="preset name, e.g. table1-1 (see `bench list`)")
@@ -135,8 +153,8 @@ def _parser() -> argparse.ArgumentParser:
         "--out", type=_path, default=None, help="output directory (default: runs/<time>-reproduce)"
     )
     reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
-    report = sub.add_parser("report", help="render the reports of a run or reproduction folder again")
-    report.add_argument("dir", type=_path, help="a folder written by bench run or bench reproduce")
+    report = sub.add_parser("report", help="render the reports of a run, robust or reproduction folder again")
+    report.add_argument("dir", type=_path, help="a folder written by bench run, robust or reproduce")
     report.add_argument("--title", default=None, help="report title (default: from the contents)")
     check = sub.add_parser("check", help="compare a run's metric table with a baseline (regressions: exit 1)")
     check.add_argument("dir", type=_path, help="a run directory written by bench run (or a metrics CSV)")
@@ -154,8 +172,55 @@ def _parser() -> argparse.ArgumentParser:
     return parser
 
 
+def _robust_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    robust = sub.add_parser(
+        "robust", help="run controllers on many episodes of a scenario and judge each on a specification"
+    )
+    robust.add_argument("--plant", required=True, help="plant name (see `bench list`)")
+    robust.add_argument(
+        "--controllers", required=True, help="comma-separated controller names, e.g. td3,pid,place,lqr,mpc"
+    )
+    robust.add_argument(
+        "--scenario", required=True, help="a library scenario (see `bench list`) or a .toml path"
+    )
+    robust.add_argument("--episodes", default="20", help="episodes per controller (default 20)")
+    robust.add_argument("--seed", default=None, help="seed of the episodes (default 0)")
+    robust.add_argument(
+        "--spec",
+        default=None,
+        help='success specification, e.g. "Ts<=3,O<=10,SSE<=2" (default SSE<=2; every episode must also '
+        "settle within the horizon and not diverge)",
+    )
+    robust.add_argument(
+        "--vary",
+        default=None,
+        metavar="plant.PARAM=LO:HI:N",
+        help="robustness grid: N values of a parameter of the simulated plant only, e.g. plant.zeta=0.1:1:10",
+    )
+    robust.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="override a setting of the design, as in bench run (repeatable)",
+    )
+    robust.add_argument("--preset", default=None, help="paper preset: sets K, horizon, TD3 policy")
+    robust.add_argument(
+        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+    )
+    robust.add_argument(
+        "--workers", default=None, help="processes that run the episodes (default: 2 when it pays)"
+    )
+    robust.add_argument(
+        "--out", type=_path, default=None, help="folder to create (default: runs/<time>-robust-<plant>)"
+    )
+    robust.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+
+
 def _list() -> int:
     from bench.config import FALLBACK_STEPS, PLANT_STEPS, default_k
+    from bench.scenario import describe_scenarios
     from controllers import CONTROLLERS
     from controllers.td3.presets import DEFAULT_PRESETS, presets
     from plants import list_plants, make_plant
@@ -174,6 +239,9 @@ def _list() -> int:
         weights = f"({p.K:g}, {p.lambda1:g}, {p.lambda2:g}, {p.w1:g}, {p.w2:g})"
         tr, sse = p.published.get("Tr"), p.published.get("SSE")
         print(f"  {p.name:<10} {p.plant:<13} {weights:<26} Tr={tr:g}  SSE={sse:g}")
+    print("scenarios (bench run --scenario, bench robust --scenario; or a .toml path):")
+    for name, description in describe_scenarios().items():
+        print(f"  {name:<16} {description}")
     return 0
 
 
@@ -214,21 +282,64 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from common.atomic import require_fresh
 
     config = resolve(
-        args.plant, args.controllers, steps=args.steps, preset=args.preset, overrides=args.overrides
+        args.plant,
+        args.controllers,
+        steps=args.steps,
+        preset=args.preset,
+        overrides=args.overrides,
+        scenario=args.scenario,
+        seed=args.seed,
+        episode=args.episode,
+        truth=args.truth,
     )
     out = args.out if args.out is not None else default_out_dir(config.plant)
     require_fresh(out)  # before the simulation, not only when writing
     command = shlex.join(["bench", *argv])
     progress = not args.no_progress and sys.stderr.isatty()
     result = run(config, out, command=command, progress=progress)
-    plant = result.plant
+    plant, episode = result.plant, result.episode
+    assert episode is not None
+    where = "" if config.scenario.name == "nominal" else f"scenario {config.scenario.name}, "
+    if where:
+        where += f"seed {config.seed}, episode {config.episode}; "
     print(
-        f"plant {plant.name}: x0={list(plant.x0)} -> y_ref={list(plant.y_ref)}, K={config.spec.K:g}, "
-        f"{config.steps} steps of {plant.dt:g} s"
+        f"plant {plant.name}: {where}x0={episode.x0.tolist()} -> y_ref={episode.reference.tolist()}, "
+        f"K={config.spec.K:g}, {config.steps} steps of {plant.dt:g} s"
     )
     print(format_table(result.metrics))
     assert result.out is not None
     _wrote(out, result.out, "metrics.csv, trajectories.csv, report.md, report.html")
+    return 0
+
+
+def _robust(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.robust import WORKERS, format_robust, resolve_robust, robust
+    from bench.runner import default_out_dir
+    from bench.spec import DEFAULT_SPEC
+    from common.atomic import require_fresh
+
+    config = resolve_robust(
+        args.plant,
+        args.controllers,
+        scenario=args.scenario,
+        episodes=args.episodes,
+        seed=args.seed,
+        spec=DEFAULT_SPEC if args.spec is None else args.spec,
+        vary=args.vary,
+        steps=args.steps,
+        preset=args.preset,
+        overrides=args.overrides,
+        workers=WORKERS if args.workers is None else args.workers,
+    )
+    out = args.out if args.out is not None else default_out_dir(f"robust-{config.run.plant}")
+    require_fresh(out)  # before the episodes, not only when writing
+    progress = not args.no_progress and sys.stderr.isatty()
+    result, written = robust(config, out, command=shlex.join(["bench", *argv]), progress=progress)
+    print(format_robust(result))
+    assert written is not None
+    _wrote(
+        out, written, "metrics.csv, summary.csv, episodes.csv, trajectories.csv.gz, report.md, report.html"
+    )
     return 0
 
 
@@ -317,6 +428,8 @@ def _report(args: argparse.Namespace) -> int:
         raise ConfigError(f"{args.dir} is not a directory; give a folder written by bench run or reproduce")
     if reports.is_reproduction(args.dir):
         written = reports.render_reproduction(args.dir, title=args.title)
+    elif reports.is_robust(args.dir):
+        written = reports.render_robust(args.dir, title=args.title)
     else:
         written = reports.render(args.dir, title=args.title)
     print(f"rendered {len(written)} files in {args.dir}/: " + ", ".join(p.name for p in written[-2:]))
@@ -383,6 +496,7 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
 _COMMANDS = {
     "list": lambda args, argv: _list(),
     "run": _run,
+    "robust": _robust,
     "train": _train,
     "sweep": _sweep,
     "reproduce": _reproduce,

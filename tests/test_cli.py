@@ -9,6 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from bench import runner
@@ -28,11 +29,17 @@ def _without(path: Path, columns: tuple[str, ...]) -> str:
     return buf.getvalue()
 
 
-def test_list_shows_plants_and_controllers(capsys):
+def test_list_shows_plants_controllers_and_scenarios(capsys):
+    from bench.scenario import describe_scenarios
+
     assert main(["list"]) == 0
     out = capsys.readouterr().out
-    for name in ("first_order", "second_order", "pendulum", "place", "lqr", "mpc"):
+    for name in ("first_order", "second_order", "pendulum", "place", "lqr", "mpc", "pid"):
         assert name in out
+    scenarios = out.split("scenarios")[1].splitlines()[1:]
+    assert len(scenarios) == len(describe_scenarios()) >= 7
+    for line, (name, description) in zip(scenarios, describe_scenarios().items(), strict=True):
+        assert line.split()[0] == name and line.endswith(description)
 
 
 def test_run_writes_the_documented_files(tmp_path, capsys):
@@ -62,9 +69,11 @@ def test_run_writes_the_documented_files(tmp_path, capsys):
         "step_ms_median",
     ):
         assert col in rows[0]
+    assert {(r["scenario"], r["episode"]) for r in rows} == {("nominal", "0")}
     traj = list(csv.DictReader((out / "trajectories.csv").open()))
     assert len(traj) == 2 * 60
-    assert {"controller", "t", "y", "r", "e", "u_cmd", "u"} <= set(traj[0])
+    assert {"controller", "t", "x_x", "xm_x", "y", "r", "e", "u_cmd", "u", "d"} <= set(traj[0])
+    assert all(r["xm_x"] == r["x_x"] and float(r["d"]) == 0 for r in traj)  # nominal: no noise, no load
     config = json.loads((out / "config.json").read_text())
     prov = config["provenance"]
     assert prov["packages"]["control"] and prov["git_revision"] and prov["threads"] == 1
@@ -156,3 +165,17 @@ def test_console_script_reports_argparse_errors_with_status_2():
         timeout=60,
     )
     assert proc.returncode == 2 and "--controllers" in proc.stderr
+
+
+def test_run_replays_an_episode_of_a_scenario(tmp_path):
+    out = tmp_path / "run"
+    args = ["--scenario", "sensor-noise", "--seed", "3", "--episode", "2"]
+    assert main(["run", *FAST, *args, "--out", str(out)]) == 0
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert {(r["scenario"], r["episode"]) for r in rows} == {("sensor-noise", "2")}
+    traj = list(csv.DictReader((out / "trajectories.csv").open()))
+    noise = [float(r["xm_x"]) - float(r["x_x"]) for r in traj if r["controller"] == "lqr"]
+    assert 0.01 < float(np.std(noise)) < 0.03  # the scenario's std 0.02, on what the controller was given
+    config = json.loads((out / "config.json").read_text())
+    assert config["seed"] == 3 and config["episode"] == 2 and config["scenario"]["name"] == "sensor-noise"
+    assert config["episode_drawn"]["episode"] == 2 and config["episode_drawn"]["seed"] == 3
