@@ -210,7 +210,9 @@ def _robust_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
     )
     robust.add_argument(
-        "--workers", default=None, help="processes that run the episodes (default: 2 when it pays)"
+        "--workers",
+        default=None,
+        help="processes that run the episodes (default 2; 1 with --set threads=N > 1); same results",
     )
     robust.add_argument(
         "--out", type=_path, default=None, help="folder to create (default: runs/<time>-robust-<plant>)"
