@@ -30,15 +30,15 @@ from bench.metrics import evaluate
 from bench.scenario import Episode, Scenario, draw_episodes
 from common import validate
 from common.errors import ConfigError
-from common.limits import MAX_LIST
+from common.limits import MAX_GRID
 from common.signals import init_worker
 from controllers import Controller
 from plants import Plant
 
 PREFIX = "plant."
 """The grid varies a plant parameter, named as ``--set`` names it: ``plant.<parameter>``."""
-MAX_VALUES = MAX_LIST
-"""Most values of one grid (it is a list of values, bounded as every list the user gives)."""
+MAX_VALUES = MAX_GRID
+"""Most values of one grid (:data:`common.limits.MAX_GRID`)."""
 
 
 @dataclass(frozen=True)

@@ -276,9 +276,9 @@ def simulate(
             if x_meas is not None:
                 x_meas[k] = x  # nothing was measured: the controller was not asked
             break
-        seen = x if x_meas is None else dist.measured(x, k)
+        seen = x
         if x_meas is not None:
-            x_meas[k] = seen
+            seen = x_meas[k] = dist.measured(x, k)
         start = time.perf_counter()
         u_cmd = np.asarray(controller.make_step(float(t[k]), seen, r[k]), dtype=float).reshape(plant.n_u)
         step_s[k] = time.perf_counter() - start
@@ -296,16 +296,21 @@ def simulate(
             if process is not None:
                 x = x + process[k]
     traj = _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, stop, limit)
+    return _with_disturbances(traj, x_meas, load)
+
+
+def _with_disturbances(traj: Trajectory, x_meas: np.ndarray | None, load: np.ndarray | None) -> Trajectory:
+    """``traj`` with the measured states and the load of the rows it kept (unchanged without them)."""
+    if x_meas is None and load is None:
+        return traj
     n = len(traj.t)
-    extra: dict[str, np.ndarray] = {}
-    if x_meas is not None:
-        extra["x_meas"] = _finite_or_nan(x_meas[:n])
+    d = None
     if load is not None:
         d = np.array(load[:n], dtype=float)
         if traj.stop:
             d[n - 1] = math.nan  # no input was applied at the stop sample
-        extra["d"] = d
-    return dataclasses.replace(traj, **extra) if extra else traj
+    measured = None if x_meas is None else _finite_or_nan(x_meas[:n])
+    return dataclasses.replace(traj, x_meas=measured, d=d)
 
 
 def _state_stop(plant: Plant, x: np.ndarray, t: float, k: int, steps: int, limit: float) -> str:

@@ -44,12 +44,9 @@ from bench.spec import DEFAULT_SPEC, METRICS, Spec, parse_spec
 from common import validate
 from common.atomic import StagedDirectory, write_json
 from common.errors import ConfigError
-from common.limits import MAX_THREADS
+from common.limits import MAX_EPISODES, MAX_THREADS
 from plants import Plant
 
-MAX_EPISODES = 10_000
-"""Most episodes of one robustness run (``--episodes`` times the values of a grid): every episode's
-trajectory is held in memory until it is written (about 40 kB per controller at 200 steps)."""
 NOMINAL = "nominal"
 """The library scenario without any difference from the design, and the ``scenario`` of the
 nominal counterparts' rows."""

@@ -49,8 +49,8 @@ MAX_LAYERS = 16
 MAX_GRADIENT_STEPS = 1000
 """TD3 gradient steps per environment step (``gradient_steps``): training time grows with it."""
 MAX_EPISODES = 10_000
-"""Episodes per controller of one ``bench robust`` (``--episodes``): each keeps its trajectory in memory
-and in ``trajectories.csv.gz`` (10 000 episodes x 5 controllers x 400 steps is 2e7 rows, about 3 GB as a
-table)."""
+"""Episodes per controller of one ``bench robust`` (``--episodes`` times the values of a grid): each
+keeps its trajectory in memory until it is written and in ``trajectories.csv.gz`` (10 000 episodes x
+5 controllers x 400 steps is 2e7 rows, about 3 GB as a table)."""
 MAX_GRID = 100
 """Values of one robustness grid (``--vary plant.<p>=lo:hi:n``): every value runs every episode again."""
