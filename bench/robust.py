@@ -250,8 +250,12 @@ def replay_command(config: RobustConfig, controller: str, episode: int, vary_val
         words += ["--preset", config.preset]
     if config.steps_arg is not None:
         words += ["--steps", str(config.steps_arg)]
+    others = set(run.controllers) - {controller}
     for assignment in config.overrides:
-        words += ["--set", assignment]
+        # Another controller's settings are refused by a run without it: keep the run's, the plant's
+        # and this controller's.
+        if assignment.partition("=")[0].strip().partition(".")[0] not in others:
+            words += ["--set", assignment]
     if config.vary is not None and vary_value is not None and not math.isnan(vary_value):
         words += ["--truth", f"{PREFIX}{config.vary.parameter}={float(vary_value)!r}"]
     return shlex.join(words)

@@ -165,7 +165,7 @@ def test_a_diverging_episode_is_a_failure_with_its_reason_and_the_run_finishes(t
 def test_the_worst_episode_is_replayed_by_its_command(tmp_path, capsys):
     out = _robust(
         tmp_path, "out", "--plant", "first_order", "--controllers", "lqr,pid", "--scenario", "combined",
-        "--episodes", "3", "--steps", "80", "--set", "K=3",
+        "--episodes", "3", "--steps", "80", "--set", "K=3", "--set", "lqr.R=0.2",
     )  # fmt: skip
     config = json.loads((out / "config.json").read_text())
     metrics = _metrics(out)
@@ -173,6 +173,8 @@ def test_the_worst_episode_is_replayed_by_its_command(tmp_path, capsys):
         worst = config["worst_episodes"][name]
         command = shlex.split(worst["command"])
         assert command[:2] == ["bench", "run"] and "K=3" in command and "--episode" in command
+        # Each replay keeps its own controller's settings only (a run without lqr refuses lqr.R).
+        assert ("lqr.R=0.2" in command) == (name == "lqr")
         replay = tmp_path / f"replay-{name}"
         assert main([*command[1:], "--out", str(replay), *QUIET]) == 0
         again = _metrics(replay).iloc[0]
