@@ -228,7 +228,8 @@ def _row(r: Any, classical: np.ndarray) -> ComparisonRow:
     ours = _number(r.median)
     if math.isfinite(r.median) and r.n > 1:
         ours += f" [{_number(r.low)}, {_number(r.high)}]"
-    seed_range = f"{_number(r.seed_min)}–{_number(r.seed_max)} ({r.n}/{r.seeds})"
+    # Counts are read as floats, as every number of a stored table: shown as the integers they are.
+    seed_range = f"{_number(r.seed_min)}–{_number(r.seed_max)} ({r.n:.0f}/{r.seeds:.0f})"
     return ComparisonRow(
         preset=r.preset,
         metric=r.metric if r.metric != "CE" else "CE (ours: CE_abs)",

@@ -96,6 +96,7 @@ def test_reproduce_writes_the_tables_and_bench_report_renders_them_again(tmp_pat
     assert ((out / "report.md").read_text(), (out / "report.html").read_text()) == before
     assert "Table I" in before[0] and "table1-7" in before[0]
     assert "| place | lqr | mpc | pid |" in before[0]  # the classical columns, named by the stored plan
+    assert "(2/2) |" in before[0] and "(2.0/2.0)" not in before[0]  # seed counts as integers
     # A second reproduction finds every agent stored.
     assert main([*args, "--out", str(tmp_path / "again"), "--no-progress"]) == 0
     assert "0 trained now" in capsys.readouterr().out
