@@ -47,6 +47,8 @@ from common.errors import ConfigError
 from common.limits import MAX_EPISODES, MAX_THREADS
 from plants import Plant
 
+TRAJECTORY_FORMAT = "%.7g"
+"""Number format of ``trajectories.csv.gz`` (the metrics are computed at full precision before)."""
 NOMINAL = "nominal"
 """The library scenario without any difference from the design, and the ``scenario`` of the
 nominal counterparts' rows."""
@@ -337,7 +339,8 @@ def write_robust(result: RobustResult, out: Path, *, command: str) -> Path:
     returns where it was published (``out``, or ``out-N`` if another process took ``out`` meanwhile).
 
     Files: ``config.json``, ``episodes.csv``, ``metrics.csv``, ``trajectories.csv.gz`` (the
-    scenario's episodes), ``summary.csv``, and the reports (:func:`reports.render_robust`).
+    scenario's episodes, to :data:`TRAJECTORY_FORMAT`), ``summary.csv``, and the reports
+    (:func:`reports.render_robust`).
     """
     import reports
 
@@ -349,9 +352,13 @@ def write_robust(result: RobustResult, out: Path, *, command: str) -> Path:
         result.metrics.to_csv(tmp / "metrics.csv", index=False)
         keys = [k for k, _ in result.trajectories]
         table = trajectory_table(result.plant, [t for _, t in result.trajectories], keys)
+        # Seven significant digits (float32's precision): the file feeds the envelopes of the report;
+        # full precision would double it (100 episodes of 5 controllers are 15 MB), and the exact
+        # trajectory of any episode is one `bench run --episode` away (the replay command).
         table.to_csv(
             tmp / "trajectories.csv.gz",
             index=False,
+            float_format=TRAJECTORY_FORMAT,
             compression={"method": "gzip", "compresslevel": 6, "mtime": 0},
         )
         summarise(result).to_csv(tmp / "summary.csv", index=False)

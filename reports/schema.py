@@ -79,7 +79,8 @@ Robust folder
 ``trajectories.csv.gz``
     Long format as a run's trajectories, the scenario's rows only, with the key columns
     ``controller``, ``scenario``, ``episode`` (optionally ``vary_value``): :data:`ROBUST_TRAJECTORY_COLUMNS`
-    and ``x_<state>``; optionally ``xm_<state>`` and ``d``.
+    and ``x_<state>``; optionally ``xm_<state>`` and ``d``. Numbers are written to seven significant
+    digits (the metrics were computed at full precision; ``bench run --episode`` replays one exactly).
 
 ``summary.csv``
     One row per controller (and grid value) and metric, :data:`SUMMARY_COLUMNS`, optionally

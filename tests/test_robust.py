@@ -88,19 +88,19 @@ def test_controllers_receive_identical_noise_and_reruns_are_bit_identical(tmp_pa
     common += ["--episodes", "4", "--steps", "120"]  # the load steps in at 5 s
     first = _robust(tmp_path, "a", *common, "--workers", "1")
     second = _robust(tmp_path, "b", *common, "--workers", "2")  # parallel: the same bits as sequential
-    traj = pd.read_csv(first / "trajectories.csv.gz")
-    states = make_plant("second_order").state_names
-    noise = {
-        name: group[[f"xm_{s}" for s in states]].to_numpy() - group[[f"x_{s}" for s in states]].to_numpy()
-        for name, group in traj.groupby("controller")
-    }
+    config = resolve_robust("second_order", "lqr,pid,td3", scenario="combined", episodes=4, steps=120)
+    result = simulate_robust(config)
+    noise: dict[str, list[np.ndarray]] = {}
+    load: dict[str, list[np.ndarray]] = {}
+    for keys, traj in result.trajectories:
+        noise.setdefault(keys["controller"], []).append(traj.x_meas - traj.x)
+        load.setdefault(keys["controller"], []).append(traj.load)
     assert np.std(noise["lqr"]) > 0.01  # there is noise (std 0.02) ...
     # ... and every controller sees the same (to the rounding of x + n - x, 1e-16; a draw differs by 0.02)
     np.testing.assert_allclose(noise["lqr"], noise["pid"], rtol=0, atol=1e-12)
     np.testing.assert_allclose(noise["lqr"], noise["td3"], rtol=0, atol=1e-12)
-    load = traj.groupby("controller")["d"].apply(lambda d: d.to_numpy())
     np.testing.assert_array_equal(load["lqr"], load["td3"])
-    assert load["lqr"].max() > 0
+    assert np.max(load["lqr"]) > 0
     for name, drop in (("metrics.csv", TIMING_COLUMNS), ("trajectories.csv.gz", ("step_ms",))):
         a = pd.read_csv(first / name).drop(columns=list(drop))
         b = pd.read_csv(second / name).drop(columns=list(drop))
