@@ -14,7 +14,7 @@ from bench.cli import main
 
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 PLANTS = ("first_order", "second_order", "pendulum")
-CONTROLLERS = ("td3", "place", "lqr", "mpc")
+CONTROLLERS = ("td3", "pid", "place", "lqr", "mpc")
 
 ROWS = [
     {
@@ -352,7 +352,7 @@ def test_a_fresh_run_passes_its_committed_baseline(tmp_path, capsys):
     out = _run(tmp_path, "--controllers", ",".join(CONTROLLERS))
     capsys.readouterr()
     assert main(["check", str(out), "--baseline", str(BASELINES / "first_order.csv")]) == 0
-    assert "OK: 40 values within tolerance" in capsys.readouterr().out
+    assert "OK: 50 values within tolerance" in capsys.readouterr().out
 
 
 def test_a_perturbed_controller_fails_the_check_against_the_committed_baseline(tmp_path, capsys):
@@ -363,5 +363,5 @@ def test_a_perturbed_controller_fails_the_check_against_the_committed_baseline(t
     out_text = capsys.readouterr().out
     regressions = [ln for ln in out_text.splitlines() if ln.endswith("REGRESSION")]
     assert regressions and all(" lqr " in ln for ln in regressions)
-    assert {"IAE", "CE_sq"} <= {ln.split()[2] for ln in regressions}
+    assert {"IAE", "CE_sq"} <= {word for ln in regressions for word in ln.split()}
     assert out_text.splitlines()[-1].startswith("REGRESSION:")
