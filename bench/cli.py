@@ -83,9 +83,22 @@ def _parser() -> argparse.ArgumentParser:
     )
     run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     _robust_parser(sub)
-    train = sub.add_parser("train", help="train the TD3 agent for a preset and store it")
+    train = sub.add_parser(
+        "train",
+        help="train TD3 agents of one configuration (any plant, K and weights, or a preset) and store them",
+    )
     train.add_argument("--plant", required=True, help="plant name (see `bench list`)")
-    train.add_argument("--preset", required=True, help="preset name, e.g. table1-1 (see `bench list`)")
+    train.add_argument(
+        "--preset",
+        default=None,
+        help="start from a paper preset, e.g. table1-1 (see `bench list`); default: the plant's K with the "
+        "documented defaults",
+    )
+    train.add_argument(
+        "--label",
+        default=None,
+        help="name of the design in the store (default: the preset's, or k<K>-<hash>)",
+    )
     train.add_argument(
         "--seed", default="0", help="training seed, or seeds a,b,... trained one by one (sb3) or together"
     )
@@ -96,17 +109,23 @@ def _parser() -> argparse.ArgumentParser:
         "--steps",
         type=int,
         default=None,
-        help="environment steps (default: the preset's); another length is stored apart",
+        help="environment steps (default: the preset's, else 150000); another length is stored apart",
     )
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
-    train.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
+    train.add_argument(
+        "--store",
+        type=_path,
+        default=None,
+        help="model store directory (default: $BENCH_MODEL_STORE, else models/)",
+    )
     train.add_argument(
         "--set",
         dest="overrides",
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="override a hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
+        help="K=2, reward.lambda1=0.5 (lambda1, lambda2, w1, w2), episode.steps=400 (random_init, init_low, "
+        "init_high), a hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     sweep = sub.add_parser("sweep", help="train what is missing for presets x seeds, evaluate, summarise")
@@ -127,7 +146,9 @@ def _parser() -> argparse.ArgumentParser:
         help="training steps per agent (default: the preset's); another length is another agent, stored and "
         "evaluated apart",
     )
-    sweep.add_argument("--store", type=_path, default=None, help="model store directory (default: models/)")
+    sweep.add_argument(
+        "--store", type=_path, default=None, help="model store (default: $BENCH_MODEL_STORE, else models/)"
+    )
     sweep.add_argument(
         "--out", type=_path, default=None, help="output directory (default: runs/<time>-sweep)"
     )
@@ -141,7 +162,9 @@ def _parser() -> argparse.ArgumentParser:
     reproduce.add_argument(
         "--trainer", default="population", help="whose stored agents (default population; sb3)"
     )
-    reproduce.add_argument("--store", type=_path, default=None, help="model store (default: models/)")
+    reproduce.add_argument(
+        "--store", type=_path, default=None, help="model store (default: $BENCH_MODEL_STORE, else models/)"
+    )
     reproduce.add_argument(
         "--steps",
         type=int,
@@ -355,6 +378,7 @@ def _wrote(asked: Path, published: Path, files: str) -> None:
 def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.sweep import TRAINERS, parse_seeds
     from bench.training import resolve_training, train_and_store, train_population_and_store
+    from controllers.td3.agent import run_command
     from plants import ConfigError
 
     if args.trainer not in TRAINERS:
@@ -368,6 +392,8 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             threads=args.threads,
             store=args.store,
             overrides=args.overrides,
+            trainer=args.trainer,
+            label=args.label,
         )
         for seed in parse_seeds(args.seed, "--seed")
     ]
@@ -378,13 +404,16 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     else:
         stored = [train_and_store(r, command=command, progress=progress) for r in requests]
     for request, (where, meta) in zip(requests, stored, strict=True):
+        config = request.config
         print(
-            f"seed {request.settings.seed}: trained {meta['steps']} steps, {meta['episodes']} episodes in "
+            f"seed {config.seed}: trained {meta['steps']} steps, {meta['episodes']} episodes in "
             f"{meta['training_seconds']:.1f} s ({meta['steps_per_second']:.0f} steps/s per agent, "
-            f"{request.settings.threads} thread(s)); mean return of the last 10 episodes: "
+            f"{config.threads} thread(s)); mean return of the last 10 episodes: "
             f"{meta['final_return_mean10']}"
         )
         print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
+        label = f"agent {request.key.label} (hash {config.hash()[:12]})"
+        print(f"{label}; run it with: {run_command(config, request.key)}")
     return 0
 
 

@@ -28,7 +28,7 @@ from common.limits import MAX_SEED, MAX_TRAIN_STEPS
 from common.signals import init_worker
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
-from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
+from controllers.td3.settings import TD3Hyperparameters, require_learning
 from controllers.td3.store import ModelKey, ModelStore, config_hash, model_key
 from plants import ConfigError
 
@@ -118,13 +118,13 @@ def make_plan(
 
 
 def expected_config(key: ModelKey) -> dict[str, Any]:
-    """The training configuration an agent of ``key`` trained now would carry."""
-    from controllers.td3.train import training_config
+    """The configuration an agent of ``key`` (a preset's) trained now would carry."""
+    from controllers.td3.agent import from_preset
     from plants import make_plant
 
-    settings = TrainSettings(key.preset, key.seed, key.steps)
-    config = training_config(make_plant(key.plant), get_preset(key.preset), settings)
-    return {**config, "trainer": key.trainer}
+    plant = make_plant(key.plant)
+    config = from_preset(plant, key.name, seed=key.seed, trainer=key.trainer, total_steps=key.total_steps())
+    return config.to_dict()
 
 
 def expected_hash(key: ModelKey) -> str:
@@ -183,7 +183,7 @@ def train_task(
     from bench.training import resolve_training, store_agent, train_and_store
 
     keys = list(dict.fromkeys(keys))
-    wrong = [k for k in keys if k != model_key(k.plant, k.preset, k.seed, trainer, steps)]
+    wrong = [k for k in keys if k != model_key(k.plant, k.name, k.seed, trainer, steps)]
     if wrong:
         raise ValueError(f"train_task({trainer}, steps={steps}) was given keys of another agent: {wrong}")
     report = _Reporter(queue) if queue is not None else None
@@ -191,7 +191,7 @@ def train_task(
     if trainer == "sb3":
         total = 0
         for key in keys:
-            request = resolve_training(key.plant, key.preset, seed=key.seed, steps=steps, store=store.root)
+            request = resolve_training(key.plant, key.name, seed=key.seed, steps=steps, store=store.root)
             _, meta = train_and_store(request, command=command, progress=False)
             total += int(meta["steps"])  # type: ignore[call-overload]
             if report is not None:
@@ -201,10 +201,10 @@ def train_task(
     from controllers.td3.population import train_population
     from plants import make_plant
 
-    specs = [(make_plant(k.plant), k.preset, k.seed) for k in keys]
+    specs = [(make_plant(k.plant), k.name, k.seed) for k in keys]
     agents = train_population(specs, total_steps=steps, on_steps=report)
     for key, agent in zip(keys, agents, strict=True):
-        store_agent(store, key, agent, threads=1, command=command)
+        store_agent(store, key, agent, command=command)
     if report is not None:
         report.flush()
     return sum(agent.steps for agent in agents)
@@ -346,8 +346,8 @@ def evaluate(plan: SweepPlan) -> pd.DataFrame:
     names = ",".join(plan.controllers)
     for key in plan.keys():
         overrides = plan.td3_overrides(key.seed) if "td3" in plan.controllers else []
-        metrics = run(resolve(key.plant, names, preset=key.preset, overrides=overrides)).metrics
-        frames.append(metrics.assign(preset=key.preset, seed=key.seed, trainer=key.trainer))
+        metrics = run(resolve(key.plant, names, preset=key.name, overrides=overrides)).metrics
+        frames.append(metrics.assign(preset=key.name, seed=key.seed, trainer=key.trainer))
     columns = ["preset", "seed", "trainer"]
     table = pd.concat(frames, ignore_index=True)
     return table[columns + [c for c in table.columns if c not in columns]]
@@ -369,10 +369,10 @@ def to_dict(plan: SweepPlan) -> dict[str, Any]:
 def store_label(root: Path) -> str:
     """A store's path as recorded: relative to the project for a store inside it (``models``), so
     that shipped results name no path of the machine that made them; as given otherwise."""
-    from controllers.td3.store import DEFAULT_STORE
+    from controllers.td3.store import shipped_root
 
     try:
-        return Path(root).resolve().relative_to(DEFAULT_STORE.parent).as_posix()
+        return Path(root).resolve().relative_to(shipped_root().parent).as_posix()
     except ValueError:
         return str(root)
 

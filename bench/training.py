@@ -1,4 +1,5 @@
-"""``bench train``: train one TD3 agent for a preset and put it in the model store with provenance."""
+"""``bench train``: train TD3 agents of one configuration (any plant, K and weights, or a paper preset)
+and put them in the model store with provenance."""
 
 from __future__ import annotations
 
@@ -8,134 +9,218 @@ import typing
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from bench import provenance
-from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
+from bench.config import (
+    apply_plant_overrides,
+    default_k,
+    parse_plant_override,
+    parse_value,
+    split_assignment,
+)
 from common import validate
 from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
+from controllers.td3.agent import (
+    DEFAULT_TOTAL_STEPS,
+    AgentConfig,
+    default_config,
+    design_name,
+    episode_rule,
+    from_preset,
+)
 from controllers.td3.presets import get_preset
-from controllers.td3.settings import TD3Hyperparameters, TrainSettings, require_learning
-from controllers.td3.store import ModelKey, ModelStore, model_key
+from controllers.td3.settings import TD3Hyperparameters, TrainSettings
+from controllers.td3.store import ModelKey, ModelStore, key_of
 from plants import ConfigError, Plant, make_plant
 
 if TYPE_CHECKING:
     from controllers.td3.train import TrainedAgent
 
+REWARD_KEYS = ("K", "lambda1", "lambda2", "w1", "w2")
+"""``--set reward.<name>`` (and ``--set K``): the reward of eq. (5)."""
+EPISODE_KEYS = ("steps", "random_init", "init_low", "init_high")
+"""``--set episode.<name>``: the episode rule."""
+
 
 @dataclass(frozen=True)
 class TrainRequest:
-    """A resolved ``bench train`` invocation."""
+    """A resolved ``bench train`` invocation for one seed."""
 
-    plant: Plant
-    settings: TrainSettings
+    config: AgentConfig
+    """The agent's configuration (its identity)."""
+    key: ModelKey
+    """Where it is stored: its plant and label."""
     store: ModelStore
+
+
+@dataclass
+class _Changes:
+    """The ``--set`` options of a training, sorted by what they change."""
+
+    plant: dict[str, Any] = dataclasses.field(default_factory=dict)
+    reward: dict[str, float] = dataclasses.field(default_factory=dict)
+    episode: dict[str, Any] = dataclasses.field(default_factory=dict)
+    hyper: TD3Hyperparameters = dataclasses.field(default_factory=TD3Hyperparameters)
+
+
+def _parse_changes(overrides: Sequence[str]) -> _Changes:
+    changes = _Changes()
+    hints = typing.get_type_hints(TD3Hyperparameters)
+    for assignment in overrides:
+        key, value = split_assignment(assignment)
+        head, _, tail = key.partition(".")
+        if head == "plant" and tail:
+            changes.plant[tail] = parse_plant_override(tail, value, key)
+        elif key == "K" or (head == "reward" and tail in REWARD_KEYS):
+            changes.reward[tail or key] = validate.number(value, key)
+        elif head == "episode" and tail in ("steps", "random_init"):
+            changes.episode[tail] = parse_value(value, int if tail == "steps" else bool, key)
+        elif head == "episode" and tail in EPISODE_KEYS:
+            changes.episode[tail] = validate.numbers(value, key)
+        elif key in hints:
+            changes.hyper = dataclasses.replace(changes.hyper, **{key: parse_value(value, hints[key], key)})
+        else:
+            valid = [
+                "K",
+                *(f"reward.{k}" for k in REWARD_KEYS),
+                *(f"episode.{k}" for k in EPISODE_KEYS),
+                "plant.<field or parameter>",
+                *hints,
+            ]
+            raise ConfigError(f"unknown training setting {key!r}; valid: {', '.join(valid)}")
+    return changes
+
+
+def _episode(plant: Plant, base: AgentConfig, changes: dict[str, Any]) -> Any:
+    """The base's episode rule with ``--set episode.*`` applied (a random box given or resolved)."""
+    from controllers.td3.env import EnvSettings, initial_state_box
+
+    steps = changes.get("steps", base.episode.episode_steps)
+    random_init = changes.get("random_init", base.episode.random_init)
+    low, high = changes.get("init_low"), changes.get("init_high")
+    if (low is not None or high is not None) and not random_init:
+        raise ConfigError("episode.init_low / episode.init_high need episode.random_init=true")
+    box: Any = None
+    if random_init and low is None and high is None and base.episode.random_init:
+        box = (base.episode.init_low, base.episode.init_high)
+    elif random_init:
+        box = initial_state_box(plant, EnvSettings(steps, True, low, high))
+    return episode_rule(plant, steps, random_init, box)
+
+
+def build_config(
+    plant: Plant,
+    preset: str | None,
+    changes: _Changes,
+    *,
+    seed: int,
+    steps: int | None,
+    threads: int,
+    trainer: str,
+) -> AgentConfig:
+    """The configuration of a training: the preset's (or the defaults at the plant's K) with the
+    reward and episode changes applied."""
+    rest: dict[str, Any] = {"seed": seed, "threads": threads, "trainer": trainer, "hyper": changes.hyper}
+    if preset is None:
+        reward = dict(changes.reward)
+        K = reward.pop("K", default_k(plant.name))
+        base = default_config(plant, K, reward=reward, total_steps=steps or DEFAULT_TOTAL_STEPS, **rest)
+    else:
+        base = from_preset(plant, get_preset(preset, plant.name), total_steps=steps, **rest)
+        if changes.reward:
+            base = dataclasses.replace(base, reward=dataclasses.replace(base.reward, **changes.reward))
+    if changes.episode:
+        base = dataclasses.replace(base, episode=_episode(plant, base, changes.episode))
+    return base
 
 
 def resolve_training(
     plant: str,
-    preset: str,
+    preset: str | None = None,
     *,
     seed: int = 0,
     steps: int | None = None,
     threads: int = 1,
     store: Path | None = None,
     overrides: Sequence[str] = (),
+    trainer: str = "sb3",
+    label: str | None = None,
 ) -> TrainRequest:
-    """Validate a training request: ``--set`` takes ``plant.<field or parameter>`` and any
-    :class:`~controllers.td3.settings.TD3Hyperparameters` field (``actor_lr=3e-4``)."""
+    """Validate a training request.
+
+    ``--set`` takes ``K`` and ``reward.<K|lambda1|lambda2|w1|w2>``, ``episode.<steps|random_init|
+    init_low|init_high>``, ``plant.<field or parameter>`` and any
+    :class:`~controllers.td3.settings.TD3Hyperparameters` field (``actor_lr=3e-4``). Without
+    ``preset`` the configuration starts from :func:`~controllers.td3.agent.default_config` at the
+    plant's default K; with one, from the preset's. The label's name is ``label``, else the preset's
+    where the reward and episode rule are the preset's, else ``k<K>-<hash>``.
+    """
     base = make_plant(plant)
-    chosen = get_preset(preset, plant)
+    if preset is not None:
+        get_preset(preset, plant)
     seed = validate.seed(seed, "--seed")
     threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
     if steps is not None:
         steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
-    plant_changes: dict[str, object] = {}
-    hyper = TD3Hyperparameters()
-    hints = typing.get_type_hints(TD3Hyperparameters)
-    for assignment in overrides:
-        key, value = split_assignment(assignment)
-        head, _, tail = key.partition(".")
-        if head == "plant" and tail:
-            plant_changes[tail] = parse_plant_override(tail, value, key)
-        elif key in hints:
-            hyper = dataclasses.replace(hyper, **{key: parse_value(value, hints[key], key)})
-        else:
-            valid = ", ".join(["plant.<field or parameter>", *hints])
-            raise ConfigError(f"unknown training setting {key!r}; valid: {valid}")
-    resolved = apply_plant_overrides(base, plant_changes)
-    require_learning(chosen.total_steps if steps is None else steps, hyper)
-    settings = TrainSettings(preset=preset, seed=seed, total_steps=steps, threads=threads, hyper=hyper)
+    changes = _parse_changes(overrides)
+    resolved = apply_plant_overrides(base, changes.plant)
+    config = build_config(resolved, preset, changes, seed=seed, steps=steps, threads=threads, trainer=trainer)
+    key = key_of(config, design_name(config, label=label, preset=preset))
     target = ModelStore(store) if store else ModelStore()
     target.require_writable()  # before the training, not when it saves
-    return TrainRequest(resolved, settings, target)
+    return TrainRequest(config, key, target)
 
 
 def store_agent(
-    store: ModelStore, key: ModelKey, agent: TrainedAgent, *, threads: int, command: str
+    store: ModelStore, key: ModelKey, agent: TrainedAgent, *, command: str
 ) -> tuple[Path, dict[str, object]]:
-    """Store a trained agent with its metadata (configuration hash, seed, threads, versions, training
-    time and throughput) and training curve; returns where and the metadata."""
+    """Store a trained agent with its metadata (configuration and hash, label, seed, threads,
+    versions, training time and throughput) and training curve; returns where and the metadata."""
+    config = agent.config
     metadata: dict[str, object] = {
-        "config_hash": agent.config_hash,
-        "config": agent.config,
-        "threads": threads,
+        "agent": config.to_dict(),
+        "agent_hash": agent.config_hash,
+        "threads": config.threads,
         "steps": agent.steps,
         "episodes": len(agent.curve),
         "training_seconds": agent.seconds,
         "steps_per_second": agent.steps_per_second,
         "final_return_mean10": float(agent.curve["return"].tail(10).mean()) if len(agent.curve) else None,
-        "provenance": provenance.collect(seed=key.seed, threads=threads, command=command),
+        "provenance": provenance.collect(seed=config.seed, threads=config.threads, command=command),
     }
     group = getattr(agent, "group", None)
     if group:
         # The population trainer's random streams are seeded by its whole group, so the group is part
-        # of what made the agent; it is kept beside the hash, which depends on the agent's settings only.
+        # of what made the agent: kept beside the hash, which depends on the agent's settings only.
         metadata["group"] = [list(member) for member in group]
     return store.save(key, agent.model, metadata, agent.curve), metadata
 
 
 def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> tuple[Path, dict[str, object]]:
     """Train with the reference (SB3) trainer, then store the agent (see :func:`store_agent`)."""
-    from controllers.td3.train import train, training_config
+    from controllers.td3.train import train_agent
 
-    s = request.settings
-    key = model_key(request.plant.name, s.preset, s.seed, "sb3", s.total_steps)
     # Refuse before the training, not after it, where another configuration is stored at this key.
-    request.store.holds(key, training_config(request.plant, get_preset(s.preset), s))
-    agent = train(request.plant, request.settings, progress=progress)
-    return store_agent(request.store, key, agent, threads=s.threads, command=command)
+    request.store.holds(request.key, request.config)
+    agent = train_agent(request.config, progress=progress)
+    return store_agent(request.store, request.key, agent, command=command)
 
 
 def train_population_and_store(
     requests: Sequence[TrainRequest], *, command: str, progress: bool
 ) -> list[tuple[Path, dict[str, object]]]:
-    """Train the agents of ``requests`` together with the population trainer, then store each.
-
-    The requests must agree on everything but the seed (one ``bench train`` invocation with several
-    seeds); they are trained as one population.
-    """
-    from controllers.td3.population import TRAINER, train_population
+    """Train the agents of ``requests`` together with the population trainer, then store each
+    (one ``bench train`` invocation with several seeds: they are trained as one population)."""
+    from controllers.td3.population import train_population
 
     if not requests:
         raise ConfigError("no agents to train")
-    from controllers.td3.train import training_config
-
-    first = requests[0].settings
-    keys = [
-        model_key(r.plant.name, r.settings.preset, r.settings.seed, TRAINER, first.total_steps)
-        for r in requests
-    ]
-    for request, key in zip(requests, keys, strict=True):  # refuse before the training (see above)
-        config = training_config(request.plant, get_preset(key.preset), request.settings)
-        request.store.holds(key, config | {"trainer": TRAINER})
-    specs = [(r.plant, r.settings.preset, r.settings.seed) for r in requests]
-    agents = train_population(
-        specs, first.hyper, total_steps=first.total_steps, threads=first.threads, progress=progress
-    )
+    for request in requests:  # refuse before the training (see above)
+        request.store.holds(request.key, request.config)
+    agents = train_population([r.config for r in requests], progress=progress)
     return [
-        store_agent(r.store, key, agent, threads=first.threads, command=command)
-        for r, key, agent in zip(requests, keys, agents, strict=True)
+        store_agent(r.store, r.key, agent, command=command) for r, agent in zip(requests, agents, strict=True)
     ]
 
 

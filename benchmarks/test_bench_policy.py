@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from controllers import make_controller
+from controllers import Specification, make_controller
 from controllers.td3.controller import TD3Controller, scale_action
 from plants import make_plant
 
@@ -28,6 +28,8 @@ ROUNDS = 4000
 """Timed steps per path: 20 episodes."""
 MEDIANS: dict[str, float] = {}
 """Path: median seconds per step, filled as the paths are measured."""
+DEFAULT_SPEC = Specification(K=4.0)
+"""first_order's default K: its default agent (table1-1) is the one measured."""
 
 
 def _predict_step(ctrl: TD3Controller, t: float, x: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -45,7 +47,7 @@ class ClosedLoop:
 
     def __init__(self, path: str) -> None:
         self.plant = make_plant("first_order")
-        ctrl = make_controller("td3", self.plant)
+        ctrl = make_controller("td3", self.plant, spec=DEFAULT_SPEC)
         assert isinstance(ctrl, TD3Controller)
         self.ctrl = ctrl
         self.r = np.array(self.plant.y_ref)
@@ -88,7 +90,7 @@ def test_td3_step(benchmark, path):
 @pytest.mark.parametrize("batch", [1, 10, 100])
 def test_td3_batched_actions(benchmark, batch):
     torch.set_num_threads(1)
-    ctrl = make_controller("td3", make_plant("first_order"))
+    ctrl = make_controller("td3", make_plant("first_order"), spec=DEFAULT_SPEC)
     assert isinstance(ctrl, TD3Controller)
     rng = np.random.default_rng(0)
     obs = rng.standard_normal((batch, ctrl.policy.observation_size)).astype(np.float32)

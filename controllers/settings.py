@@ -151,8 +151,15 @@ TD3_TRAINERS = ("population", "sb3")
 
 @dataclass(frozen=True)
 class TD3Settings:
-    """The trained TD3 agent (model-free), loaded from the model store."""
+    """The trained TD3 agent (model-free), loaded from the model store.
 
+    Which agent: ``agent`` (a label or a hash) if given; else the agent of ``preset`` (``--preset``
+    sets it); else the plant's default preset's agent where its K is the run's; else the stored agent
+    of the run's plant and K (:func:`controllers.td3.controller.select`)."""
+
+    agent: str | None = None
+    """Label (``table1-1/population-seed0``, or a design name with ``seed`` and ``trainer``) or hash
+    (at least 8 hex digits) of the stored agent to evaluate."""
     preset: str | None = None
     """Preset whose policy is evaluated (``--preset`` sets it); ``None``: the plant's default."""
     seed: int = 0
@@ -162,14 +169,17 @@ class TD3Settings:
     the one the store's ``defaults.json`` names for the preset, else SB3's where the store holds one
     for this preset and seed, else the population one (:meth:`ModelStore.preferred_trainer`)."""
     store: str | None = None
-    """Model store directory; ``None``: the store shipped with the project (``models/``)."""
+    """Model store directory; ``None``: ``$BENCH_MODEL_STORE``, else the store shipped with the
+    project (``models/``)."""
     steps: int | None = None
-    """Training steps of the stored policy; ``None``: the preset's full length. An agent trained
-    with ``--steps N`` is stored apart from the full-length one (``<trainer>-seed<S>-steps<N>``),
-    and this selects it (1 to ``MAX_TRAIN_STEPS``)."""
+    """Training steps of the stored policy; ``None``: the design's default (a preset's full
+    length). An agent trained with ``--steps N`` is stored apart from the default-length one
+    (``<trainer>-seed<S>-steps<N>``), and this selects it (1 to ``MAX_TRAIN_STEPS``)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
+        if self.agent is not None:
+            set_(self, "agent", validate.text(self.agent, "td3.agent"))
         if self.preset is not None:
             set_(self, "preset", validate.text(self.preset, "td3.preset"))
         set_(self, "seed", validate.seed(self.seed, "td3.seed"))

@@ -20,6 +20,7 @@ from controllers import (
     list_controllers,
     make_controller,
 )
+from controllers.td3.presets import DEFAULT_PRESETS, get_preset
 from plants import ConfigError, Plant, linearise, list_plants, make_plant, register_plant, unregister_plant
 from plants.ops import Ops
 
@@ -148,7 +149,10 @@ def test_the_harness_applies_exactly_the_bound_to_a_command_beyond_it_and_record
 @pytest.mark.parametrize("name", list_controllers())
 def test_every_controller_runs_every_plant_to_the_end_and_its_excess_is_clipped(plant_name, name):
     plant = make_plant(plant_name)
-    traj, _m = _run(plant, name, STEPS[plant_name], K=20.0)  # a fast spec: the first commands saturate
+    # A fast spec, so that the first commands saturate; td3 runs at the K of its default agent (it
+    # refuses a K no stored agent was trained for).
+    K = get_preset(DEFAULT_PRESETS[plant_name]).K if name == "td3" else 20.0
+    traj, _m = _run(plant, name, STEPS[plant_name], K=K)
     assert traj.stop == "" and len(traj.t) == STEPS[plant_name]
     assert np.all(np.isfinite(traj.u_cmd))
     low, high = plant.bounds

@@ -11,13 +11,14 @@ import pytest
 import torch
 from stable_baselines3.common.logger import Logger
 
+from controllers.td3.agent import from_preset
 from controllers.td3.batched import MLPStack, Workspace, backward, forward
 from controllers.td3.population import TRAINER, train_population
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import ModelKey, ModelStore, config_hash
-from controllers.td3.train import build_model, make_env, train, training_config
+from controllers.td3.store import ModelKey, ModelStore
+from controllers.td3.train import build_model, make_env, train
 from plants import ConfigError, make_plant
 
 HYPER = TD3Hyperparameters()
@@ -64,8 +65,8 @@ def _filled_pair(monkeypatch, agents: int, agent: int):
     """A learner of ``agents`` agents and the SB3 model of agent ``agent``, with the same weights,
     replay data, minibatch indices and target smoothing noise."""
     plant, preset = make_plant("pendulum"), get_preset("table3-2")
-    models = [build_model(make_env(plant, preset), HYPER, seed) for seed in range(agents)]
-    sb3, plant_obs = models[agent], make_env(plant, preset).observation_space.shape
+    models = [build_model(make_env(from_preset(plant, preset)), HYPER, seed) for seed in range(agents)]
+    sb3, plant_obs = models[agent], make_env(from_preset(plant, preset)).observation_space.shape
     sb3.set_logger(Logger(None, []))
     buffer = sb3.replay_buffer
     assert buffer is not None and plant_obs is not None
@@ -114,7 +115,7 @@ def _state(model) -> dict[str, torch.Tensor]:
 def test_two_updates_equal_sb3s_on_the_same_minibatch_and_noise(monkeypatch):
     agent = 1
     learner, sb3, plant, preset = _filled_pair(monkeypatch, agents=3, agent=agent)
-    mirror = build_model(make_env(plant, preset), HYPER, 99)
+    mirror = build_model(make_env(from_preset(plant, preset)), HYPER, 99)
 
     def ours() -> dict[str, torch.Tensor]:
         learner.export_sb3(agent, mirror)
@@ -136,13 +137,12 @@ def test_exported_agent_round_trips_through_the_store_and_predicts_the_batched_a
     learner, _, plant, preset = _filled_pair(monkeypatch, agents=3, agent=0)
     for _ in range(2):  # critics, then actor and targets
         learner.update()
-    agent, model = 2, build_model(make_env(plant, preset), HYPER, 2)
+    agent, model = 2, build_model(make_env(from_preset(plant, preset)), HYPER, 2)
     learner.export_sb3(agent, model)
     # The store checks that a configuration is the key's: stored as a (nominal) 1100-step training.
     store, key = ModelStore(tmp_path), ModelKey(plant.name, preset.name, 2, trainer=TRAINER, steps=1100)
-    settings = TrainSettings(preset.name, 2, total_steps=1100)
-    config = training_config(plant, preset, settings) | {"trainer": TRAINER}
-    store.save(key, model, {"config": config, "steps": 1100}, _empty_curve())
+    config = from_preset(plant, preset, seed=2, trainer=TRAINER, total_steps=1100)
+    store.save(key, model, {"agent": config.to_dict(), "steps": 1100}, _empty_curve())
     loaded, meta = store.load(key)
     assert meta["trainer"] == TRAINER
     obs = torch.randn(3, 5, learner.layout.n_obs)
@@ -170,13 +170,15 @@ def test_seeded_population_training_is_bit_reproducible_and_groups_by_plant():
         assert all(np.array_equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
         assert a.curve.equals(b.curve) and a.config_hash == b.config_hash
     agents = runs[0]
-    assert [a.config["preset"]["name"] for a in agents] == ["table1-1", "table3-3", "table1-4"]
-    assert agents[2].group == (("first_order", "table1-1", 3), ("first_order", "table1-4", 4))
-    assert agents[2].index == 1 and agents[1].group == (("pendulum", "table3-3", 3),)
+    assert [a.config.preset_name() for a in agents] == ["table1-1", "table3-3", "table1-4"]
+    assert agents[2].group == (
+        ("first_order", agents[0].config_hash, 3),
+        ("first_order", agents[2].config_hash, 4),
+    )
+    assert agents[2].index == 1 and agents[1].group == (("pendulum", agents[1].config_hash, 3),)
     # The hash is that of the agent's own settings, so a sweep can tell which agents are up to date.
-    own = training_config(pendulum, get_preset("table3-3"), TrainSettings("table3-3", 3, 400, hyper=hyper))
-    assert agents[1].config == own | {"trainer": TRAINER}
-    assert agents[1].config_hash == config_hash(agents[1].config)
+    own = from_preset(pendulum, "table3-3", seed=3, trainer=TRAINER, total_steps=400, hyper=hyper)
+    assert agents[1].config == own and agents[1].config_hash == own.hash()
     assert len(agents[1].curve) == 2 and len(agents[0].curve) == 0  # 200-step vs 1000-step episodes
     assert agents[0].model._n_updates == 400 - 150
     assert not np.array_equal(_weights(agents[0])[0], _weights(agents[2])[0])
@@ -197,7 +199,7 @@ def _episode_return(model, plant, preset) -> float:
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(make_env(plant, preset))
+    env = Monitor(make_env(from_preset(plant, preset)))
     mean, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True)
     return float(mean)
 
@@ -214,7 +216,9 @@ def test_a_short_population_training_learns_about_as_well_as_sb3():
     sb3_return = _episode_return(reference, plant, preset)
     returns = []
     for seed, agent in enumerate(agents):
-        before = _episode_return(build_model(make_env(plant, preset), HYPER, seed), plant, preset)
+        before = _episode_return(
+            build_model(make_env(from_preset(plant, preset)), HYPER, seed), plant, preset
+        )
         returns.append(_episode_return(agent.model, plant, preset))
         assert returns[-1] > before + 0.2 * abs(before), (seed, before, returns[-1])
         assert agent.curve["return"].iloc[-1] > agent.curve["return"].iloc[0]
@@ -278,7 +282,7 @@ def test_shipped_population_agents_lie_within_sb3s_spread(preset):
 
 
 def _meta(agent) -> dict[str, object]:
-    return {"config_hash": agent.config_hash, "config": agent.config, "steps": agent.steps}
+    return {"agent_hash": agent.config_hash, "agent": agent.config.to_dict(), "steps": agent.steps}
 
 
 def test_bench_train_population_stores_every_seed_where_bench_run_finds_it(tmp_path, capsys):

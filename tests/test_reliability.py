@@ -118,7 +118,7 @@ def test_a_signal_during_a_sweep_stops_it_promptly_and_keeps_only_whole_agents(
     entries = sorted(store.glob("*/*/*")) if store.exists() else []
     for entry in entries:  # every stored agent is whole and verifies
         _, preset, folder = entry.relative_to(store).parts
-        key = next(k for k in _sweep_keys(trainer) if k.folder == folder and k.preset == preset)
+        key = next(k for k in _sweep_keys(trainer) if k.folder == folder and k.name == preset)
         ModelStore(store).metadata(key)
     assert _hidden(tmp_path) == []
     if process.returncode == 0:

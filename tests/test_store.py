@@ -54,7 +54,7 @@ def test_a_short_reproduction_never_replaces_a_stored_full_length_agent(tmp_path
     assert "7 agents: 7 trained now, 0 stored" in capsys.readouterr().out
     assert {p.name: p.read_bytes() for p in shipped.iterdir()} == before  # untouched, byte for byte
     short = ModelStore(store).metadata(ModelKey("first_order", "table1-1", 0, "population", 1100))
-    assert short["steps"] == 1100 and short["config"]["settings"]["total_steps"] == 1100
+    assert short["steps"] == 1100 and short["agent"]["total_steps"] == 1100
     assert short["provenance"]["command"].startswith("bench reproduce --table I --seeds 0 --steps 1100")
     # The reproduction evaluated the agents of 1100 steps, not the full-length one beside them.
     metrics = pd.read_csv(tmp_path / "out" / "metrics.csv")
@@ -95,7 +95,7 @@ def _metadata(steps: int = 1100, **plant_params: float) -> dict[str, object]:
         plant = apply_plant_overrides(plant, plant_params)
     settings = TrainSettings("table1-1", 0, steps, 1, TD3Hyperparameters())
     config = training_config(plant, get_preset("table1-1"), settings)
-    return {"config": config, "config_hash": config_hash(config), "steps": steps}
+    return {"agent": config, "agent_hash": config_hash(config), "steps": steps}
 
 
 CURVE = pd.DataFrame({"episode": [1], "steps": [1000], "return": [-5.0]})
@@ -179,8 +179,8 @@ def _save_many(root: str, seeds: list[int], payload: bytes, times: int) -> None:
         for seed in seeds:
             key = ModelKey("first_order", "table1-1", seed, "sb3", 1100)
             meta = _metadata()
-            meta["config"]["settings"]["seed"] = seed  # type: ignore[index]
-            meta["config_hash"] = config_hash(meta["config"])  # type: ignore[arg-type]
+            meta["agent"]["seed"] = seed  # type: ignore[index]
+            meta["agent_hash"] = config_hash(meta["agent"])  # type: ignore[arg-type]
             store.save(key, _Model(payload), meta, CURVE)
 
 
@@ -238,21 +238,42 @@ def test_an_agent_trained_on_another_plant_is_refused_by_run(tmp_path, capsys):
     assert _run_td3(store, tmp_path / "right", *on_its_plant) == 0
 
 
-@pytest.mark.parametrize("edit", ["K", "K and hash", "hash"])
-def test_an_edited_configuration_or_hash_is_refused(tmp_path, capsys, edit):
+@pytest.mark.parametrize(
+    ("record", "rehash", "expected"),
+    [
+        ("agent", False, "does not hash to its recorded agent_hash"),
+        ("agent", True, "its format-1 configuration and its agent configuration differ in reward.K"),
+        ("config", False, "does not hash to its recorded config_hash"),
+        ("config", True, "its format-1 configuration and its agent configuration differ in reward.K"),
+        ("new agent", True, "K = 2 (preset table1-1: 4)"),
+    ],
+)
+def test_an_edited_configuration_or_hash_is_refused(tmp_path, capsys, record, rehash, expected):
+    # A migrated entry keeps its format-1 record ("config", "config_hash") beside its configuration
+    # ("agent", "agent_hash"): an edit of either, rehashed or not, is caught; an entry trained now has
+    # no format-1 record, and a consistent edit of its K is caught by the run's check of the preset.
     where = _copy_shipped(tmp_path)
     meta = json.loads((where / "metadata.json").read_text())
-    if "K" in edit:
+    if record == "new agent":
+        del meta["config"], meta["config_hash"]
+    if record == "config":
         meta["config"]["preset"]["K"] = 2.0
-    if edit == "K and hash":
-        meta["config_hash"] = config_hash(meta["config"])
-    elif edit == "hash":
-        meta["config_hash"] = "0" * 64
+        meta["config_hash"] = config_hash(meta["config"]) if rehash else meta["config_hash"]
+    else:
+        meta["agent"]["reward"]["K"] = 2.0
+        meta["agent_hash"] = config_hash(meta["agent"]) if rehash else meta["agent_hash"]
     (where / "metadata.json").write_text(json.dumps(meta))
     assert _run_td3(tmp_path, tmp_path / "out", "--set", "td3.trainer=sb3") == 2
     err = capsys.readouterr().err
-    expected = "K = 2 (preset table1-1: 4)" if edit == "K and hash" else "does not hash to its recorded"
     assert expected in err and "Traceback" not in err
+
+
+def test_a_hash_edited_to_another_value_is_refused(tmp_path, capsys):
+    where = _copy_shipped(tmp_path)
+    meta = json.loads((where / "metadata.json").read_text())
+    (where / "metadata.json").write_text(json.dumps(meta | {"agent_hash": "0" * 64}))
+    assert _run_td3(tmp_path, tmp_path / "out", "--set", "td3.trainer=sb3") == 2
+    assert "does not hash to its recorded agent_hash" in capsys.readouterr().err
 
 
 # --- 13: damaged store files are refused with what is wrong ---------------------------------------
@@ -264,7 +285,7 @@ def test_an_edited_configuration_or_hash_is_refused(tmp_path, capsys, edit):
         ("model.zip is a directory", "expected a file, found a directory"),
         ("metadata is []", "expected an object at the top"),
         ("curve is cut", "curve.csv: the last line is incomplete"),
-        ("format 99", "metadata format 99, this version reads format 1"),
+        ("format 99", "metadata format 99, this version reads format 2"),
     ],
 )
 def test_damaged_model_folders_exit_2_with_what_is_wrong(tmp_path, capsys, damage, message):

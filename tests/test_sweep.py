@@ -139,7 +139,7 @@ def test_population_sweep_stores_what_the_next_sweep_finds(tmp_path):
     assert missing(plan) == []
     meta = plan.store.metadata(plan.keys()[0])
     assert meta["trainer"] == "population" and meta["steps"] == int(STEPS)
-    assert ["first_order", "table1-1", 0] in meta["group"] and len(meta["group"]) == 2
+    assert ["first_order", meta["agent_hash"], 0] in meta["group"] and len(meta["group"]) == 2
 
 
 @pytest.mark.parametrize("trainer", ["population", "sb3"])

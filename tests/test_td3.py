@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from bench.cli import main
+from controllers.td3.agent import from_preset
 from controllers.td3.env import ErrorObserver, scale_action
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
@@ -41,7 +42,7 @@ def test_unknown_or_mismatched_presets_are_refused():
 
 
 def test_networks_and_learning_rates_are_the_papers():
-    model = build_model(make_env(make_plant("first_order"), get_preset("table1-1")), TD3Hyperparameters(), 0)
+    model = build_model(make_env(from_preset(make_plant("first_order"), "table1-1")), TD3Hyperparameters(), 0)
     model.learn(total_timesteps=1010)  # past learning_starts, so SB3 has run its learning-rate update
     assert model.actor.optimizer.param_groups[0]["lr"] == 1e-4
     assert model.critic.optimizer.param_groups[0]["lr"] == 1e-3
@@ -72,14 +73,14 @@ def _episode_return(model, plant, preset) -> float:
     from stable_baselines3.common.evaluation import evaluate_policy
     from stable_baselines3.common.monitor import Monitor
 
-    env = Monitor(make_env(plant, preset))
+    env = Monitor(make_env(from_preset(plant, preset)))
     mean, _ = evaluate_policy(model, env, n_eval_episodes=1, deterministic=True)
     return float(mean)
 
 
 def test_a_short_real_training_beats_the_untrained_policy():
     plant, preset = make_plant("first_order"), get_preset("table1-1")
-    untrained = build_model(make_env(plant, preset), TD3Hyperparameters(), 0)
+    untrained = build_model(make_env(from_preset(plant, preset)), TD3Hyperparameters(), 0)
     trained = train(plant, TrainSettings("table1-1", seed=0, total_steps=4000)).model
     before, after = _episode_return(untrained, plant, preset), _episode_return(trained, plant, preset)
     assert after > before + 0.2 * abs(before), (before, after)
@@ -105,7 +106,7 @@ KEY = ModelKey("first_order", "table1-3", 0, steps=SHORT)
 def test_training_stores_model_metadata_and_curve(store):
     meta = store.metadata(KEY)
     assert meta["steps"] == SHORT and meta["threads"] == 1 and meta["seed"] == 0 and meta["trainer"] == "sb3"
-    assert len(meta["config_hash"]) == 64 and meta["steps_per_second"] > 0
+    assert len(meta["agent_hash"]) == 64 and meta["steps_per_second"] > 0 and meta["label"] == KEY.label
     assert meta["provenance"]["packages"]["stable-baselines3"] != "not installed"
     curve = store.curve(KEY)
     assert list(curve.columns) == ["episode", "steps", "return"] and len(curve) == 1

@@ -19,7 +19,7 @@ import controllers.td3.controller as td3_controller
 from bench.config import resolve
 from bench.harness import simulate
 from bench.runner import run
-from controllers import make_controller
+from controllers import Specification, make_controller
 from controllers.td3.controller import ActorNetwork, TD3Controller
 from controllers.td3.presets import get_preset
 from controllers.td3.store import ModelStoreError
@@ -55,7 +55,9 @@ class PredictTD3(TD3Controller):
 
 @functools.cache
 def _controller(plant_name: str) -> TD3Controller:
-    controller = make_controller("td3", make_plant(plant_name))
+    # The default agent is the one of the plant's default K (a run's default): its default preset's.
+    spec = Specification(K=get_preset(DEFAULT_AGENTS[plant_name]).K)
+    controller = make_controller("td3", make_plant(plant_name), spec=spec)
     assert isinstance(controller, TD3Controller)
     return controller
 
@@ -71,8 +73,7 @@ def _episode_observations(plant_name: str) -> np.ndarray:
     plant = make_plant(plant_name)
     rows = []
     for x0 in (np.asarray(plant.x0, dtype=float), np.asarray(plant.x0, dtype=float) + 0.3):
-        preset = get_preset(base.design["preset"], plant_name)
-        ctrl = PredictTD3(plant, base.model, preset, dict(base.design), [])
+        ctrl = PredictTD3(plant, base.model, base.design["label"], base.metadata, [])
         simulate(plant, ctrl, 150, x0=x0)
         rows += ctrl.observations
     return np.stack(rows)

@@ -255,10 +255,10 @@ def test_bench_train_accepts_a_short_training_with_a_lower_learning_starts():
     from bench.training import resolve_training
 
     request = resolve_training("first_order", "table1-1", steps=300, overrides=["learning_starts=100"])
-    assert request.settings.total_steps == 300 and request.settings.hyper.learning_starts == 100
-    assert request.settings.hyper.hidden == (16, 32, 16)
+    assert request.config.total_steps == 300 and request.config.hyper.learning_starts == 100
+    assert request.config.hyper.hidden == (16, 32, 16)
     wide = resolve_training("first_order", "table1-1", overrides=["hidden=64,64"])
-    assert wide.settings.hyper.hidden == (64, 64) and all(type(w) is int for w in wide.settings.hyper.hidden)
+    assert wide.config.hyper.hidden == (64, 64) and all(type(w) is int for w in wide.config.hyper.hidden)
 
 
 def test_the_environment_validates_through_the_one_validator():

@@ -2,9 +2,12 @@
 
 - :mod:`controllers.td3.env`: the Gymnasium environment with the paper's observation and reward
   (importing it registers ``ResponseShaping-v0``);
+- :mod:`controllers.td3.agent`: an agent's configuration (:class:`~controllers.td3.agent.AgentConfig`),
+  its hash and label; a preset is one way to make one;
 - :mod:`controllers.td3.presets`: Tables I-III as named presets (light, no torch);
 - :mod:`controllers.td3.train`: training with stable-baselines3 (the reference trainer);
-- :mod:`controllers.td3.store`: trained policies on disk, verified on load;
+- :mod:`controllers.td3.store`: trained policies on disk, verified on load (:mod:`controllers.td3.migrate`
+  converts a store of format 1);
 - :mod:`controllers.td3.controller`: a stored policy as a benchmark controller.
 
 Submodules are imported on demand so that listing presets does not load torch.

@@ -19,6 +19,7 @@ network takes 0.023 ms of it and the observer most of the rest (``benchmarks/tes
 from __future__ import annotations
 
 import dataclasses
+import re
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -29,10 +30,20 @@ from torch.nn import functional
 
 from controllers.base import STATUS_OK, Specification
 from controllers.settings import TD3Settings
+from controllers.td3.agent import close, default_length, plant_identity
 from controllers.td3.env import ErrorObserver, observation_space, scale_action
+from controllers.td3.identity import differences, listed, plant_overrides
 from controllers.td3.presets import Preset, default_preset, get_preset
-from controllers.td3.store import ModelStore, ModelStoreError, model_key
-from plants import ConfigError, Plant
+from controllers.td3.store import (
+    ModelKey,
+    ModelStore,
+    ModelStoreError,
+    check_reward,
+    find,
+    model_key,
+    parse_label,
+)
+from plants import Plant, make_plant
 
 Layer = Callable[[torch.Tensor], torch.Tensor]
 
@@ -135,30 +146,32 @@ class TD3Controller:
         self,
         plant: Plant,
         model: Any,
-        preset: Preset,
+        label: str,
         metadata: dict[str, Any],
         curve: list[dict[str, float]],
     ) -> None:
         self.status = STATUS_OK
         self._curve = curve
         self.model = model
+        self.metadata = metadata
+        """The stored agent's verified metadata (configuration, hash, label, provenance)."""
+        agent = metadata["agent"]
+        reward = dict(agent["reward"])
+        K = float(reward.pop("K"))
         self.design = {
-            "preset": preset.name,
-            "K": preset.K,
-            "reward": {
-                "lambda1": preset.lambda1,
-                "lambda2": preset.lambda2,
-                "w1": preset.w1,
-                "w2": preset.w2,
-            },
+            "label": label,
+            "agent_hash": metadata["agent_hash"],
+            "preset": metadata.get("preset"),
+            "K": K,
+            "reward": reward,
             "trainer": metadata["trainer"],
             "seed": metadata["seed"],
-            "config_hash": metadata.get("config_hash"),
+            "config_hash": metadata.get("config_hash", metadata["agent_hash"]),
             "model_sha256": metadata["model_sha256"],
             "training_steps": metadata.get("steps"),
         }
         self._plant = plant
-        self._observer = ErrorObserver(plant, preset.K)
+        self._observer = ErrorObserver(plant, K)
         self.policy = ActorNetwork(model)
         """The actor, evaluated as ``model.predict(obs, deterministic=True)`` is, bit for bit."""
         self._fresh = True
@@ -180,44 +193,117 @@ class TD3Controller:
         return scale_action(self._plant, np.asarray(self.policy.action(obs), dtype=float))
 
 
-def resolve_preset(plant: Plant, name: str | None) -> Preset:
-    """The named preset of ``plant``, or the plant's default one."""
-    if name is not None:
-        return get_preset(name, plant.name)
-    preset = default_preset(plant.name)
-    if preset is None:
-        raise ConfigError(f"plant {plant.name!r} has no default TD3 preset; name one with --preset")
-    return preset
+HASH = re.compile(r"[0-9a-fA-F]{8,64}")
+"""What ``td3.agent`` takes as a hash (else a label or a design name)."""
+
+
+def _named(store: ModelStore, plant: Plant, settings: TD3Settings) -> ModelKey:
+    """The key ``td3.agent`` names: a label, a hash, or a design name with ``td3.seed``/``trainer``."""
+    chosen = str(settings.agent)
+    if "/" in chosen:
+        return parse_label(plant.name, chosen)
+    if HASH.fullmatch(chosen):
+        return find(store, plant.name, chosen)
+    return _with_trainer(store, model_key(plant.name, chosen, settings.seed, "sb3", settings.steps), settings)
+
+
+def _with_trainer(store: ModelStore, key: ModelKey, settings: TD3Settings) -> ModelKey:
+    trainer = settings.trainer
+    if trainer == "auto":
+        trainer = store.preferred_trainer(key.plant, key.name, key.seed, key.steps)
+    return dataclasses.replace(key, trainer=trainer)
+
+
+def train_command(plant: Plant, K: float, settings: TD3Settings) -> str:
+    """The ``bench train`` command that makes an agent for ``plant`` (with the run's changes) at ``K``."""
+    found = differences(plant_identity(plant), plant_identity(make_plant(plant.name)))
+    changes = plant_overrides(found)
+    command = f"bench train --plant {plant.name} --set K={K:g}{f' {changes}' if changes else ''}"
+    command += f" --seed {settings.seed} --trainer {'sb3' if settings.trainer == 'sb3' else 'population'}"
+    return command if settings.steps is None else f"{command} --steps {settings.steps}"
+
+
+def _by_k(store: ModelStore, plant: Plant, K: float, settings: TD3Settings) -> ModelKey:
+    """The stored agent of ``plant`` at ``K`` (and ``td3.seed``, ``trainer``, ``steps``)."""
+    entries = store.entries(plant.name)
+    identity = plant_identity(plant)
+    fits = [
+        key
+        for key, meta in entries
+        if close(meta["agent"]["reward"]["K"], K)
+        and meta["agent"]["plant"] == identity
+        and key.seed == settings.seed
+        and settings.trainer in ("auto", key.trainer)
+        and key.steps == (None if settings.steps in (None, default_length(key.name)) else settings.steps)
+    ]
+    names = sorted({key.name for key in fits})
+    if len(names) == 1:
+        return _with_trainer(store, fits[0], settings)
+    if names:
+        raise ModelStoreError(
+            f"{len(names)} stored designs fit plant {plant.name} at K = {K:g} (seed {settings.seed}): "
+            f"{listed(names)}; pick one with --set td3.agent=NAME (or a label <name>/<trainer>-seed<S>)"
+        )
+    stored = sorted({f"{key.name} (K = {meta['agent']['reward']['K']:g})" for key, meta in entries})
+    exist = f"stored for {plant.name}: {listed(stored)}" if stored else f"none is stored for {plant.name}"
+    raise ModelStoreError(
+        f"no stored TD3 agent of plant {plant.name} (as this run sets it) is trained for K = {K:g} (seed "
+        f"{settings.seed}) in {store.root}; {exist}. Comparing controllers designed for another "
+        f"specification would mislead: train one with: {train_command(plant, K, settings)} (or run at a "
+        "stored agent's K with --set K=..., or pick one with --set td3.agent=LABEL)"
+    )
+
+
+def select(
+    store: ModelStore, plant: Plant, settings: TD3Settings, K: float
+) -> tuple[ModelKey, Preset | None]:
+    """Which stored agent a run evaluates (:class:`controllers.settings.TD3Settings`) and the preset it
+    must match, if one was asked for: ``td3.agent``; else ``td3.preset`` (``--preset``); else the
+    plant's default preset where its K is the run's; else the agent of the plant and K (:func:`_by_k`).
+    """
+    if settings.agent is not None:
+        return _named(store, plant, settings), None
+    preset = (
+        default_preset(plant.name) if settings.preset is None else get_preset(settings.preset, plant.name)
+    )
+    if preset is not None and (settings.preset is not None or close(preset.K, K)):
+        key = model_key(plant.name, preset.name, settings.seed, "sb3", settings.steps)
+        return _with_trainer(store, key, settings), preset
+    return _by_k(store, plant, K, settings), None
 
 
 def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Controller:
-    """Load the stored policy for ``plant`` and the preset of ``settings`` (or the plant's default).
-
-    The policy acts on the K it was trained with (the preset's); ``spec`` is not used. ``td3.steps``
-    selects an agent trained for that many steps instead of the preset's full length.
+    """Load the stored policy that :func:`select` picks for ``plant``, ``settings`` and ``spec.K``.
 
     Raises
     ------
     ModelStoreError
-        If no policy is stored (the message gives the ``bench train`` command that makes one), or the
-        stored one is corrupted, truncated, altered, or was trained for another plant (parameters,
-        sample time, input bounds, update rule), other reward settings, or another observation or
-        action size (:func:`controllers.td3.store.check_run`).
+        If no policy fits (the message lists what is stored and gives the ``bench train`` command
+        that makes one); or the one picked is corrupted, truncated, altered, was trained for another
+        plant (parameters, sample time, input bounds, update rule), for another K than the run's
+        (``spec.K``), with other weights than the asked preset's, or for another observation or
+        action size.
     """
-    preset = resolve_preset(plant, settings.preset)
     store = ModelStore(Path(settings.store)) if settings.store else ModelStore()
-    trainer = settings.trainer
-    key = model_key(plant.name, preset.name, settings.seed, "sb3", settings.steps)
-    if trainer == "auto":
-        trainer = store.preferred_trainer(plant.name, preset.name, settings.seed, key.steps)
-    key = dataclasses.replace(key, trainer=trainer)
-    model, meta = store.load(key, plant=plant, preset=preset)
+    key, preset = select(store, plant, settings, spec.K)
+    model, meta = store.load(key, plant=plant)
+    where = store.directory(key)
+    if preset is not None:
+        weights = {k: getattr(preset, k) for k in ("K", "lambda1", "lambda2", "w1", "w2")}
+        check_reward(where, meta["agent"], weights, f"preset {preset.name}")
+    trained_k = float(meta["agent"]["reward"]["K"])
+    if not close(trained_k, spec.K):
+        raise ModelStoreError(
+            f"the agent {key.label} was trained for K = {trained_k:g}, the run asks for K = {spec.K:g}: "
+            f"comparing controllers designed for other specifications would mislead. Run at its K "
+            f"(--set K={trained_k:g}), or train one: {train_command(plant, spec.K, settings)}"
+        )
     expected = observation_space(plant).shape, (plant.n_u,)
     found = model.observation_space.shape, model.action_space.shape
     if found != expected:
         raise ModelStoreError(
-            f"model in {store.directory(key)} takes observations and actions of shapes {found}, "
+            f"model in {where} takes observations and actions of shapes {found}, "
             f"but {plant.name!r} gives {expected}: it was trained for another plant"
         )
     curve = store.curve(key).to_dict("records")
-    return TD3Controller(plant, model, preset, meta, curve)
+    return TD3Controller(plant, model, key.label, meta, curve)

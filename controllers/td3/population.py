@@ -51,6 +51,7 @@ from tqdm import tqdm
 
 from common import validate
 from common.limits import MAX_REPLAY, MAX_THREADS, MAX_TRAIN_STEPS
+from controllers.td3.agent import AgentConfig, from_preset
 from controllers.td3.env import (
     BatchErrorObserver,
     StackedRewardWeights,
@@ -59,22 +60,15 @@ from controllers.td3.env import (
     scale_action,
 )
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
-from controllers.td3.presets import Preset, get_preset
+from controllers.td3.presets import get_preset
 from controllers.td3.sb3 import SplitLRTD3
-from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import config_hash
-from controllers.td3.train import (
-    TrainedAgent,
-    build_model,
-    env_settings,
-    make_env,
-    reward_weights,
-    training_config,
-)
+from controllers.td3.settings import TD3Hyperparameters
+from controllers.td3.train import TrainedAgent, build_model, make_env
 from plants import ConfigError, Plant, make_plant
 
-AgentSpec = tuple[Plant, str, int]
-"""``(plant, preset name, seed)`` of one agent of a population."""
+AgentSpec = AgentConfig | tuple[Plant, str, int]
+"""One agent of a population: its configuration (trainer ``population``), or ``(plant, preset name,
+seed)``, the configuration of a paper preset (:func:`~controllers.td3.agent.from_preset`)."""
 
 TRAINER = "population"
 """The ``trainer`` recorded in configurations and model-store keys of agents trained here."""
@@ -84,14 +78,14 @@ TRAINER = "population"
 class PopulationAgent(TrainedAgent):
     """A :class:`~controllers.td3.train.TrainedAgent` of this trainer, with the group it learnt in.
 
-    Its ``config`` is :func:`~controllers.td3.train.training_config` with ``"trainer":
-    "population"``, so its hash depends on the agent's own settings only. The group's seeds, in
-    order, seed the random streams of all its members, so ``group`` is also part of what made the
-    agent: record it beside the hash (for example in the stored metadata).
+    Its ``config`` is the agent's own (``trainer="population"``), so its hash depends on the agent's
+    settings only. The group's seeds, in order, seed the random streams of all its members, so
+    ``group`` is also part of what made the agent: record it beside the hash (for example in the
+    stored metadata).
     """
 
     group: tuple[tuple[str, str, int], ...] = ()
-    """``(plant, preset, seed)`` of every agent of the group, in training order."""
+    """``(plant, agent hash, seed)`` of every agent of the group, in training order."""
     index: int = 0
     """This agent's position in ``group``."""
 
@@ -101,50 +95,67 @@ class _Member:
     index: int
     """Position in the specification list."""
     plant: Plant
-    preset: Preset
-    seed: int
+    config: AgentConfig
 
 
-def _member(index: int, spec: AgentSpec) -> _Member:
+def _member(
+    index: int, spec: AgentSpec, hyper: TD3Hyperparameters, total_steps: int | None, threads: int
+) -> _Member:
+    if isinstance(spec, AgentConfig):
+        if spec.trainer != TRAINER:
+            raise ConfigError(
+                f"agent {index}: its configuration is for trainer {spec.trainer}, not {TRAINER}"
+            )
+        return _Member(index, spec.build_plant(), spec)
     try:
         plant, preset_name, seed = spec
     except (TypeError, ValueError):
-        raise ConfigError(f"agent {index}: expected (plant, preset, seed), got {spec!r}") from None
+        raise ConfigError(
+            f"agent {index}: expected an AgentConfig or (plant, preset, seed), got {spec!r}"
+        ) from None
     if not isinstance(plant, Plant):
         raise ConfigError(f"agent {index}: plant must be a Plant, got {type(plant).__name__}")
     if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or not 0 <= seed < 2**32:
         raise ConfigError(f"agent {index}: seed must be an integer in [0, 2**32), got {seed!r}")
-    return _Member(index, plant, get_preset(preset_name, plant.name), int(seed))
+    config = from_preset(
+        plant,
+        get_preset(preset_name, plant.name),
+        seed=int(seed),
+        trainer=TRAINER,
+        total_steps=total_steps,
+        threads=threads,
+        hyper=hyper,
+    )
+    return _Member(index, plant, config)
 
 
-def _groups(specs: Sequence[AgentSpec], total_steps: int | None) -> list[list[_Member]]:
-    """Members grouped by what must be common to step together: plant, episode rule, step budget."""
+def _groups(members: Sequence[_Member]) -> list[list[_Member]]:
+    """Members grouped by what must be common to step together: plant (with its start and reference),
+    episode rule, step budget, hyperparameters and threads."""
     groups: list[tuple[tuple[object, ...], list[_Member]]] = []
-    for i, spec in enumerate(specs):
-        m = _member(i, spec)
-        p = m.preset
-        key = (m.plant, p.episode_steps, p.random_init, total_steps or p.total_steps)
-        for k, members in groups:
+    for m in members:
+        c = m.config
+        key = (m.plant, c.episode, c.total_steps, c.hyper, c.threads)
+        for k, group in groups:
             if k == key:
-                members.append(m)
+                group.append(m)
                 break
         else:
             groups.append((key, [m]))
-    return [members for _, members in groups]
+    return [group for _, group in groups]
 
 
 class _Plants:
     """The environments of a group: states (P, n_x), stepped and observed in batch."""
 
-    def __init__(self, plant: Plant, presets: Sequence[Preset], rng: np.random.Generator) -> None:
-        self.plant, self.rng, p0 = plant, rng, presets[0]
-        self.weights = StackedRewardWeights.stack([reward_weights(p) for p in presets])
+    def __init__(self, plant: Plant, configs: Sequence[AgentConfig], rng: np.random.Generator) -> None:
+        self.plant, self.rng, c0 = plant, rng, configs[0]
+        self.weights = StackedRewardWeights.stack([c.reward for c in configs])
         self.observer = BatchErrorObserver(plant, self.weights.K)
-        self.episode_steps = p0.episode_steps
-        settings = env_settings(p0)
-        self.box = initial_state_box(plant, settings) if settings.random_init else None
+        self.episode_steps = c0.episode.episode_steps
+        self.box = initial_state_box(plant, c0.episode) if c0.episode.random_init else None
         self.reference = np.asarray(plant.y_ref, dtype=float)
-        self.x = np.empty((len(presets), plant.n_x))
+        self.x = np.empty((len(configs), plant.n_x))
 
     def reset(self, out: np.ndarray) -> None:
         """Start new episodes; write the first observations into ``out`` (P, observation_size)."""
@@ -178,7 +189,7 @@ def _flushed_denormals(flush: bool) -> Iterator[None]:
 
 
 def _generators(members: Sequence[_Member]) -> tuple[np.random.Generator, torch.Generator]:
-    env_seq, learner_seq = np.random.SeedSequence([m.seed for m in members]).spawn(2)
+    env_seq, learner_seq = np.random.SeedSequence([m.config.seed for m in members]).spawn(2)
     gen = torch.Generator().manual_seed(int(learner_seq.generate_state(1, np.uint64)[0]))
     return np.random.default_rng(env_seq), gen
 
@@ -197,15 +208,13 @@ class _GroupRun:
 
 def _train_group(
     members: Sequence[_Member],
-    hyper: TD3Hyperparameters,
-    steps: int,
     init: Sequence[SplitLRTD3],
     bar: tqdm,
     on_steps: Callable[[int], None] | None,
 ) -> _GroupRun:
-    plant = members[0].plant
+    plant, hyper, steps = members[0].plant, members[0].config.hyper, members[0].config.total_steps
     rng, gen = _generators(members)
-    envs = _Plants(plant, [m.preset for m in members], rng)
+    envs = _Plants(plant, [m.config for m in members], rng)
     P, n_u = len(members), plant.n_u
     layout = ReplayLayout(envs.observer.observation_size, n_u)
     learner = PopulationTD3(P, layout, hyper, gen)
@@ -248,21 +257,14 @@ def _train_group(
 
 
 def _records(
-    members: Sequence[_Member],
-    run: _GroupRun,
-    models: Sequence[SplitLRTD3],
-    hyper: TD3Hyperparameters,
-    total_steps: int | None,
-    threads: int,
-    steps: int,
+    members: Sequence[_Member], run: _GroupRun, models: Sequence[SplitLRTD3]
 ) -> list[PopulationAgent]:
     out = []
-    group = tuple((m.plant.name, m.preset.name, m.seed) for m in members)
+    group = tuple((m.config.plant_name, m.config.hash(), m.config.seed) for m in members)
+    steps = members[0].config.total_steps
     for p, (m, model) in enumerate(zip(members, models, strict=True)):
         run.learner.export_sb3(p, model)
         model.num_timesteps, model._n_updates = steps, run.learner.updates
-        settings = TrainSettings(m.preset.name, m.seed, total_steps, threads, hyper)
-        config = training_config(m.plant, m.preset, settings) | {"trainer": TRAINER}
         curve = pd.DataFrame(
             {
                 "episode": np.arange(1, len(run.episode_ends) + 1),
@@ -271,7 +273,8 @@ def _records(
             },
             columns=["episode", "steps", "return"],
         )
-        out.append(PopulationAgent(model, curve, config, config_hash(config), run.seconds, steps, group, p))
+        agent = PopulationAgent(model, curve, m.config, m.config.hash(), run.seconds, steps, group, p)
+        out.append(agent)
     return out
 
 
@@ -288,16 +291,16 @@ def train_population(
 
     Parameters
     ----------
-    specs : sequence of (Plant, str, int)
-        ``(plant, preset name, seed)`` per agent. Agents whose plant, episode rule and step budget
-        agree are trained together as one group; groups are trained one after another.
-    hyper : TD3Hyperparameters, optional
-        Hyperparameters of every agent; the paper's (the defaults) if omitted.
-    total_steps : int, optional
-        Environment steps per agent; ``None``: each preset's ``episodes * episode_steps``.
-    threads : int
-        ``torch.set_num_threads`` during training (the previous count is restored afterwards);
-        fixed, since the count changes the bits.
+    specs : sequence of AgentConfig or (Plant, str, int)
+        Per agent its configuration (trainer ``population``; any plant, K and weights), or
+        ``(plant, preset name, seed)``. Agents whose plant, episode rule, step budget,
+        hyperparameters and thread count agree are trained together as one group; groups are trained
+        one after another.
+    hyper, total_steps, threads
+        For the ``(plant, preset, seed)`` specifications only (a configuration carries its own): the
+        hyperparameters (the paper's if omitted), the environment steps per agent (``None``: the
+        preset's ``episodes * episode_steps``) and ``torch.set_num_threads`` during training
+        (restored afterwards; fixed, since the count changes the bits).
     progress : bool
         Show a progress bar per group on stderr (agent-steps/s, episodes, mean return).
     on_steps : callable, optional
@@ -307,31 +310,31 @@ def train_population(
     Returns
     -------
     list of PopulationAgent
-        In the order of ``specs``: the SB3 model (store it under ``ModelKey(plant, preset, seed,
-        trainer="population")``), the training curve, the configuration (``"trainer":
-        "population"``), its hash and the agent's group. ``seconds`` is the wall time of the whole
-        group, so ``steps_per_second`` is per agent; the group's aggregate rate is that times its size.
+        In the order of ``specs``: the SB3 model, the training curve, the configuration, its hash and
+        the agent's group. ``seconds`` is the wall time of the whole group, so ``steps_per_second``
+        is per agent; the group's aggregate rate is that times its size.
     """
     hyper = TD3Hyperparameters() if hyper is None else hyper
     if not specs:
-        raise ConfigError("train_population needs at least one (plant, preset, seed)")
+        raise ConfigError("train_population needs at least one agent configuration")
     if total_steps is not None:
         total_steps = validate.integer(total_steps, "total_steps", low=1, high=MAX_TRAIN_STEPS)
     threads = validate.integer(threads, "threads", low=1, high=MAX_THREADS)
-    groups = _groups(specs, total_steps)
-    largest = max(len(members) for members in groups)
-    if largest * hyper.buffer_size > MAX_REPLAY:
-        raise ConfigError(
-            f"{largest} agents trained together with buffer_size {hyper.buffer_size} would hold "
-            f"{largest * hyper.buffer_size:,} replay transitions in memory, more than {MAX_REPLAY:,}: "
-            "train fewer agents at once or lower buffer_size"
-        )
+    groups = _groups([_member(i, spec, hyper, total_steps, threads) for i, spec in enumerate(specs)])
+    for members in groups:
+        size, buffer = len(members), members[0].config.hyper.buffer_size
+        if size * buffer > MAX_REPLAY:
+            raise ConfigError(
+                f"{size} agents trained together with buffer_size {buffer} would hold "
+                f"{size * buffer:,} replay transitions in memory, more than {MAX_REPLAY:,}: "
+                "train fewer agents at once or lower buffer_size"
+            )
     by_index: dict[int, PopulationAgent] = {}
     previous_threads = torch.get_num_threads()
-    torch.set_num_threads(threads)
     try:
         for members in groups:
-            records = _group(members, hyper, total_steps, threads, progress, on_steps)
+            torch.set_num_threads(members[0].config.threads)
+            records = _group(members, progress, on_steps)
             by_index.update((m.index, r) for m, r in zip(members, records, strict=True))
     finally:
         torch.set_num_threads(previous_threads)
@@ -339,16 +342,11 @@ def train_population(
 
 
 def _group(
-    members: Sequence[_Member],
-    hyper: TD3Hyperparameters,
-    total_steps: int | None,
-    threads: int,
-    progress: bool,
-    on_steps: Callable[[int], None] | None,
+    members: Sequence[_Member], progress: bool, on_steps: Callable[[int], None] | None
 ) -> list[PopulationAgent]:
-    steps = total_steps or members[0].preset.total_steps
+    steps = members[0].config.total_steps
     # SB3's own constructor gives each agent its initial weights, and later holds the trained ones.
-    models = [build_model(make_env(m.plant, m.preset), hyper, m.seed) for m in members]
+    models = [build_model(make_env(m.config, m.plant), m.config.hyper, m.config.seed) for m in members]
     desc = f"{members[0].plant.name} x{len(members)}"
     bar = tqdm(
         total=steps * len(members),
@@ -359,8 +357,8 @@ def _group(
         file=sys.stderr,
     )
     with bar:
-        run = _train_group(members, hyper, steps, models, bar, on_steps)
-    return _records(members, run, models, hyper, total_steps, threads, steps)
+        run = _train_group(members, models, bar, on_steps)
+    return _records(members, run, models)
 
 
 def measure_throughput(

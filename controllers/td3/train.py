@@ -6,7 +6,6 @@ Seeded training on the CPU with a fixed thread count is bit-reproducible: the se
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 import time
 from dataclasses import dataclass
@@ -19,29 +18,19 @@ from stable_baselines3.common.callbacks import BaseCallback
 from stable_baselines3.common.noise import NormalActionNoise
 from tqdm import tqdm
 
-from controllers.td3.env import EnvSettings, ResponseShapingEnv, RewardWeights
+from controllers.td3.agent import AgentConfig, from_preset
+from controllers.td3.env import ResponseShapingEnv
 from controllers.td3.presets import Preset, get_preset
 from controllers.td3.sb3 import SplitLRPolicy, SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import config_hash
-from plants import Plant
+from plants import ConfigError, Plant
 
 
-def reward_weights(preset: Preset) -> RewardWeights:
-    """The eq. (5) weights of a preset."""
-    return RewardWeights(
-        K=preset.K, lambda1=preset.lambda1, lambda2=preset.lambda2, w1=preset.w1, w2=preset.w2
-    )
-
-
-def env_settings(preset: Preset) -> EnvSettings:
-    """A preset's episode length and initial-state rule (both trainers' environments)."""
-    return EnvSettings(episode_steps=preset.episode_steps, random_init=preset.random_init)
-
-
-def make_env(plant: Plant, preset: Preset) -> ResponseShapingEnv:
-    """The training environment of a preset: its reward, episode length and initial states."""
-    return ResponseShapingEnv(plant, reward_weights(preset), env_settings(preset))
+def make_env(config: AgentConfig, plant: Plant | None = None) -> ResponseShapingEnv:
+    """The training environment of a configuration: its reward, episode rule and start, on ``plant``
+    (built from the configuration if omitted)."""
+    system = config.build_plant() if plant is None else plant
+    return ResponseShapingEnv(system, config.reward, config.episode)
 
 
 def build_model(env: ResponseShapingEnv, hyper: TD3Hyperparameters, seed: int) -> SplitLRTD3:
@@ -112,9 +101,10 @@ class TrainedAgent:
     model: SplitLRTD3
     curve: pd.DataFrame
     """One row per finished episode: ``episode, steps, return``."""
-    config: dict[str, Any]
-    """Everything that determined the run (plant, preset, hyperparameters, steps, seed, threads)."""
+    config: AgentConfig
+    """Everything that determined the run."""
     config_hash: str
+    """``config.hash()``: the agent's identity."""
     seconds: float
     """Wall time of ``learn``."""
     steps: int
@@ -125,38 +115,47 @@ class TrainedAgent:
         return self.steps / self.seconds
 
 
+def preset_config(plant: Plant, settings: TrainSettings, trainer: str = "sb3") -> AgentConfig:
+    """The configuration of ``settings`` (a preset, seed, length, threads, hyperparameters) on ``plant``."""
+    return from_preset(
+        plant,
+        get_preset(settings.preset, plant.name),
+        seed=settings.seed,
+        trainer=trainer,
+        total_steps=settings.total_steps,
+        threads=settings.threads,
+        hyper=settings.hyper,
+    )
+
+
 def training_config(plant: Plant, preset: Preset, settings: TrainSettings) -> dict[str, Any]:
-    """The JSON-serialisable configuration whose hash identifies a trained agent."""
-    # The published metrics describe the paper's result, not this training: they stay out of the hash.
-    fields = [f.name for f in dataclasses.fields(preset) if f.name != "published"]
-    return {
-        "trainer": "sb3",
-        "plant": plant.describe(),
-        "preset": {name: getattr(preset, name) for name in fields},
-        "settings": dataclasses.asdict(settings)
-        | {"total_steps": settings.total_steps or preset.total_steps},
-    }
+    """The JSON form of :func:`preset_config` (what the store records and hashes)."""
+    get_preset(preset.name, plant.name)
+    return preset_config(plant, settings).to_dict()
 
 
 def train(plant: Plant, settings: TrainSettings, *, progress: bool = False) -> TrainedAgent:
-    """Train one agent for ``settings.preset`` on ``plant``.
+    """Train one agent of ``settings.preset`` on ``plant`` (:func:`train_agent` of :func:`preset_config`)."""
+    return train_agent(preset_config(plant, settings), progress=progress)
+
+
+def train_agent(config: AgentConfig, *, progress: bool = False) -> TrainedAgent:
+    """Train the agent of ``config`` with stable-baselines3.
 
     Parameters
     ----------
-    plant : Plant
-        The plant (the preset's, possibly with changed parameters).
-    settings : TrainSettings
+    config : AgentConfig
+        Its ``trainer`` must be ``sb3``.
     progress : bool
         Show a progress bar (steps, episodes, mean return of the last 10 episodes, steps/s).
     """
-    preset = get_preset(settings.preset, plant.name)
-    total = settings.total_steps or preset.total_steps
-    torch.set_num_threads(settings.threads)
-    model = build_model(make_env(plant, preset), settings.hyper, settings.seed)
-    log = EpisodeLog(total, progress)
+    if config.trainer != "sb3":
+        raise ConfigError(f"train_agent trains with sb3; this configuration is for {config.trainer}")
+    torch.set_num_threads(config.threads)
+    model = build_model(make_env(config), config.hyper, config.seed)
+    log = EpisodeLog(config.total_steps, progress)
     start = time.perf_counter()
-    model.learn(total_timesteps=total, callback=log)
+    model.learn(total_timesteps=config.total_steps, callback=log)
     seconds = time.perf_counter() - start
-    config = training_config(plant, preset, settings)
     curve = pd.DataFrame(log.rows, columns=["episode", "steps", "return"])
-    return TrainedAgent(model, curve, config, config_hash(config), seconds, total)
+    return TrainedAgent(model, curve, config, config.hash(), seconds, config.total_steps)

@@ -1,0 +1,174 @@
+"""Agents in the store and on the command line: the shipped agents by label and by hash, their
+migration, a run whose K no agent has, a plant defined here trained and run as td3, and the store's
+environment variable."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import pandas as pd
+import pytest
+
+from bench.cli import main
+from controllers.td3.agent import from_legacy, from_preset
+from controllers.td3.store import (
+    DEFAULT_STORE,
+    STORE_ENV,
+    ModelKey,
+    ModelStore,
+    default_root,
+    migrate,
+)
+from plants import Plant, make_plant, register_plant, unregister_plant
+
+TINY = ["--steps", "600", "--set", "learning_starts=100"]
+"""A training of a second that still makes gradient steps."""
+
+
+def test_a_shipped_agents_configuration_is_its_presets_and_its_format_1_record_converts_to_it():
+    store = ModelStore(DEFAULT_STORE)
+    key = ModelKey("pendulum", "table3-3", 2, "population")
+    meta = store.metadata(key)
+    made = from_preset(make_plant("pendulum"), "table3-3", seed=2, trainer="population")
+    assert meta["agent"] == made.to_dict() and meta["agent_hash"] == made.hash()
+    assert from_legacy(meta["config"]) == made and made.preset_name() == "table3-3"
+    assert meta["label"] == "table3-3/population-seed2"
+
+
+def test_migration_turns_a_format_1_entry_into_the_shipped_one(tmp_path):
+    key = ModelKey("first_order", "table1-1", 0, "sb3")
+    source = ModelStore(DEFAULT_STORE).directory(key)
+    target = ModelStore(tmp_path).directory(key)
+    shutil.copytree(source, target)
+    meta = json.loads((target / "metadata.json").read_text())
+    old = {k: v for k, v in meta.items() if k not in ("agent", "agent_hash", "label")} | {"format": 1}
+    (target / "metadata.json").write_text(json.dumps(old))
+    assert migrate(tmp_path) == [target] and migrate(tmp_path) == []
+    assert ModelStore(tmp_path).metadata(key) == meta
+    assert (target / "model.zip").read_bytes() == (source / "model.zip").read_bytes()
+
+
+def _run(*extra: str, out) -> list[str]:
+    args = ["run", "--plant", "first_order", "--controllers", "td3", "--out", str(out), "--no-progress"]
+    assert main([*args, *extra]) == 0
+    return pd.read_csv(out / "metrics.csv")["IAE"].tolist()
+
+
+def test_shipped_agents_load_by_label_and_by_hash(tmp_path):
+    meta = ModelStore(DEFAULT_STORE).metadata(ModelKey("first_order", "table1-1", 0, "sb3"))
+    default = _run(out=tmp_path / "default")  # table1-1, sb3 (the store's defaults.json), seed 0
+    assert _run("--set", "td3.agent=table1-1/sb3-seed0", out=tmp_path / "label") == default
+    assert _run("--set", f"td3.agent={meta['agent_hash'][:10]}", out=tmp_path / "hash") == default
+    assert _run("--set", f"td3.agent={meta['config_hash']}", out=tmp_path / "old") == default  # format 1's
+    config = json.loads((tmp_path / "label" / "config.json").read_text())
+    assert config["designs"]["td3"]["label"] == "table1-1/sb3-seed0"
+
+
+def test_a_run_at_a_k_no_agent_has_exits_2_with_the_train_command(tmp_path, capsys):
+    args = ["run", "--plant", "first_order", "--controllers", "td3,place", "--set", "K=2"]
+    assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "no stored TD3 agent of plant first_order (as this run sets it) is trained for K = 2" in err
+    assert "table1-1 (K = 4)" in err and "bench train --plant first_order --set K=2 --seed 0" in err
+    assert not (tmp_path / "run").exists() and "Traceback" not in err
+    # An agent named explicitly is refused as well where its K is not the run's.
+    explicit = [*args, "--set", "td3.agent=table1-1/sb3-seed0", "--out", str(tmp_path / "run")]
+    assert main(explicit) == 2
+    assert "was trained for K = 4, the run asks for K = 2" in capsys.readouterr().err
+
+
+def _tank() -> Plant:
+    """A plant only this file knows: a leaky tank ``h' = -c h + u``."""
+    return Plant(
+        name="leaky_tank",
+        rhs=lambda x, u, p, ops: [-p["c"] * x[0] + u[0]],
+        output_map=lambda x, p, ops: [x[0]],
+        state_names=("h",),
+        input_names=("q",),
+        output_names=("h",),
+        u_low=(-1.0,),
+        u_high=(1.0,),
+        x0=(0.0,),
+        y_ref=(0.5,),
+        params={"c": 0.5},
+        description="h' = -0.5 h + q",
+    )
+
+
+@pytest.fixture
+def tank():
+    register_plant("leaky_tank", _tank)
+    yield "leaky_tank"
+    unregister_plant("leaky_tank")
+
+
+def test_a_plant_defined_here_is_trained_and_run_as_td3(tank, tmp_path, capsys):
+    store = tmp_path / "store"
+    train = ["train", "--plant", tank, "--set", "K=2", "--set", "reward.lambda1=0.5", "--seed", "0,1"]
+    assert main([*train, *TINY, "--trainer", "population", "--store", str(store), "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    assert out.count("stored ") == 2 and "--set td3.agent=k2-" in out
+    run = [
+        "run",
+        "--plant",
+        tank,
+        "--controllers",
+        "td3,place",
+        "--set",
+        "K=2",
+        "--set",
+        f"td3.store={store}",
+    ]
+    assert main([*run, "--set", "td3.steps=600", "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    metrics = pd.read_csv(tmp_path / "run" / "metrics.csv")
+    assert list(metrics["controller"]) == ["td3", "place"] and metrics["IAE"].notna().all()
+    design = json.loads((tmp_path / "run" / "config.json").read_text())["designs"]["td3"]
+    assert design["K"] == 2 and design["reward"]["lambda1"] == 0.5 and design["seed"] == 0
+    # Seed 1 of the same design is its neighbour in the store.
+    assert main([*run, "--set", "td3.steps=600", "--set", "td3.seed=1", "--out", str(tmp_path / "r1")]) == 0
+
+
+def test_the_store_environment_variable_is_honoured(tmp_path, monkeypatch, capsys):
+    monkeypatch.setenv(STORE_ENV, str(tmp_path / "mine"))
+    assert default_root() == tmp_path / "mine" and ModelStore().root == tmp_path / "mine"
+    train = ["train", "--plant", "first_order", "--set", "K=3", *TINY, "--no-progress"]
+    assert main(train) == 0
+    assert "stored " + str(tmp_path / "mine" / "first_order") in capsys.readouterr().out
+    run = ["run", "--plant", "first_order", "--controllers", "td3", "--set", "K=3", "--set", "td3.steps=600"]
+    assert main([*run, "--out", str(tmp_path / "run"), "--no-progress"]) == 0
+    monkeypatch.delenv(STORE_ENV)
+    assert default_root() == DEFAULT_STORE
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--set", "K=-1"], "reward weight K must be a finite number > 0"),
+        (["--set", "reward.w1=nan"], "reward.w1 must be a finite number, got 'nan'"),
+        (["--set", "reward.bogus=1"], "unknown training setting 'reward.bogus'; valid: K, reward.K"),
+        (["--set", "episode.init_low=-1"], "need episode.random_init=true"),
+        (["--label", "a/b"], "--label must be 1 to 64 letters"),
+        (["--label", "table1-2"], "is a paper preset's name"),
+        (["--plant", "nope"], "unknown plant 'nope'; valid: first_order"),
+    ],
+)
+def test_bad_training_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, message):
+    args = ["train", "--plant", "first_order", *TINY, "--store", str(tmp_path / "s"), "--no-progress"]
+    assert main([*args, *extra]) == 2
+    err = capsys.readouterr().err
+    assert message in err and err.count("\n") == 1 and not (tmp_path / "s").exists()
+
+
+@pytest.mark.parametrize(
+    ("agent", "message"),
+    [
+        ("table1-1/foo-seed0", "is not a label <name>/<trainer>-seed<S>[-steps<N>]"),
+        ("0123abcd", "no stored agent of plant 'first_order'"),
+        ("nothing-here", "no trained TD3 policy nothing-here/population-seed0"),
+    ],
+)
+def test_a_td3_agent_that_names_nothing_exits_2(tmp_path, capsys, agent, message):
+    args = ["run", "--plant", "first_order", "--controllers", "td3", "--set", f"td3.agent={agent}"]
+    assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
+    assert message in capsys.readouterr().err and not (tmp_path / "run").exists()
