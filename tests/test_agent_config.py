@@ -16,7 +16,7 @@ from controllers.td3.agent import (
 )
 from controllers.td3.env import EnvSettings, RewardWeights
 from controllers.td3.identity import flat
-from plants import make_plant
+from plants import ConfigError, make_plant
 
 
 def _base() -> AgentConfig:
@@ -112,3 +112,11 @@ def test_the_documented_defaults():
     assert default_episode_steps(0.1, 0.05) == 2000 and default_episode_steps(4, 0.05) == 200
     pendulum = default_config(make_plant("pendulum"), 2.0)
     assert pendulum.episode.random_init and pendulum.episode.init_high == (3.141592653589793, 1.0)
+
+
+def test_a_configuration_with_a_training_scenario_is_not_trained_on_the_nominal_plant():
+    from controllers.td3.population import train_population
+
+    config = dataclasses.replace(_base(), scenario={"name": "mismatch"}, trainer="population")
+    with pytest.raises(ConfigError, match="nominal plant only"):
+        train_population([config])

@@ -140,6 +140,21 @@ class AgentConfig:
         if self.scenario is not None:
             set_(self, "scenario", json.loads(json.dumps(dict(self.scenario))))
 
+    def require_nominal(self) -> None:
+        """Refuse to train a configuration with a training scenario: the trainers train on the
+        nominal plant only (training under a scenario is issue 10, part 2).
+
+        Raises
+        ------
+        ConfigError
+            If ``scenario`` is not ``None``.
+        """
+        if self.scenario is not None:
+            raise ConfigError(
+                f"this trainer trains on the nominal plant only; the configuration asks for the training "
+                f"scenario {self.scenario} (training under a scenario is issue 10, part 2)"
+            )
+
     @property
     def plant_name(self) -> str:
         """The plant's registry name."""

@@ -102,6 +102,7 @@ def _member(
     index: int, spec: AgentSpec, hyper: TD3Hyperparameters, total_steps: int | None, threads: int
 ) -> _Member:
     if isinstance(spec, AgentConfig):
+        spec.require_nominal()
         if spec.trainer != TRAINER:
             raise ConfigError(
                 f"agent {index}: its configuration is for trainer {spec.trainer}, not {TRAINER}"

@@ -151,6 +151,7 @@ def train_agent(config: AgentConfig, *, progress: bool = False) -> TrainedAgent:
     """
     if config.trainer != "sb3":
         raise ConfigError(f"train_agent trains with sb3; this configuration is for {config.trainer}")
+    config.require_nominal()
     torch.set_num_threads(config.threads)
     model = build_model(make_env(config), config.hyper, config.seed)
     log = EpisodeLog(config.total_steps, progress)
