@@ -29,7 +29,7 @@ from common.signals import init_worker
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
-from controllers.td3.store import ModelKey, ModelStore, config_hash, model_key
+from controllers.td3.store import ModelKey, ModelStore, model_key
 from plants import ConfigError
 
 TRAINERS = TD3_TRAINERS
@@ -125,11 +125,6 @@ def expected_config(key: ModelKey) -> dict[str, Any]:
     plant = make_plant(key.plant)
     config = from_preset(plant, key.name, seed=key.seed, trainer=key.trainer, total_steps=key.total_steps())
     return config.to_dict()
-
-
-def expected_hash(key: ModelKey) -> str:
-    """The configuration hash an agent of ``key`` trained now would carry."""
-    return config_hash(expected_config(key))
 
 
 def missing(plan: SweepPlan) -> list[ModelKey]:

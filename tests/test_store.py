@@ -20,7 +20,7 @@ from common.stored import sha256
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from controllers.td3.store import DEFAULT_STORE, ModelKey, ModelStore, ModelStoreError, config_hash
-from controllers.td3.train import training_config
+from controllers.td3.train import preset_config
 from plants import make_plant
 
 SHIPPED = ModelKey("first_order", "table1-1", 0, "sb3")
@@ -94,7 +94,7 @@ def _metadata(steps: int = 1100, **plant_params: float) -> dict[str, object]:
 
         plant = apply_plant_overrides(plant, plant_params)
     settings = TrainSettings("table1-1", 0, steps, 1, TD3Hyperparameters())
-    config = training_config(plant, get_preset("table1-1"), settings)
+    config = preset_config(plant, settings).to_dict()
     return {"agent": config, "agent_hash": config_hash(config), "steps": steps}
 
 

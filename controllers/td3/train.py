@@ -9,7 +9,6 @@ from __future__ import annotations
 import sys
 import time
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -20,7 +19,7 @@ from tqdm import tqdm
 
 from controllers.td3.agent import AgentConfig, from_preset
 from controllers.td3.env import ResponseShapingEnv
-from controllers.td3.presets import Preset, get_preset
+from controllers.td3.presets import get_preset
 from controllers.td3.sb3 import SplitLRPolicy, SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from plants import ConfigError, Plant
@@ -126,12 +125,6 @@ def preset_config(plant: Plant, settings: TrainSettings, trainer: str = "sb3") -
         threads=settings.threads,
         hyper=settings.hyper,
     )
-
-
-def training_config(plant: Plant, preset: Preset, settings: TrainSettings) -> dict[str, Any]:
-    """The JSON form of :func:`preset_config` (what the store records and hashes)."""
-    get_preset(preset.name, plant.name)
-    return preset_config(plant, settings).to_dict()
 
 
 def train(plant: Plant, settings: TrainSettings, *, progress: bool = False) -> TrainedAgent:
