@@ -77,9 +77,9 @@ def test_td3_step(benchmark, path):
     loop = ClosedLoop(path)
     benchmark.group = "td3 make_step, first_order"
     benchmark.pedantic(loop.timed, setup=loop.setup, rounds=ROUNDS, warmup_rounds=50)
-    assert abs(loop.x[0] - loop.r[0]) < 0.1  # the timed loop was a working controller
-    if benchmark.stats is None:  # None under --benchmark-disable
+    if benchmark.stats is None:  # None under --benchmark-disable: one call, the loop did not advance
         return
+    assert abs(loop.x[0] - loop.r[0]) < 0.1  # the timed loop was a working controller
     MEDIANS[path] = benchmark.stats.stats.median
     print(f"\ntd3 make_step via {path}: median {MEDIANS[path] * 1e3:.3f} ms")
     if len(MEDIANS) == 2:
