@@ -1,0 +1,109 @@
+"""The ``bench tune`` subcommand: its options (:func:`add_parser`) and what it prints (:func:`run_cli`).
+
+Light to import (no torch, Optuna or pandas): ``bench --help`` builds every parser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
+    """Add ``tune`` to the ``bench`` subcommands ``sub``; returns its parser."""
+    tune = sub.add_parser(
+        "tune",
+        help="find reward weights (K, lambda1, lambda2, w1, w2) whose TD3 agent meets a design specification",
+    )
+    tune.add_argument("--plant", required=True, help="plant name (see `bench list`)")
+    tune.add_argument(
+        "--spec",
+        required=True,
+        help="the specification, e.g. 'Tr<=0.35,O<=2,SSE<=0.5' (metrics Tr, Tr_10_90, Ts, O, SSE, CE_abs, "
+        "CE_sq, IAE, sat_frac)",
+    )
+    tune.add_argument(
+        "--budget", type=int, default=64, help="candidates to complete in the study (default 64)"
+    )
+    tune.add_argument(
+        "--batch", type=int, default=16, help="candidates trained together as one population (default 16)"
+    )
+    tune.add_argument(
+        "--storage",
+        default=None,
+        help="SQLAlchemy URL of the study (default: sqlite:///<out>/study.db); rerun to resume",
+    )
+    tune.add_argument("--seed", type=int, default=0, help="training seed of every candidate and sampler seed")
+    tune.add_argument(
+        "--out",
+        type=Path,
+        default=None,
+        help="output folder (default: runs/tune/<plant>/<spec>); rerun to resume",
+    )
+    tune.add_argument(
+        "--steps",
+        type=int,
+        default=None,
+        help="training steps per candidate (default: the paper's budget for the plant, else 150000)",
+    )
+    tune.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
+    tune.add_argument(
+        "--store",
+        type=Path,
+        default=None,
+        help="model store of the best agents (default: $BENCH_MODEL_STORE, else models/)",
+    )
+    tune.add_argument(
+        "--set",
+        dest="overrides",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="pin a searched parameter (K=4, lambda1=0), episode.steps=N, a hyperparameter "
+        "(learning_starts=500) or the plant (plant.wn=2); repeatable",
+    )
+    tune.add_argument("--no-progress", action="store_true", help="hide the progress bar")
+    return tune
+
+
+def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """Run ``bench tune`` for parsed ``args`` (``argv``: the command line, recorded); returns 0."""
+    from bench.tune import BEST_FILE, TRIALS_FILE, tune
+
+    result = tune(
+        args.plant,
+        args.spec,
+        budget=args.budget,
+        batch=args.batch,
+        storage=args.storage,
+        seed=args.seed,
+        out=args.out,
+        overrides=args.overrides,
+        steps_per_candidate=args.steps,
+        progress=not args.no_progress and sys.stderr.isatty(),
+        threads=args.threads,
+        store=args.store,
+        command=shlex.join(["bench", *argv]),
+    )
+    complete = result.trials[result.trials["state"] == "COMPLETE"]
+    feasible = int(complete["feasible"].astype(bool).sum())
+    rate = (
+        ""
+        if result.agent_steps_per_s != result.agent_steps_per_s
+        else f", {result.agent_steps_per_s:.0f} agent-steps/s"
+    )
+    timing = f"{result.new} new, {result.seconds:.1f} s{rate}"
+    print(f"{len(complete)} candidates ({timing}), {feasible} meet the spec")
+    best = result.best
+    if best is not None:
+        weights = ", ".join(f"{k} = {v:g}" for k, v in best["weights"].items())
+        shown = ", ".join(f"{k} = {v:.4g}" for k, v in best["metrics"].items() if isinstance(v, float))
+        print(f"best: trial {best['trial']} ({best['verdict']}): {weights}")
+        print(f"      {shown}")
+        if best["label"]:
+            print(f"      stored as {best['label']} in {best['store']}; evaluate with: {best['run_command']}")
+    print(f"wrote {result.out / TRIALS_FILE} and {result.out / BEST_FILE}")
+    return 0

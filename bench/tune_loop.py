@@ -1,0 +1,332 @@
+"""The batches of ``bench tune``: ask B candidates, train them as one population, evaluate, tell.
+
+Also the tables a study gives (:func:`trials_table`, :func:`best_record`), read back from the trials'
+user attributes, where each completed trial keeps its weights, metrics, margins and configuration.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+import typing
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import pandas as pd
+from tqdm import tqdm
+
+from bench.harness import simulate
+from bench.metrics import evaluate
+from bench.spec import SETTLED
+from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
+from bench.tune_study import PARAMETERS, abandon, set_constraints, violation
+from common.signals import shielded
+
+if TYPE_CHECKING:
+    import optuna
+
+    from controllers import Controller
+    from controllers.td3.agent import AgentConfig
+    from controllers.td3.population import PopulationAgent
+
+_RATE_EVERY = 1.0
+"""Seconds between updates of the progress bar's rate during a training."""
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """One candidate's result on the nominal test condition."""
+
+    metrics: dict[str, Any]
+    """The row of :func:`bench.metrics.evaluate` (``metrics.csv``'s columns)."""
+    margins: dict[str, float]
+    """:meth:`bench.spec.Spec.margins` of that row."""
+
+    @property
+    def value(self) -> float:
+        """The objective: ``CE_abs``, or ``inf`` where it is undefined (a stopped episode)."""
+        ce = float(self.metrics[OBJECTIVE])
+        return ce if math.isfinite(ce) else math.inf
+
+    @property
+    def rank(self) -> tuple[float, float]:
+        """Sort key of "better": less total violation, then less effort."""
+        return violation(self.margins), self.value
+
+
+def evaluate_agent(plan: TunePlan, agent: PopulationAgent) -> Evaluation:
+    """Run a trained agent through the harness on the nominal plant at its test condition.
+
+    The controller is :class:`controllers.td3.controller.TD3Controller` on the trained model, as
+    ``bench run`` evaluates a stored one, without the round trip through the store.
+    """
+    from controllers.td3.controller import TD3Controller
+
+    config = agent.config
+    metadata = {
+        "agent": config.to_dict(),
+        "agent_hash": agent.config_hash,
+        "trainer": config.trainer,
+        "seed": config.seed,
+        "model_sha256": None,
+        "steps": agent.steps,
+    }
+    controller = TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
+    # TD3Controller declares ``design`` a dict where the protocol says Mapping (an invariant attribute).
+    traj = simulate(plan.plant, typing.cast("Controller", controller), plan.horizon)
+    angle = plan.plant.angle_outputs[0]
+    row = dataclasses.asdict(evaluate(traj, plan.plant.name, angle=angle, min_step=plan.min_step))
+    return Evaluation(row, plan.spec.margins(row))
+
+
+class _Bar:
+    """The progress bar: trials done, feasible so far, best CE so far, agent-steps/s."""
+
+    def __init__(self, plan: TunePlan, study: optuna.Study, enabled: bool) -> None:
+        done = _completed(study)
+        self.bar = tqdm(
+            total=plan.budget,
+            initial=min(len(done), plan.budget),
+            desc="tune",
+            unit="trial",
+            disable=not enabled,
+            file=sys.stderr,
+        )
+        self.feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
+        values = [_value(t) for t in done if violation(t.user_attrs["margins"]) == 0]
+        self.best = min(values, default=math.nan)
+        self.steps, self.since, self.shown = 0, time.perf_counter(), 0.0
+        self.rate = math.nan
+
+    def on_steps(self, n: int) -> None:
+        """The trainer's callback: ``n`` more agent-steps (the rate is shown once a second)."""
+        self.steps += n
+        now = time.perf_counter()
+        if now - self.shown >= _RATE_EVERY:
+            self.shown = now
+            self.rate = self.steps / max(now - self.since, 1e-9)
+            self._show()
+
+    def told(self, evaluation: Evaluation) -> None:
+        """One more trial done."""
+        if violation(evaluation.margins) == 0:
+            self.feasible += 1
+            self.best = evaluation.value if math.isnan(self.best) else min(self.best, evaluation.value)
+        self.bar.update(1)
+        self._show()
+
+    def _show(self) -> None:
+        best = f"{self.best:.4g}" if math.isfinite(self.best) else "-"
+        rate = f"{self.rate:.0f}" if math.isfinite(self.rate) else "-"
+        self.bar.set_postfix_str(f"feasible {self.feasible}, best CE {best}, {rate} agent-steps/s")
+
+
+def _value(trial: optuna.trial.FrozenTrial) -> float:
+    """A completed trial's objective value (``inf`` stands for an undefined effort)."""
+    return math.inf if trial.value is None else float(trial.value)
+
+
+def _completed(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    from optuna.trial import TrialState
+
+    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
+
+
+def _best_so_far(study: optuna.Study) -> tuple[float, float]:
+    ranks = [(violation(t.user_attrs["margins"]), _value(t)) for t in _completed(study)]
+    return min(ranks, default=(math.inf, math.inf))
+
+
+@dataclass(frozen=True)
+class Work:
+    """What the batches of one call did."""
+
+    candidates: int
+    """Candidates completed."""
+    agent_steps: int
+    """Environment steps trained, summed over the agents."""
+    training_seconds: float
+    """Wall time of the :func:`~controllers.td3.population.train_population` calls (building the
+    models, training, exporting them)."""
+
+
+def run_batches(plan: TunePlan, study: optuna.Study, *, progress: bool, command: str) -> Work:
+    """Run batches until the study holds ``plan.budget`` completed trials."""
+    bar = _Bar(plan, study, progress)
+    work = Work(0, 0, 0.0)
+    try:
+        while (done := len(_completed(study))) < plan.budget:
+            size = min(plan.batch, plan.budget - done)
+            seconds = _batch(plan, study, size, bar, command)
+            work = Work(
+                work.candidates + size,
+                work.agent_steps + size * plan.template.total_steps,
+                work.training_seconds + seconds,
+            )
+    finally:
+        bar.bar.close()
+    return work
+
+
+def _batch(plan: TunePlan, study: optuna.Study, size: int, bar: _Bar, command: str) -> float:
+    """One batch: ask, train as one population, evaluate, store a new best, tell; returns the training
+    time. A trial not told when something stops the batch is marked FAIL and its candidate enqueued
+    (asked again)."""
+    import torch
+
+    from controllers.td3.population import train_population
+
+    trials = [study.ask() for _ in range(size)]
+    told: set[int] = set()
+    threads = torch.get_num_threads()
+    try:
+        for trial in trials:
+            plan.space.suggest(trial)
+        configs = [plan.candidate(plan.space.weights(t.params)) for t in trials]
+        bar.since, bar.steps = time.perf_counter(), 0
+        agents = train_population(configs, on_steps=bar.on_steps)
+        training = time.perf_counter() - bar.since  # with building and exporting the models
+        torch.set_num_threads(plan.template.threads)  # the thread count can change the bits
+        results = [evaluate_agent(plan, agent) for agent in agents]
+        _store_new_best(plan, study, trials, agents, results, command)
+        for trial, agent, result in zip(trials, agents, results, strict=True):
+            _record(trial, plan, agent, result)
+            study.tell(trial, result.value)
+            told.add(trial.number)
+            bar.told(result)
+    except BaseException:
+        with shielded():
+            left = [t for t in trials if t.number not in told]
+            abandon(study, [t.number for t in left], [t.params for t in left])
+        raise
+    finally:
+        torch.set_num_threads(threads)
+    return training
+
+
+def _record(trial: optuna.Trial, plan: TunePlan, agent: PopulationAgent, result: Evaluation) -> None:
+    trial.set_user_attr("weights", plan.space.weights(trial.params))
+    trial.set_user_attr("metrics", {k: result.metrics[k] for k in (*RESULT_METRICS, "notes")})
+    trial.set_user_attr("margins", result.margins)
+    trial.set_user_attr("agent_hash", agent.config_hash)
+    trial.set_user_attr("agent", agent.config.to_dict())
+    set_constraints(trial, result.margins)
+
+
+def _store_new_best(
+    plan: TunePlan,
+    study: optuna.Study,
+    trials: Sequence[optuna.Trial],
+    agents: Sequence[PopulationAgent],
+    results: Sequence[Evaluation],
+    command: str,
+) -> None:
+    """Store the batch's best agent if it beats every completed trial (before the batch is told, so
+    that its trial records the label)."""
+    from bench.training import store_agent
+    from controllers.td3.store import key_of
+
+    i = min(range(len(results)), key=lambda k: results[k].rank)
+    if results[i].rank >= _best_so_far(study):
+        return
+    key = key_of(agents[i].config, plan.design_name(trials[i].number))
+    store_agent(plan.store, key, agents[i], command=command)
+    trials[i].set_user_attr("label", key.label)
+
+
+def _finite(value: Any) -> Any:
+    """JSON has no infinity or NaN: ``None`` in their place."""
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, Mapping):
+        return {k: _finite(v) for k, v in value.items()}
+    return value
+
+
+def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
+    """One row per trial of the study (enqueued ones left out): ``number``, ``state``, the weights,
+    the metrics and ``notes``, ``margin_<constraint>`` per margin (``margin_settled`` first),
+    ``violation``, ``feasible`` (every margin <= 0), ``agent_hash`` and ``label`` (of a stored agent)."""
+    from optuna.trial import TrialState
+
+    margin_names = [SETTLED, *(str(c) for c in plan.spec.constraints)]
+    columns = [
+        "number",
+        "state",
+        *PARAMETERS,
+        *RESULT_METRICS,
+        "notes",
+        *(f"margin_{m}" for m in margin_names),
+        "violation",
+        "feasible",
+        "agent_hash",
+        "label",
+    ]
+    rows = []
+    for t in study.get_trials(deepcopy=False):
+        if t.state == TrialState.WAITING:
+            continue
+        attrs = t.user_attrs
+        row: dict[str, Any] = {"number": t.number, "state": t.state.name}
+        row |= attrs.get("weights") or plan.space.weights(
+            {p: t.params.get(p, math.nan) for p in PARAMETERS if p not in plan.space.pinned}
+        )
+        row |= attrs.get("metrics", {})
+        margins = attrs.get("margins")
+        if margins is not None:
+            row |= {f"margin_{k}": v for k, v in margins.items()}
+            row |= {"violation": violation(margins), "feasible": violation(margins) == 0}
+        row |= {"agent_hash": attrs.get("agent_hash", ""), "label": attrs.get("label", "")}
+        rows.append(row)
+    return pd.DataFrame(rows, columns=columns)
+
+
+def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:
+    """The ``bench run`` that evaluates the stored agent of ``label`` at the tune's test condition."""
+    from controllers.td3.agent import run_command
+    from controllers.td3.store import default_root, parse_label
+
+    if label is None:
+        return None
+    command = f"{run_command(config, parse_label(config.plant_name, label))} --steps {plan.horizon}"
+    if plan.store.root.resolve() != default_root().resolve():
+        command += f" --set td3.store={plan.store.root}"
+    return command
+
+
+def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
+    """``best.json``: the best completed candidate (see :mod:`bench.tune`), or ``None`` if none."""
+    from controllers.td3.agent import from_dict
+
+    done = _completed(study)
+    if not done:
+        return None
+    best = min(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t)))
+    attrs = best.user_attrs
+    met = violation(attrs["margins"]) == 0
+    label = attrs.get("label")
+    config = from_dict(attrs["agent"])
+    feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
+    return _finite(
+        {
+            "met": met,
+            "verdict": "met" if met else "not met: no candidate meets the spec; this one violates it least",
+            "spec": plan.spec.text,
+            "objective": f"minimise {OBJECTIVE} among the feasible",
+            "trial": best.number,
+            "candidates": len(done),
+            "feasible": feasible,
+            "weights": attrs["weights"],
+            "metrics": attrs["metrics"],
+            "margins": attrs["margins"],
+            "violation": violation(attrs["margins"]),
+            "agent_hash": attrs["agent_hash"],
+            "agent": attrs["agent"],
+            "label": label,
+            "store": str(plan.store.root),
+            "run_command": _run_command(plan, config, label),
+        }
+    )

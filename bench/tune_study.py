@@ -1,0 +1,300 @@
+"""The Optuna side of ``bench tune``: the search space, the study in its storage, the sampler.
+
+Search space
+------------
+K, lambda1, lambda2, w1 and w2 of eq. (5) are searched on log scales (:data:`PARAMETERS`): each range
+holds every value of the paper's tables (``controllers/td3/paper_tables.csv``: K 0.01 to 6, lambda1 0
+to 3, lambda2 0 to 0.1, w1 0.05 to 1, w2 1e-4 to 1e-3) with room on both sides. K reaches 20 because a
+rise time ``Tr`` of the specified decay ``e' + K e = 0`` is ``ln(10) / K``: a spec ``Tr<=0.35`` needs
+K >= 6.6. The tables switch lambda1 and lambda2 off (0), which a log scale cannot hold, so their
+ranges have an *off decade* at the bottom: a value drawn below ``off_below`` is the weight 0. The
+space stays one box of five log-uniform numbers (no conditional parameter, which multivariate TPE
+would sample independently), and about a quarter of lambda1's and a third of lambda2's prior mass
+is "off". A drawn value is used to :data:`DIGITS` significant digits. A parameter given with
+``--set`` (``K=4``, ``lambda1=0``) is pinned: it is not searched.
+
+Study
+-----
+One study per storage, named :data:`STUDY_NAME`. Its *identity* (what the candidates are: the
+plant, the spec, the search space, the objective, the episode rule, hyperparameters, training length,
+seed and threads of every candidate) is kept in the study's user attributes; a study of another
+identity is refused (:func:`open_study`), so resuming never mixes candidates of two problems. The
+number of candidates (``--budget``) and the batch size are not part of it: a rerun with a larger
+budget goes on where the study stopped.
+
+A trial that was not finished (the process was killed, or a batch was interrupted or failed) is
+marked ``FAIL`` and its parameters are enqueued: the next batch asks that candidate again, under a new
+trial number (:func:`recover`). Only ``COMPLETE`` trials count toward the budget.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import os
+import sqlite3
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from common.errors import ConfigError, PathError
+from controllers.td3.identity import differences, listed, show
+
+if TYPE_CHECKING:
+    import optuna
+
+STUDY_NAME = "bench-tune"
+"""The name of the study in its storage."""
+IDENTITY_KEY = "bench_tune_identity"
+"""The study's user attribute holding its identity."""
+FORMAT = 1
+"""Version of the identity's layout."""
+MARGIN_CAP = 1000.0
+"""Margins handed to Optuna (and summed into the total violation) are capped at this: an unsettled
+or diverged candidate has an infinite margin, which Optuna's constraint handling would turn into
+``inf - inf``; a capped margin still ranks it behind every candidate that settles."""
+DB_FILE = "study.db"
+"""The default storage: a SQLite file in the output folder."""
+DIGITS = 4
+"""Significant digits of a candidate's K and weights: finer than any training resolves, and short
+enough that the ``--set K=...`` of a ``bench run`` or ``bench train`` command (printed with ``%g``)
+gives back exactly the value trained with."""
+
+
+@dataclass(frozen=True)
+class Parameter:
+    """One searched reward parameter: log-uniform in ``[low, high]``."""
+
+    name: str
+    low: float
+    high: float
+    off_below: float | None = None
+    """A drawn value below this is the weight 0 (the off decade); ``None``: always the drawn value."""
+
+    def effective(self, drawn: float) -> float:
+        """The weight a drawn value stands for: 0 in the off decade, else the value to
+        :data:`DIGITS` significant digits."""
+        if self.off_below is not None and drawn < self.off_below:
+            return 0.0
+        return float(f"{drawn:.{DIGITS}g}")
+
+
+PARAMETERS: Mapping[str, Parameter] = {
+    "K": Parameter("K", 0.01, 20.0),
+    "lambda1": Parameter("lambda1", 1e-3, 10.0, off_below=1e-2),
+    "lambda2": Parameter("lambda2", 1e-3, 1.0, off_below=1e-2),
+    "w1": Parameter("w1", 0.01, 10.0),
+    "w2": Parameter("w2", 1e-5, 0.1),
+}
+"""The searched parameters of eq. (5) and their ranges (see the module docstring)."""
+
+
+@dataclass(frozen=True)
+class SearchSpace:
+    """The reward parameters a tune searches, and those pinned with ``--set``."""
+
+    pinned: Mapping[str, float] = dataclasses.field(default_factory=dict)
+    """Parameters held fixed (name: value), not searched."""
+
+    def __post_init__(self) -> None:
+        unknown = sorted(set(self.pinned) - set(PARAMETERS))
+        if unknown:
+            raise ConfigError(
+                f"cannot pin {', '.join(unknown)}; the searched parameters are {', '.join(PARAMETERS)}"
+            )
+        object.__setattr__(self, "pinned", {k: float(v) for k, v in sorted(self.pinned.items())})
+
+    @property
+    def free(self) -> tuple[Parameter, ...]:
+        """The searched parameters, in :data:`PARAMETERS` order."""
+        return tuple(p for name, p in PARAMETERS.items() if name not in self.pinned)
+
+    def suggest(self, trial: optuna.Trial) -> None:
+        """Draw the free parameters of ``trial`` (log-uniform)."""
+        for p in self.free:
+            trial.suggest_float(p.name, p.low, p.high, log=True)
+
+    def weights(self, params: Mapping[str, float]) -> dict[str, float]:
+        """K and the weights of a trial's drawn ``params`` (off decades applied) and the pinned ones."""
+        drawn = {p.name: p.effective(params[p.name]) for p in self.free}
+        return {name: drawn.get(name, self.pinned.get(name, math.nan)) for name in PARAMETERS}
+
+    def to_dict(self) -> dict[str, Any]:
+        """The space as JSON data (part of the study's identity)."""
+        return {
+            "searched": {
+                p.name: {"low": p.low, "high": p.high, "log": True, "off_below": p.off_below}
+                for p in self.free
+            },
+            "pinned": dict(self.pinned),
+        }
+
+
+def storage_url(storage: str | None, out: Path) -> str:
+    """The storage URL: ``storage`` as given (an SQLAlchemy URL), else a SQLite file in ``out``."""
+    return f"sqlite:///{(out / DB_FILE).resolve()}" if storage is None else storage
+
+
+def sqlite_path(url: str) -> Path | None:
+    """The file of a ``sqlite:///`` URL (``None`` for another database or an in-memory one)."""
+    if not url.startswith("sqlite:///") or url in ("sqlite:///", "sqlite:///:memory:"):
+        return None
+    return Path(url.removeprefix("sqlite:///"))
+
+
+def check_storage(url: str) -> None:
+    """Refuse a storage that cannot be used, before anything is written.
+
+    A SQLite file must be a writable file or creatable in a writable folder (which may be created);
+    another URL must be one SQLAlchemy can connect to (its driver installed).
+
+    Raises
+    ------
+    ConfigError
+        If not (a :class:`~common.errors.PathError` for a path).
+    """
+    if not url.startswith(("sqlite:", "postgresql", "mysql", "oracle", "mssql")) or "://" not in url:
+        raise ConfigError(
+            f"--storage must be an SQLAlchemy database URL, e.g. sqlite:///tune.db or "
+            f"postgresql://user@host/db, got {url!r}"
+        )
+    path = sqlite_path(url)
+    if path is None:
+        return
+    if path.exists():
+        if not path.is_file() or not os.access(path, os.R_OK | os.W_OK):
+            raise PathError(f"cannot use the study storage {path}: not a readable and writable file")
+        try:
+            with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as con:
+                con.execute("select name from sqlite_master limit 1").fetchall()
+        except sqlite3.DatabaseError as exc:
+            raise PathError(f"cannot use the study storage {path}: not a SQLite database ({exc})") from None
+        return
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise PathError(f"cannot create the study storage {path}: {folder} is not a writable folder")
+
+
+def _storage(url: str) -> optuna.storages.RDBStorage:
+    import optuna
+    import sqlalchemy.exc
+
+    path = sqlite_path(url)
+    if path is not None:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    try:
+        return optuna.storages.RDBStorage(url)
+    except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as exc:
+        raise ConfigError(f"cannot open the study storage {url}: {exc}") from None
+
+
+def refusal(url: str, stored: Any, identity: Mapping[str, Any]) -> ConfigError:
+    """The error for a storage (or tune folder) whose study has another identity than ``identity``."""
+    if not isinstance(stored, dict) or stored.get("format") != FORMAT:
+        return ConfigError(
+            f"the storage {url} holds a study {STUDY_NAME!r} that bench tune did not create (or of another "
+            "format); give another --storage or --out"
+        )
+    said = [f"{k} (stored: {show(a)}, now: {show(b)})" for k, a, b in differences(stored, dict(identity))]
+    return ConfigError(
+        f"the study in {url} was created for another tune: {listed(said)}. Rerun the command that "
+        "created it to resume it, or give another --out (or --storage) for this one"
+    )
+
+
+def open_study(url: str, identity: Mapping[str, Any], sampler: optuna.samplers.BaseSampler) -> optuna.Study:
+    """The study of ``identity`` in the storage at ``url``: created there, or loaded if its identity is
+    the same; unfinished trials are recovered (:func:`recover`).
+
+    Raises
+    ------
+    ConfigError
+        If the storage holds a study of another identity (the message lists the differences), or
+        cannot be opened.
+    """
+    import optuna
+
+    storage = _storage(url)
+    study = optuna.create_study(
+        storage=storage, sampler=sampler, study_name=STUDY_NAME, direction="minimize", load_if_exists=True
+    )
+    stored = study.user_attrs.get(IDENTITY_KEY)
+    if stored is None and not study.trials:
+        study.set_user_attr(IDENTITY_KEY, dict(identity))
+    elif stored != identity:
+        raise refusal(url, stored, identity)
+    recover(study)
+    return study
+
+
+def recover(study: optuna.Study) -> list[int]:
+    """Mark every ``RUNNING`` trial ``FAIL`` and enqueue its parameters; returns their numbers.
+
+    A tune holds its study alone (its output folder is locked), so a running trial is one whose
+    process ended without telling it.
+    """
+    from optuna.trial import TrialState
+
+    stale = study.get_trials(deepcopy=False, states=(TrialState.RUNNING,))
+    abandon(study, [t.number for t in stale], [t.params for t in stale])
+    return [t.number for t in stale]
+
+
+def abandon(study: optuna.Study, numbers: Sequence[int], params: Sequence[Mapping[str, float]]) -> None:
+    """Mark the trials ``numbers`` ``FAIL`` and enqueue their ``params``, so that they are asked again."""
+    from optuna.trial import TrialState
+
+    for number, drawn in zip(numbers, params, strict=True):
+        study.tell(number, state=TrialState.FAIL, skip_if_finished=True)
+        if drawn:
+            study.enqueue_trial(dict(drawn))
+
+
+def set_constraints(trial: optuna.Trial, margins: Mapping[str, float]) -> None:
+    """Give ``trial`` the spec's margins as its Optuna constraints (``Trial.set_constraint``: feasible
+    when every value is <= 0), each capped at :data:`MARGIN_CAP`."""
+    for name, margin in margins.items():
+        trial.set_constraint(name, min(float(margin), MARGIN_CAP))
+
+
+def violation(margins: Mapping[str, float]) -> float:
+    """Total violation: the sum of the positive margins, each capped at :data:`MARGIN_CAP`."""
+    return float(sum(min(max(float(m), 0.0), MARGIN_CAP) for m in margins.values()))
+
+
+def make_sampler(seed: int, history: int) -> optuna.samplers.TPESampler:
+    """Multivariate TPE, seeded from ``seed`` and the number of trials already in the study
+    (``history``), so that a resumed tune does not draw its start-up candidates again.
+
+    TPE reads the constraints each trial carries (:func:`set_constraints`; Optuna 5 deprecates the
+    sampler's ``constraints_func`` for them): it models the feasible trials by their objective and
+    ranks infeasible ones by total violation. ``constant_liar`` keeps the candidates of one batch,
+    asked before any is told, apart from each other.
+    """
+    import optuna
+
+    state = int(np.random.SeedSequence([seed, history]).generate_state(1)[0])
+    return optuna.samplers.TPESampler(seed=state, multivariate=True, constant_liar=True)
+
+
+def trial_count(url: str) -> int:
+    """Trials of the tune's study in the storage at ``url`` (0 where there is none yet)."""
+
+    storage = _storage(url)
+    try:
+        study_id = storage.get_study_id_from_name(STUDY_NAME)
+    except KeyError:
+        return 0
+    return len(storage.get_all_trials(study_id, deepcopy=False))
+
+
+def quiet_optuna() -> None:
+    """Keep Optuna's per-trial log lines off stderr (the progress bar says what they would)."""
+    import optuna
+
+    optuna.logging.set_verbosity(optuna.logging.WARNING)
