@@ -14,7 +14,7 @@ response metrics are NaN with the reason (:func:`bench.metrics.evaluate`).
 The plant the harness steps is the *truth* of the episode: the runner builds every controller on the
 nominal plant and may hand the harness a perturbed copy (a scenario's model error). The disturbances
 of a real loop enter through :class:`Disturbances`, drawn before the episode from one generator per
-episode (:mod:`bench.scenario`), so that every controller meets the same noise and loads:
+episode (:mod:`scenarios.episodes`), so that every controller meets the same noise and loads:
 
 - measurement noise on the state the controller is given (the metrics use the true output);
 - a load (input) disturbance added to the applied input after the saturation, so that the command,
@@ -33,6 +33,17 @@ import numpy as np
 
 from controllers import STATUS_OK, Controller
 from plants import Plant
+from scenarios.disturbances import NO_DISTURBANCES, Disturbances
+
+__all__ = [
+    "DIVERGENCE_CEILING",
+    "DIVERGENCE_FACTOR",
+    "NO_DISTURBANCES",
+    "Disturbances",
+    "Trajectory",
+    "divergence_limit",
+    "simulate",
+]
 
 DIVERGENCE_FACTOR = 1e6
 """A state or output larger in magnitude than this many times the scale of the test condition
@@ -46,62 +57,6 @@ DIVERGENCE_CEILING = 1e150
 1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``).
 A test condition that itself lies beyond it is held only to twice its own magnitude (or to staying
 finite, where that overflows)."""
-
-
-@dataclass(frozen=True)
-class Disturbances:
-    """The random inputs of one episode, drawn before it starts; ``None`` turns a part off.
-
-    Per sample ``k``, the controller is given ``x_meas = x + (noise_abs + noise_rel |x|) * noise_z[k]``
-    (element-wise, ``x`` the true state), the plant receives ``u + load[k]`` where ``u`` is the
-    saturated command, and ``process[k]`` is added to the state after the update.
-    """
-
-    noise_z: np.ndarray | None = None
-    """Standard-normal draws of the measurement noise, shape (steps, n_x)."""
-    noise_abs: np.ndarray | None = None
-    """Absolute standard deviation of the measurement noise per state, shape (n_x,) (state units)."""
-    noise_rel: np.ndarray | None = None
-    """Standard deviation per state as a fraction of the true ``|x_k|``, shape (n_x,)."""
-    load: np.ndarray | None = None
-    """Input disturbance added after the saturation, shape (steps, n_u) (input units)."""
-    process: np.ndarray | None = None
-    """Process noise added to the state after each update, shape (steps, n_x) (state units)."""
-
-    def check(self, plant: Plant, steps: int) -> None:
-        """Refuse arrays of the wrong shape or with non-finite entries for ``plant`` and ``steps``."""
-        shapes = {
-            "noise_z": (steps, plant.n_x),
-            "noise_abs": (plant.n_x,),
-            "noise_rel": (plant.n_x,),
-            "load": (steps, plant.n_u),
-            "process": (steps, plant.n_x),
-        }
-        for name, shape in shapes.items():
-            value = getattr(self, name)
-            if value is None:
-                continue
-            if np.shape(value) != shape:
-                raise ValueError(f"Disturbances.{name} must have shape {shape}, got {np.shape(value)}")
-            if not np.all(np.isfinite(value)):
-                raise ValueError(f"Disturbances.{name} holds non-finite values")
-        if self.noise_z is not None and self.noise_abs is None and self.noise_rel is None:
-            raise ValueError("Disturbances.noise_z needs noise_abs or noise_rel (its standard deviations)")
-
-    def measured(self, x: np.ndarray, k: int) -> np.ndarray:
-        """The state the controller is given at sample ``k`` for the true state ``x`` (n_x,)."""
-        if self.noise_z is None:
-            return x
-        std = np.zeros_like(x)
-        if self.noise_abs is not None:
-            std = std + self.noise_abs
-        if self.noise_rel is not None:
-            std = std + self.noise_rel * np.abs(x)
-        return x + std * self.noise_z[k]
-
-
-NO_DISTURBANCES = Disturbances()
-"""An episode without noise or loads: the harness's arithmetic is then exactly the undisturbed loop's."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,23 @@
+"""Scenarios below the controllers: the data model (:mod:`scenarios.model`), the episodes a scenario
+draws (:mod:`scenarios.episodes`) and their disturbances (:mod:`scenarios.disturbances`).
+
+Imports run ``plants`` -> ``scenarios`` -> ``controllers`` -> ``bench``: evaluation (``bench robust``,
+``bench run --scenario``) and training under a scenario (``bench train --scenario``, the TD3
+trainers) draw episodes through the one :func:`draw_episodes`. The library of named scenarios is
+:mod:`bench.scenario`.
+"""
+
+from scenarios.disturbances import NO_DISTURBANCES, Disturbances
+from scenarios.episodes import COMPONENTS, Episode, draw_episodes, episode_generators
+from scenarios.model import Scenario, parse_scenario
+
+__all__ = [
+    "COMPONENTS",
+    "NO_DISTURBANCES",
+    "Disturbances",
+    "Episode",
+    "Scenario",
+    "draw_episodes",
+    "episode_generators",
+    "parse_scenario",
+]

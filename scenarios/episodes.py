@@ -1,0 +1,329 @@
+"""The episodes of a scenario: each episode's truth, initial state, reference and disturbances,
+drawn before any controller runs.
+
+Common random numbers: episode ``i`` of seed ``s`` draws from ``SeedSequence([s, i]).spawn(6)``, one
+generator per part of the scenario in the order truth, initial, reference, noise, load, process. A
+part draws only from its own generator, and the truth draws one uniform and one normal variate for
+every parameter of the plant whatever the scenario does with them. So enabling noise does not change
+the truths, narrowing one parameter's spread does not change another's draw, every controller gets
+the same :class:`Episode`, and a rerun is bit-identical.
+
+What needs the plant is checked here, before anything is drawn (parameter names, vector lengths) or
+on the first episode that shows it (a drawn truth the :class:`~plants.Plant` refuses, a reference no
+steady input inside the bounds can hold); the error names the scenario's file and key.
+"""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from common import validate
+from common.errors import ConfigError
+from common.limits import MAX_SEED, MAX_STEPS
+from plants import Plant, equilibrium
+from scenarios.disturbances import Disturbances
+
+if TYPE_CHECKING:
+    from scenarios.model import Box, LoadDisturbance, ParameterChange, Scenario
+
+__all__ = ["COMPONENTS", "Episode", "draw_episodes", "episode_generators"]
+
+COMPONENTS = ("truth", "initial", "reference", "noise", "load", "process")
+"""The parts of an episode with their own generator, in the order they are spawned."""
+_TIME_TOLERANCE = 1e-9
+"""Fraction of a sample by which ``k dt`` may fall short of a load's time and still count as
+``t >= time`` (``29 * 0.01`` is ``0.28999999999999998``: without it the step would come a sample late)."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """One episode of a scenario, shared by every controller (its arrays are read-only)."""
+
+    index: int
+    """Episode index ``i`` (with ``seed``, what the draws are derived from)."""
+    seed: int
+    """The run's seed ``s``; ``bench run --seed s --episode i`` replays the episode."""
+    truth: Plant
+    """The simulated plant: the nominal one with the drawn parameters (the nominal object itself
+    when the scenario changes no parameter)."""
+    x0: np.ndarray
+    """Initial state, shape (n_x,)."""
+    reference: np.ndarray
+    """Output reference, shape (n_y,)."""
+    disturbances: Disturbances
+    """Measurement noise, load and process noise (all fields None when the scenario has none)."""
+
+    def describe(self) -> dict[str, Any]:
+        """JSON-serialisable record: episode, seed, the truth's params, x0 and reference."""
+        return {
+            "episode": self.index,
+            "seed": self.seed,
+            "params": dict(self.truth.params),
+            "x0": self.x0.tolist(),
+            "reference": self.reference.tolist(),
+        }
+
+
+def episode_generators(seed: int, index: int) -> dict[str, np.random.Generator]:
+    """One generator per component (:data:`COMPONENTS`) for episode ``index`` of ``seed``."""
+    children = np.random.SeedSequence([seed, index]).spawn(len(COMPONENTS))
+    return {name: np.random.default_rng(child) for name, child in zip(COMPONENTS, children, strict=True)}
+
+
+def draw_episodes(
+    scenario: Scenario,
+    nominal: Plant,
+    steps: int,
+    *,
+    seed: int,
+    episodes: Sequence[int],
+    truth_overrides: Mapping[str, float] | None = None,
+) -> list[Episode]:
+    """The episodes ``episodes`` of ``scenario`` on the plant ``nominal``.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        The scenario; its override for ``nominal.name`` is applied here.
+    nominal : Plant
+        The nominal plant (with the run's overrides): the truth is derived from it, and the
+        initial state and reference default to its ``x0`` and ``y_ref``.
+    steps : int
+        Samples per episode: the length of the noise and load arrays, shape (steps, ...).
+    seed : int
+        The run's seed.
+    episodes : sequence of int
+        Distinct episode indices (>= 0), e.g. ``range(20)`` or ``[7]`` to replay one.
+    truth_overrides : mapping of str to float, optional
+        Parameters of the truth set to fixed values after the scenario's draws (a robustness grid).
+
+    Returns
+    -------
+    list of Episode
+        In the order of ``episodes``.
+
+    Raises
+    ------
+    ConfigError
+        An unknown parameter, a vector whose length fits neither one nor the plant's components, a
+        drawn truth the plant refuses, or a drawn reference that no steady input inside the bounds
+        can hold (the scenario's reference spread is too large for this plant).
+    """
+    steps = validate.integer(steps, "steps", low=1, high=MAX_STEPS)
+    seed = validate.seed(seed)
+    indices = _indices(episodes)
+    overrides = _truth_overrides(truth_overrides or {}, nominal)
+    drawer = _Drawer(scenario, nominal, steps, seed, overrides)
+    return [drawer.episode(index) for index in indices]
+
+
+def _indices(episodes: Sequence[int]) -> list[int]:
+    # Not validate.integer_list: its cap is for lists typed on a command line, not for range(N).
+    indices = [validate.integer(i, "episode index", low=0, high=MAX_SEED) for i in episodes]
+    if not indices:
+        raise ConfigError("episodes needs at least one episode index, got none")
+    repeated = sorted(i for i, count in Counter(indices).items() if count > 1)
+    if repeated:
+        raise ConfigError(f"episodes lists {', '.join(map(str, repeated))} more than once; give each once")
+    return indices
+
+
+def _truth_overrides(overrides: Mapping[str, float], nominal: Plant) -> dict[str, float]:
+    unknown = [name for name in overrides if name not in nominal.params]
+    if unknown:
+        raise ConfigError(
+            f"unknown parameter(s) {', '.join(map(repr, unknown))} of plant {nominal.name!r} to vary; "
+            f"valid: {', '.join(nominal.params) or '(none)'}"
+        )
+    return {name: validate.number(value, f"parameter {name}") for name, value in overrides.items()}
+
+
+def _read_only(array: np.ndarray) -> np.ndarray:
+    array.flags.writeable = False
+    return array
+
+
+class _Drawer:
+    """The scenario resolved for one plant and checked against it, ready to draw episodes."""
+
+    def __init__(
+        self, scenario: Scenario, nominal: Plant, steps: int, seed: int, overrides: Mapping[str, float]
+    ) -> None:
+        self.nominal, self.steps, self.seed, self.overrides = nominal, steps, seed, overrides
+        self.plan = scenario.for_plant(nominal.name)
+        given = scenario.plants[nominal.name].given if nominal.name in scenario.plants else frozenset()
+        # A key in messages says where it was set: in the section itself or in the plant's override.
+        self.keys = {name: f"plants.{nominal.name}.{name}" if name in given else name for name in COMPONENTS}
+        self.where = f"scenario file {scenario.source}" if scenario.source else f"scenario {scenario.name!r}"
+        self.feasible: set[tuple[float, ...]] = set()
+        try:
+            self.changes = self._changes()
+            self._check_lengths()
+        except ConfigError as exc:
+            raise ConfigError(f"{self.where}: {exc}") from None
+
+    # -- checks against the plant ---------------------------------------------------------------
+    def _changes(self) -> dict[str, ParameterChange]:
+        """The change of each plant parameter ("*" filled in; a named entry wins)."""
+        params, truth = list(self.nominal.params), self.plan.truth
+        unknown = [name for name in truth if name != "*" and name not in params]
+        if unknown:
+            raise ConfigError(
+                f"{self.keys['truth']}.{unknown[0]}: plant {self.nominal.name!r} has no parameter "
+                f'{unknown[0]!r}; valid: {", ".join(params) or "(none)"}, or "*" for every one'
+            )
+        wildcard = truth.get("*")
+        picked = {name: truth.get(name, wildcard) for name in params}
+        return {name: change for name, change in picked.items() if change is not None}
+
+    def _check_lengths(self) -> None:
+        plant, plan = self.nominal, self.plan
+        vectors: list[tuple[tuple[float, ...] | None, str, tuple[str, ...]]] = []
+        for name, box in (("initial", plan.initial), ("reference", plan.reference)):
+            names = plant.state_names if name == "initial" else plant.output_names
+            if box is not None:
+                vectors += [(box.center, f"{self.keys[name]}.center", names)]
+                vectors += [(box.spread, f"{self.keys[name]}.spread", names)]
+        if plan.noise is not None:
+            vectors.append((plan.noise.std, f"{self.keys['noise']}.std", plant.state_names))
+        if plan.process is not None:
+            vectors.append((plan.process.std, f"{self.keys['process']}.std", plant.state_names))
+        if plan.load is not None:
+            vectors.append((plan.load.size, f"{self.keys['load']}.size", plant.input_names))
+        for values, key, names in vectors:
+            if values is not None:
+                self._broadcast(values, key, names)
+
+    def _broadcast(self, values: tuple[float, ...], key: str, names: tuple[str, ...]) -> np.ndarray:
+        if len(values) not in (1, len(names)):
+            raise ConfigError(
+                f"{key} has {len(values)} entries; plant {self.nominal.name!r} has {len(names)} "
+                f"({', '.join(names)}): give one value for all or one per component"
+            )
+        return np.broadcast_to(np.asarray(values, dtype=float), (len(names),)).copy()
+
+    # -- one episode ------------------------------------------------------------------------------
+    def episode(self, index: int) -> Episode:
+        rng = episode_generators(self.seed, index)
+        plant, plan = self.nominal, self.plan
+        truth = self._truth(rng["truth"], index)
+        x0 = self._vector(plan.initial, plant.x0, plant.state_names, rng["initial"], "initial")
+        reference = self._vector(
+            plan.reference, plant.y_ref, plant.output_names, rng["reference"], "reference"
+        )
+        if plan.reference is not None:
+            self._check_reference(reference, index)
+        fields = {**self._noise(rng["noise"]), "load": self._load(rng["load"])}
+        if plan.process is not None and plan.process.drawn:
+            std = self._broadcast(plan.process.std, "", plant.state_names)
+            fields["process"] = std * rng["process"].standard_normal((self.steps, plant.n_x))
+        disturbances = Disturbances(**{k: v if v is None else _read_only(v) for k, v in fields.items()})
+        try:
+            disturbances.check(plant, self.steps)
+        except ValueError as exc:  # sizes that overflow float64 when scaled
+            raise ConfigError(f"{self.where}: episode {index}: disturbances not finite ({exc})") from None
+        return Episode(index, self.seed, truth, _read_only(x0), _read_only(reference), disturbances)
+
+    def _truth(self, rng: np.random.Generator, index: int) -> Plant:
+        params = self.nominal.params
+        u, z = rng.uniform(-1.0, 1.0, len(params)), rng.standard_normal(len(params))
+        position = {name: j for j, name in enumerate(params)}
+        values = {
+            name: change.apply(params[name], float(u[position[name]]), float(z[position[name]]))
+            for name, change in self.changes.items()
+        }
+        values.update(self.overrides)
+        if not values:
+            return self.nominal
+        try:
+            return self.nominal.with_params(**values)
+        except ConfigError as exc:
+            raise ConfigError(self._bad_truth(values, index, exc)) from None
+
+    def _bad_truth(self, values: Mapping[str, float], index: int, exc: ConfigError) -> str:
+        nominal = self.nominal.params
+        flipped = [n for n, v in values.items() if v == 0 or np.sign(v) != np.sign(nominal[n])]
+        culprits = flipped or list(values)
+        drawn = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in culprits)
+        return (
+            f"{self.where}: episode {index} (seed {self.seed}) draws {drawn}, which plant "
+            f"{self.nominal.name!r} refuses ({exc}); narrow the spread in {self.keys['truth']}"
+        )
+
+    def _vector(
+        self,
+        box: Box | None,
+        default: tuple[float, ...],
+        names: tuple[str, ...],
+        rng: np.random.Generator,
+        part: str,
+    ) -> np.ndarray:
+        if box is None:
+            return np.asarray(default, dtype=float)
+        center = np.asarray(default if box.center is None else self._broadcast(box.center, "", names), float)
+        spread = self._broadcast(box.spread, "", names)
+        with np.errstate(over="ignore"):
+            drawn = center + spread * rng.uniform(-1.0, 1.0, len(names))
+        if not np.all(np.isfinite(drawn)):
+            raise ConfigError(f"{self.where}: {self.keys[part]}: center + spread overflows: {drawn.tolist()}")
+        return drawn
+
+    def _check_reference(self, reference: np.ndarray, index: int) -> None:
+        """Refuse a reference the nominal plant cannot hold with an input inside its bounds."""
+        key = tuple(reference.tolist())
+        if key in self.feasible:
+            return
+        plant, (low, high) = self.nominal, self.nominal.bounds
+        too_far = (
+            f"the scenario's reference spread ({self.keys['reference']}) is too large for {plant.name!r}"
+        )
+        try:
+            _, u_ss = equilibrium(plant, reference)
+        except ConfigError as exc:
+            raise ConfigError(
+                f"{self.where}: episode {index}'s reference r = {list(key)} has no steady state ({exc}): "
+                f"{too_far}"
+            ) from None
+        outside = (u_ss < low) | (u_ss > high)
+        if np.any(outside):
+            j = int(np.argmax(outside))
+            raise ConfigError(
+                f"{self.where}: episode {index}'s reference r = {list(key)} needs the steady input "
+                f"{plant.input_names[j]} = {u_ss[j]:.6g}, outside the bounds [{low[j]:g}, {high[j]:g}]: "
+                f"{too_far}"
+            )
+        self.feasible.add(key)
+
+    def _noise(self, rng: np.random.Generator) -> dict[str, np.ndarray | None]:
+        noise = self.plan.noise
+        if noise is None or not noise.drawn:
+            return {}
+        std = self._broadcast(noise.std, "", self.nominal.state_names)
+        z = rng.standard_normal((self.steps, self.nominal.n_x))
+        return {"noise_z": z, "noise_rel" if noise.relative else "noise_abs": std}
+
+    def _load(self, rng: np.random.Generator) -> np.ndarray | None:
+        load: LoadDisturbance | None = self.plan.load
+        if load is None or not any(load.size):
+            return None
+        plant = self.nominal
+        size = self._broadcast(load.size, "", plant.input_names)
+        if load.relative:
+            low, high = plant.bounds
+            size = size * np.maximum(np.abs(low), np.abs(high))
+        if load.kind == "white":
+            return size * rng.standard_normal((self.steps, plant.n_u))
+        t = np.arange(self.steps) * plant.dt
+        acting = t >= load.time - _TIME_TOLERANCE * plant.dt
+        if load.kind == "step":
+            return np.where(acting[:, None], size, 0.0)
+        out = np.zeros((self.steps, plant.n_u))
+        if np.any(acting):
+            with np.errstate(over="ignore"):
+                out[int(np.argmax(acting))] = size / plant.dt
+        return out
