@@ -113,6 +113,13 @@ def _parser() -> argparse.ArgumentParser:
     )
     train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
     train.add_argument(
+        "--scenario",
+        default=None,
+        help="train under a scenario (domain randomisation): a library name (see `bench list`) or a .toml "
+        "path; each training episode draws its truth, start, reference and disturbances from it (the "
+        "design name gets +<scenario>); default: the nominal plant",
+    )
+    train.add_argument(
         "--store",
         type=_path,
         default=None,
@@ -394,6 +401,7 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             overrides=args.overrides,
             trainer=args.trainer,
             label=args.label,
+            scenario=args.scenario,
         )
         for seed in parse_seeds(args.seed, "--seed")
     ]

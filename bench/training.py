@@ -1,5 +1,5 @@
-"""``bench train``: train TD3 agents of one configuration (any plant, K and weights, or a paper preset)
-and put them in the model store with provenance."""
+"""``bench train``: train TD3 agents of one configuration (any plant, K and weights, or a paper preset,
+on the nominal plant or under a scenario) and put them in the model store with provenance."""
 
 from __future__ import annotations
 
@@ -19,6 +19,7 @@ from bench.config import (
     parse_value,
     split_assignment,
 )
+from bench.scenario import load_scenario
 from common import validate
 from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.agent import (
@@ -28,6 +29,7 @@ from controllers.td3.agent import (
     design_name,
     episode_rule,
     from_preset,
+    scenario_field,
 )
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
@@ -146,6 +148,7 @@ def resolve_training(
     overrides: Sequence[str] = (),
     trainer: str = "sb3",
     label: str | None = None,
+    scenario: str | None = None,
 ) -> TrainRequest:
     """Validate a training request.
 
@@ -154,7 +157,10 @@ def resolve_training(
     :class:`~controllers.td3.settings.TD3Hyperparameters` field (``actor_lr=3e-4``). Without
     ``preset`` the configuration starts from :func:`~controllers.td3.agent.default_config` at the
     plant's default K; with one, from the preset's. The label's name is ``label``, else the preset's
-    where the reward and episode rule are the preset's, else ``k<K>-<hash>``.
+    where the reward and episode rule are the preset's, else ``k<K>-<hash>``; with ``scenario`` (a
+    library name or a ``.toml`` path, :func:`bench.scenario.load_scenario`) the agent trains under it
+    (domain randomisation, :attr:`~controllers.td3.agent.AgentConfig.scenario`) and its design name
+    ends in ``+<scenario>``.
     """
     base = make_plant(plant)
     if preset is not None:
@@ -166,6 +172,10 @@ def resolve_training(
     changes = _parse_changes(overrides)
     resolved = apply_plant_overrides(base, changes.plant)
     config = build_config(resolved, preset, changes, seed=seed, steps=steps, threads=threads, trainer=trainer)
+    if scenario is not None:
+        chosen = load_scenario(validate.text(scenario, "--scenario"))
+        config = dataclasses.replace(config, scenario=scenario_field(chosen, resolved.name))
+        config.training_draws(resolved)  # a scenario this plant cannot draw is refused before training
     key = key_of(config, design_name(config, label=label, preset=preset))
     target = ModelStore(store) if store else ModelStore()
     target.require_writable()  # before the training, not when it saves

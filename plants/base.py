@@ -228,13 +228,16 @@ class Plant:
         xs, us = _components(x, self.n_x, "x"), _components(u, self.n_u, "u")
         return _stack(self.rhs(xs, us, self.params, NUMPY))
 
-    def step(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    def step(self, x: np.ndarray, u: np.ndarray, params: Mapping[str, Any] | None = None) -> np.ndarray:
         """Discrete update over one sample ``dt`` with ``u`` held; shapes as :meth:`f`.
 
-        ``u`` is used as given: saturate it first (the harness does).
+        ``u`` is used as given: saturate it first (the harness does). ``params`` replaces
+        :attr:`params` for this update, with values that broadcast against the batch: arrays of shape
+        (B,) for states (B, n_x) give every row its own parameters (a population trained on
+        per-agent truths); they are not validated here.
         """
         xs, us = _components(x, self.n_x, "x"), _components(u, self.n_u, "u")
-        return _stack(self._update(xs, us, NUMPY))
+        return _stack(self._update(xs, us, NUMPY, self.params if params is None else params))
 
     def output(self, x: np.ndarray) -> np.ndarray:
         """Output map; ``x`` of shape (..., n_x) -> (..., n_y)."""
@@ -245,10 +248,13 @@ class Plant:
         e = np.asarray(y_ref, dtype=float) - np.asarray(y, dtype=float)
         return np.where(self.angle_outputs, wrap_angle(e), e)
 
-    def _update(self, xs: Components, us: Components, ops: Ops) -> Sequence[Any]:
+    def _update(
+        self, xs: Components, us: Components, ops: Ops, params: Mapping[str, Any] | None = None
+    ) -> Sequence[Any]:
+        p = self.params if params is None else params
         if self.update_rule is not None:
-            return self.update_rule(xs, us, self.params, self.dt, ops)
-        return INTEGRATORS[self.integrator](self.rhs, xs, us, self.params, self.dt, ops)
+            return self.update_rule(xs, us, p, self.dt, ops)
+        return INTEGRATORS[self.integrator](self.rhs, xs, us, p, self.dt, ops)
 
     # -- symbolic evaluation ------------------------------------------------------------------------
     def symbolic(self, sym: str = "SX") -> SymbolicModel:

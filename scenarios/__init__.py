@@ -8,12 +8,14 @@ trainers) draw episodes through the one :func:`draw_episodes`. The library of na
 """
 
 from scenarios.disturbances import NO_DISTURBANCES, Disturbances
-from scenarios.episodes import COMPONENTS, Episode, draw_episodes, episode_generators
+from scenarios.episodes import COMPONENTS, EVALUATION, TRAINING, Episode, draw_episodes, episode_generators
 from scenarios.model import Scenario, parse_scenario
 
 __all__ = [
     "COMPONENTS",
+    "EVALUATION",
     "NO_DISTURBANCES",
+    "TRAINING",
     "Disturbances",
     "Episode",
     "Scenario",

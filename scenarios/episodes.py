@@ -31,10 +31,17 @@ from scenarios.disturbances import Disturbances
 if TYPE_CHECKING:
     from scenarios.model import Box, LoadDisturbance, ParameterChange, Scenario
 
-__all__ = ["COMPONENTS", "Episode", "draw_episodes", "episode_generators"]
+__all__ = ["COMPONENTS", "EVALUATION", "TRAINING", "Episode", "draw_episodes", "episode_generators"]
 
 COMPONENTS = ("truth", "initial", "reference", "noise", "load", "process")
 """The parts of an episode with their own generator, in the order they are spawned."""
+EVALUATION = 0
+"""The stream of evaluation episodes (``bench run``, ``bench robust``): ``SeedSequence([s, i])``."""
+TRAINING = 1
+"""The stream of training episodes (``bench train --scenario``): episode ``e`` of an agent of seed
+``s`` draws from ``SeedSequence([s, e, 1])``. SeedSequence mixes a missing entropy word as 0, so
+``[s, i]`` is ``[s, i, 0]``: the two streams differ in their entropy for every seed and index, and a
+training episode never repeats an evaluation episode."""
 _TIME_TOLERANCE = 1e-9
 """Fraction of a sample by which ``k dt`` may fall short of a load's time and still count as
 ``t >= time`` (``29 * 0.01`` is ``0.28999999999999998``: without it the step would come a sample late)."""
@@ -69,9 +76,11 @@ class Episode:
         }
 
 
-def episode_generators(seed: int, index: int) -> dict[str, np.random.Generator]:
-    """One generator per component (:data:`COMPONENTS`) for episode ``index`` of ``seed``."""
-    children = np.random.SeedSequence([seed, index]).spawn(len(COMPONENTS))
+def episode_generators(seed: int, index: int, stream: int = EVALUATION) -> dict[str, np.random.Generator]:
+    """One generator per component (:data:`COMPONENTS`) for episode ``index`` of ``seed`` in
+    ``stream`` (:data:`EVALUATION` or :data:`TRAINING`)."""
+    entropy = [seed, index] if stream == EVALUATION else [seed, index, stream]
+    children = np.random.SeedSequence(entropy).spawn(len(COMPONENTS))
     return {name: np.random.default_rng(child) for name, child in zip(COMPONENTS, children, strict=True)}
 
 
@@ -83,6 +92,7 @@ def draw_episodes(
     seed: int,
     episodes: Sequence[int],
     truth_overrides: Mapping[str, float] | None = None,
+    stream: int = EVALUATION,
 ) -> list[Episode]:
     """The episodes ``episodes`` of ``scenario`` on the plant ``nominal``.
 
@@ -101,6 +111,8 @@ def draw_episodes(
         Distinct episode indices (>= 0), e.g. ``range(20)`` or ``[7]`` to replay one.
     truth_overrides : mapping of str to float, optional
         Parameters of the truth set to fixed values after the scenario's draws (a robustness grid).
+    stream : int
+        :data:`EVALUATION` (default) or :data:`TRAINING`: which family of episodes is drawn.
 
     Returns
     -------
@@ -118,7 +130,11 @@ def draw_episodes(
     seed = validate.seed(seed)
     indices = _indices(episodes)
     overrides = _truth_overrides(truth_overrides or {}, nominal)
-    drawer = _Drawer(scenario, nominal, steps, seed, overrides)
+    if stream not in (EVALUATION, TRAINING):
+        raise ConfigError(
+            f"stream must be EVALUATION ({EVALUATION}) or TRAINING ({TRAINING}), got {stream!r}"
+        )
+    drawer = _Drawer(scenario, nominal, steps, seed, overrides, stream)
     return [drawer.episode(index) for index in indices]
 
 
@@ -152,9 +168,16 @@ class _Drawer:
     """The scenario resolved for one plant and checked against it, ready to draw episodes."""
 
     def __init__(
-        self, scenario: Scenario, nominal: Plant, steps: int, seed: int, overrides: Mapping[str, float]
+        self,
+        scenario: Scenario,
+        nominal: Plant,
+        steps: int,
+        seed: int,
+        overrides: Mapping[str, float],
+        stream: int = EVALUATION,
     ) -> None:
         self.nominal, self.steps, self.seed, self.overrides = nominal, steps, seed, overrides
+        self.stream = stream
         self.plan = scenario.for_plant(nominal.name)
         given = scenario.plants[nominal.name].given if nominal.name in scenario.plants else frozenset()
         # A key in messages says where it was set: in the section itself or in the plant's override.
@@ -209,7 +232,7 @@ class _Drawer:
 
     # -- one episode ------------------------------------------------------------------------------
     def episode(self, index: int) -> Episode:
-        rng = episode_generators(self.seed, index)
+        rng = episode_generators(self.seed, index, self.stream)
         plant, plan = self.nominal, self.plan
         truth = self._truth(rng["truth"], index)
         x0 = self._vector(plan.initial, plant.x0, plant.state_names, rng["initial"], "initial")

@@ -8,6 +8,7 @@ import json
 
 import pytest
 
+from bench.scenario import load_scenario
 from controllers.td3.agent import (
     AgentConfig,
     default_config,
@@ -16,7 +17,7 @@ from controllers.td3.agent import (
 )
 from controllers.td3.env import EnvSettings, RewardWeights
 from controllers.td3.identity import flat
-from plants import ConfigError, make_plant
+from plants import make_plant
 
 
 def _base() -> AgentConfig:
@@ -51,7 +52,7 @@ CHANGES = {
     "episode.init_high": lambda c: _replace(episode=EnvSettings(200, True, None, (0.5,)))(c),
     "episode.x0": _replace(x0=(0.5,)),
     "episode.y_ref": _replace(y_ref=(0.25,)),
-    "scenario": _replace(scenario={"name": "mismatch"}),
+    "scenario": lambda c: _replace(scenario=load_scenario("mismatch").to_dict())(c),
     **{
         f"hyper.{name}": (lambda n, v: lambda c: _replace(hyper=dataclasses.replace(c.hyper, **{n: v}))(c))(
             name, value
@@ -114,9 +115,14 @@ def test_the_documented_defaults():
     assert pendulum.episode.random_init and pendulum.episode.init_high == (3.141592653589793, 1.0)
 
 
-def test_a_configuration_with_a_training_scenario_is_not_trained_on_the_nominal_plant():
-    from controllers.td3.population import train_population
-
-    config = dataclasses.replace(_base(), scenario={"name": "mismatch"}, trainer="population")
-    with pytest.raises(ConfigError, match="nominal plant only"):
-        train_population([config])
+def test_the_training_scenario_is_hashed_by_its_content_not_its_name_or_file():
+    mismatch = load_scenario("mismatch")
+    base = dataclasses.replace(_base(), scenario=mismatch.to_dict())
+    assert base.scenario is not None and "source" not in base.scenario  # a file's place is not content
+    moved = dataclasses.replace(mismatch, source="elsewhere/mismatch.toml")
+    assert dataclasses.replace(_base(), scenario=moved.to_dict()).hash() == base.hash()
+    wider = {**mismatch.to_dict(), "truth": {"*": {"distribution": "uniform", "spread": 0.31}}}
+    assert dataclasses.replace(_base(), scenario=wider).hash() != base.hash()
+    # A scenario that changes nothing is the nominal plant: the nominal configuration, its hash.
+    assert dataclasses.replace(_base(), scenario=load_scenario("nominal").to_dict()).scenario is None
+    assert from_dict(json.loads(json.dumps(base.to_dict()))).hash() == base.hash()

@@ -21,7 +21,7 @@ import dataclasses
 import json
 import math
 import re
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -31,11 +31,13 @@ from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.settings import TD3_TRAINERS
-from controllers.td3.env import EnvSettings, RewardWeights, initial_state_box
+from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash
 from controllers.td3.presets import Preset, get_preset, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
 from plants import Plant, make_plant
+from scenarios.episodes import TRAINING, Episode, draw_episodes
+from scenarios.model import Scenario, parse_scenario
 
 DEFAULT_TOTAL_STEPS = 150_000
 """Training steps of a configuration not made from a preset: the paper's budget on its linear
@@ -55,6 +57,20 @@ DEFAULTS_DOC = (
 """The defaults of :func:`default_config`, in words (``bench train --help`` and the README)."""
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
 """A design name (the first part of a label): a folder name, 1 to 64 characters."""
+
+
+def scenario_field(scenario: Scenario, plant_name: str) -> dict[str, Any] | None:
+    """The :attr:`AgentConfig.scenario` of a training under ``scenario`` on the plant ``plant_name``:
+    the scenario resolved for the plant, as JSON types, without its ``source``; ``None`` where it
+    changes nothing (no parameter change, no section drawn or set: the nominal plant)."""
+    resolved = scenario.for_plant(plant_name)
+    data = resolved.to_dict()
+    data.pop("source")
+    if not resolved.truth and all(
+        data[name] is None for name in ("initial", "reference", "noise", "load", "process")
+    ):
+        return None
+    return json.loads(json.dumps(data))
 
 
 def default_episode_steps(K: float, dt: float) -> int:
@@ -116,8 +132,12 @@ class AgentConfig:
     threads: int = 1
     """Torch threads during training (the count changes the bits)."""
     scenario: Mapping[str, Any] | None = None
-    """The training scenario (domain randomisation); ``None``: the nominal plant. Hashed as ``null``
-    today, so configurations trained under a scenario later get other hashes and these keep theirs."""
+    """The training scenario (domain randomisation): :meth:`scenarios.model.Scenario.to_dict` of the
+    scenario resolved for the plant, without its ``source`` (a file's place is not its content), so
+    the hash covers what the scenario does, not only its name; ``None``: the nominal plant (hashed as
+    ``null``, so the agents trained before scenarios keep their hashes). Each training episode ``e``
+    draws its truth, start, reference and disturbances from the scenario's training stream
+    (:data:`scenarios.episodes.TRAINING`) of ``seed`` (:meth:`training_episodes`)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -138,22 +158,53 @@ class AgentConfig:
         set_(self, "trainer", validate.choice(self.trainer, "--trainer", TD3_TRAINERS))
         set_(self, "threads", validate.integer(self.threads, "threads", low=1, high=MAX_THREADS))
         if self.scenario is not None:
-            set_(self, "scenario", json.loads(json.dumps(dict(self.scenario))))
+            if not isinstance(self.scenario, Mapping):
+                raise ConfigError(f"scenario must be a mapping or None, got {type(self.scenario).__name__}")
+            data = {k: v for k, v in self.scenario.items() if k != "source"}  # to_dict()'s, if given
+            parsed = parse_scenario(data, source="(the agent's training scenario)")
+            set_(self, "scenario", scenario_field(parsed, self.plant_name))
 
-    def require_nominal(self) -> None:
-        """Refuse to train a configuration with a training scenario: the trainers train on the
-        nominal plant only (training under a scenario is issue 10, part 2).
+    def training_scenario(self) -> Scenario | None:
+        """The training scenario as a :class:`~scenarios.model.Scenario`, or ``None`` (nominal)."""
+        if self.scenario is None:
+            return None
+        return parse_scenario(dict(self.scenario), source=f"the training scenario {self.scenario['name']!r}")
+
+    def training_episodes(self, plant: Plant, episodes: Sequence[int]) -> list[Episode]:
+        """The training episodes ``episodes`` of this configuration on ``plant`` (its training plant):
+        :func:`scenarios.episodes.draw_episodes` of the training scenario, ``episode_steps + 1``
+        samples and ``seed``, in the :data:`~scenarios.episodes.TRAINING` stream.
 
         Raises
         ------
         ConfigError
-            If ``scenario`` is not ``None``.
+            Without a training scenario, or where the scenario cannot be drawn for the plant.
         """
-        if self.scenario is not None:
-            raise ConfigError(
-                f"this trainer trains on the nominal plant only; the configuration asks for the training "
-                f"scenario {self.scenario} (training under a scenario is issue 10, part 2)"
-            )
+        scenario = self.training_scenario()
+        if scenario is None:
+            raise ConfigError("this configuration has no training scenario to draw episodes from")
+        return self._draw(scenario, plant, episodes)
+
+    def _draw(self, scenario: Scenario, plant: Plant, episodes: Sequence[int]) -> list[Episode]:
+        # One sample more than the episode's steps: the observation after the last action is measured.
+        steps = self.episode.episode_steps + 1
+        return draw_episodes(scenario, plant, steps, seed=self.seed, episodes=episodes, stream=TRAINING)
+
+    def training_draws(self, plant: Plant) -> TrainingDraws | None:
+        """How the training episodes on ``plant`` are drawn (:class:`~controllers.td3.env.TrainingDraws`),
+        or ``None`` without a training scenario. The first episode is drawn here, so a scenario that
+        cannot be drawn for the plant is refused before the training starts."""
+        scenario = self.training_scenario()
+        if scenario is None:
+            return None
+        self._draw(scenario, plant, [0])
+
+        def draw(index: int) -> Episode:
+            return self._draw(scenario, plant, [index])[0]
+
+        return TrainingDraws(
+            draw, start=scenario.initial is not None, reference=scenario.reference is not None
+        )
 
     @property
     def plant_name(self) -> str:
@@ -221,7 +272,7 @@ class AgentConfig:
 
     def preset_name(self) -> str | None:
         """The preset whose reward and episode rule these are (on this plant, with any
-        hyperparameters), if any."""
+        hyperparameters and training scenario), if any."""
         try:
             plant = self.build_plant()
         except ConfigError:
@@ -230,7 +281,7 @@ class AgentConfig:
             if preset.plant != self.plant_name:
                 continue
             made = from_preset(plant, preset, seed=self.seed, trainer=self.trainer, hyper=self.hyper)
-            if made.design_hash() == self.design_hash():
+            if made.design_hash() == dataclasses.replace(self, scenario=None).design_hash():
                 return preset.name
         return None
 
@@ -390,19 +441,38 @@ def check_name(name: str, *, preset: str | None = None) -> str:
 
 
 def design_name(config: AgentConfig, *, label: str | None = None, preset: str | None = None) -> str:
-    """The first part of the agent's label: ``label`` if given, the preset's name where the design is
-    the preset's, else ``k<K>-<first 8 hex digits of the design hash>``."""
+    """The first part of the agent's label: ``label`` if given; else the preset's name where the
+    design is the preset's, or ``k<K>-<first 8 hex digits of the design hash>``, followed by
+    ``+<scenario>`` for an agent trained under a scenario (``table1-1+mismatch``), so that it never
+    shares a name with the nominal agent of the same design.
+
+    Raises
+    ------
+    ConfigError
+        If ``label`` is not a valid name, or the scenario's name makes an invalid one (give a label).
+    """
     if label is not None:
         return check_name(label, preset=preset)
     if preset is not None and config.preset_name() == preset:
-        return preset
-    return f"k{config.K:g}-{config.design_hash()[:8]}"
+        name = preset
+    else:
+        name = f"k{config.K:g}-{config.design_hash()[:8]}"
+    if config.scenario is None:
+        return name
+    name = f"{name}+{config.scenario['name']}"
+    if not NAME_PATTERN.fullmatch(name):
+        raise ConfigError(
+            f"the design name {name!r} (with the training scenario's name) is not a valid label; give one "
+            "with --label (1 to 64 letters, digits, '.', '_', '+' or '-')"
+        )
+    return name
 
 
 def default_length(name: str) -> int:
     """The training length an agent of design ``name`` has without ``-steps<N>`` in its label: the
-    preset's budget for a preset's name, :data:`DEFAULT_TOTAL_STEPS` otherwise."""
-    preset = presets().get(name)
+    preset's budget for a preset's name (also as ``<preset>+<scenario>``), :data:`DEFAULT_TOTAL_STEPS`
+    otherwise."""
+    preset = presets().get(name.partition("+")[0])  # a preset's design trained under a scenario too
     return DEFAULT_TOTAL_STEPS if preset is None else preset.total_steps
 
 

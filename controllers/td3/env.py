@@ -16,7 +16,7 @@ policy is trained on exactly the system it is tested on.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -28,6 +28,7 @@ from common import validate
 from common.limits import MAX_STEPS
 from controllers.base import Feedforward
 from plants import ConfigError, Plant, make_plant, wrap_angle
+from scenarios.episodes import Episode
 
 ENV_ID = "ResponseShaping-v0"
 """Gymnasium id under which :func:`register_env` registers :class:`ResponseShapingEnv`."""
@@ -90,6 +91,26 @@ class EnvSettings:
                 raise ConfigError(f"need init_low <= init_high entry by entry, got {low} and {high}")
         object.__setattr__(self, "init_low", low)
         object.__setattr__(self, "init_high", high)
+
+
+@dataclass(frozen=True)
+class TrainingDraws:
+    """The episodes of a training under a scenario (domain randomisation), and which of their parts
+    replace the configuration's episode rule (:meth:`~controllers.td3.agent.AgentConfig.training_draws`).
+
+    Episode ``e`` trains on its drawn truth (the plant stepped with the drawn parameters), with its
+    measurement noise on the state the agent observes, its load added to the saturated input and its
+    process noise added after each update, exactly as :func:`bench.harness.simulate` applies them.
+    The reward scores the true state (the metrics of an evaluation do too). The episodes hold one
+    sample more than the episode's steps, so that the observation after the last action is measured.
+    """
+
+    draw: Callable[[int], Episode]
+    """Training episode index (0, 1, ...) -> its episode."""
+    start: bool
+    """Whether the scenario draws the initial state (``[initial]``); else the episode rule's start."""
+    reference: bool
+    """Whether the scenario draws the reference (``[reference]``); else the configuration's."""
 
 
 def initial_state_box(plant: Plant, settings: EnvSettings) -> tuple[np.ndarray, np.ndarray]:
@@ -229,9 +250,9 @@ class BatchErrorObserver:
     """The observation of :class:`ErrorObserver` for a batch of B agents on one plant, each with its K.
 
     The batch axis leads: states (B, n_x), observations (B, observation_size). The reference (n_y,)
-    is shared by the batch. Every quantity is computed element by element exactly as a single
-    :class:`ErrorObserver` computes it (which delegates here with B = 1), so row ``b`` is
-    bit-identical to the observation of agent ``b`` alone.
+    is shared by the batch, or given per agent (B, n_y). Every quantity is computed element by
+    element exactly as a single :class:`ErrorObserver` computes it (which delegates here with
+    B = 1), so row ``b`` is bit-identical to the observation of agent ``b`` alone.
 
     Parameters
     ----------
@@ -281,10 +302,11 @@ class BatchErrorObserver:
 
     def target(self, r: np.ndarray) -> np.ndarray:
         """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
-        return self._steady.steady_state(self._reference(r))[0].copy()
+        return self._steady.steady_state(self._reference(r, rows=False))[0].copy()
 
     def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """First observations at ``x`` (B, n_x) for ``r`` (n_y,), with ``e' = 0``; see :meth:`observe`."""
+        """First observations at ``x`` (B, n_x) for ``r`` (n_y,) or (B, n_y), with ``e' = 0``; see
+        :meth:`observe`."""
         r = self._reference(r)
         self._e_prev = self.plant.error(r, self.plant.output(self._states(x)))
         return self.observe(x, r, out)
@@ -295,7 +317,8 @@ class BatchErrorObserver:
         Parameters
         ----------
         x : ndarray, shape (B, n_x)
-        r : ndarray, shape (n_y,)
+        r : ndarray, shape (n_y,) or (B, n_y)
+            The reference of the batch, or one per agent.
         out : ndarray, shape (B, observation_size), optional
             Where to write the observations (any float dtype and strides, e.g. a view into a replay
             row); a new float32 array if omitted.
@@ -335,16 +358,21 @@ class BatchErrorObserver:
             raise ValueError(f"states must have shape ({self.batch_size}, {self.plant.n_x}), got {x.shape}")
         return x
 
-    def _reference(self, r: np.ndarray) -> np.ndarray:
+    def _reference(self, r: np.ndarray, rows: bool = True) -> np.ndarray:
         r = np.asarray(r, dtype=float)
-        if r.shape != (self.plant.n_y,):
-            raise ValueError(f"reference must have shape ({self.plant.n_y},), got {r.shape}")
+        shapes = [(self.plant.n_y,), (self.batch_size, self.plant.n_y)] if rows else [(self.plant.n_y,)]
+        if r.shape not in shapes:
+            raise ValueError(f"reference must have shape {' or '.join(map(str, shapes))}, got {r.shape}")
         return r
 
     def _template_for(self, r: np.ndarray) -> np.ndarray:
         # Everything but phi(x) and m depends on r only; rebuild it when the reference changes.
         if self._template_r is None or not np.array_equal(r, self._template_r):
-            self._write_features(self._template, self.target(r)[None, :], offset=self._n_f)
+            if r.ndim == 1:
+                targets = self.target(r)[None, :]
+            else:  # one reference per agent (training under a scenario with a reference box)
+                targets = np.stack([self.target(row) for row in r])
+            self._write_features(self._template, targets, offset=self._n_f)
             self._template_r = r.copy()
         return self._template
 
@@ -455,6 +483,10 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         Episode length and initial-state distribution.
     reference : sequence of float, shape (n_y,), optional
         Constant output reference; the plant's ``y_ref`` if omitted.
+    draws : TrainingDraws, optional
+        Train under a scenario: episode ``e`` (counted from the first reset) runs on the truth,
+        start, reference and disturbances that ``draws`` gives it; the infos of its last step carry
+        ``truth``, the drawn parameters.
 
     Notes
     -----
@@ -469,6 +501,7 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         reward: RewardWeights | None = None,
         settings: EnvSettings | None = None,
         reference: Sequence[float] | None = None,
+        draws: TrainingDraws | None = None,
     ) -> None:
         self.plant = make_plant(plant) if isinstance(plant, str) else plant
         if not isinstance(self.plant, Plant):
@@ -491,6 +524,11 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._reference = self._default_reference
         self._x = np.asarray(p.x0, dtype=float)
         self._k = 0
+        self._draws, self._episodes = draws, 0
+        self._episode: Episode | None = None
+        # Without noise the scored state is the observed one; with it, the reward is of the true state.
+        self._scored = self.observer
+        self._true_observer = None if draws is None else ErrorObserver(p, self.weights.K)
 
     @property
     def state(self) -> np.ndarray:
@@ -511,17 +549,34 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         unknown = sorted(set(options) - {"x0", "reference"})
         if unknown:
             raise ConfigError(f"unknown reset option(s) {unknown}; valid: 'x0', 'reference'")
-        p = self.plant
+        p, draws = self.plant, self._draws
+        if draws is not None:
+            self._episode = draws.draw(self._episodes)
+            self._episodes += 1
+        episode = self._episode
         ref = options.get("reference")
-        self._reference = self._default_reference if ref is None else self._vector(ref, p.n_y, "reference")
+        if ref is not None:
+            self._reference = self._vector(ref, p.n_y, "reference")
+        elif draws is not None and draws.reference and episode is not None:
+            self._reference = np.array(episode.reference)
+        else:
+            self._reference = self._default_reference
         if options.get("x0") is not None:
             self._x = self._vector(options["x0"], p.n_x, "x0")
+        elif draws is not None and draws.start and episode is not None:
+            self._x = np.array(episode.x0)
         elif self._box is not None:
             self._x = self.np_random.uniform(*self._box)
         else:
             self._x = np.asarray(p.x0, dtype=float)
         self._k = 0
-        obs = self.observer.reset(self._x, self._reference)
+        self._scored = self.observer
+        if episode is None or episode.disturbances.noise_z is None or self._true_observer is None:
+            obs = self.observer.reset(self._x, self._reference)
+        else:
+            self._scored = self._true_observer
+            self._scored.reset(self._x, self._reference)
+            obs = self.observer.reset(episode.disturbances.measured(self._x, 0), self._reference)
         return obs, self._info()
 
     def step(self, action: np.ndarray) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:
@@ -530,16 +585,37 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if a.shape != (self.plant.n_u,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {self.plant.n_u} finite number(s), got {action!r}")
         u = self.plant.saturate(scale_action(self.plant, a))
-        self._x = self.plant.step(self._x, u)
-        self._k += 1
-        obs = self.observer.observe(self._x, self._reference)
-        o = self.observer
+        episode = self._episode
+        if episode is None:
+            self._x = self.plant.step(self._x, u)
+            self._k += 1
+            obs = self.observer.observe(self._x, self._reference)
+        else:
+            obs = self._disturbed_step(episode, u)
+        o = self._scored
         r = reward(self.weights, o.e, o.e_dot, o.m, u)
-        return obs, r, False, self._k >= self.settings.episode_steps, self._info(u)
+        truncated = self._k >= self.settings.episode_steps
+        info = self._info(u)
+        if truncated and episode is not None:
+            info["truth"] = dict(episode.truth.params)
+        return obs, r, False, truncated, info
+
+    def _disturbed_step(self, episode: Episode, u: np.ndarray) -> np.ndarray:
+        """One step of a scenario's episode (:class:`TrainingDraws`): the observation of the measured
+        state; the scored observer follows the true one."""
+        dist, k = episode.disturbances, self._k
+        applied = u if dist.load is None else u + dist.load[k]
+        x = episode.truth.step(self._x, applied)
+        self._x = x if dist.process is None else x + dist.process[k]
+        self._k += 1
+        if dist.noise_z is None:
+            return self.observer.observe(self._x, self._reference)
+        self._scored.observe(self._x, self._reference)
+        return self.observer.observe(dist.measured(self._x, self._k), self._reference)
 
     def _info(self, u: np.ndarray | None = None) -> dict[str, Any]:
         # Copies: the observer keeps e as e_{k-1}, and Gymnasium forbids infos that share data.
-        o = self.observer
+        o = self._scored
         info: dict[str, Any] = {"e": o.e.copy(), "e_dot": o.e_dot.copy(), "m": o.m.copy()}
         if u is not None:
             info["u"] = u

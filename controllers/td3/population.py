@@ -38,11 +38,13 @@ Seeded training on the CPU with a fixed thread count is bit-reproducible.
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -55,6 +57,7 @@ from controllers.td3.agent import AgentConfig, from_preset
 from controllers.td3.env import (
     BatchErrorObserver,
     StackedRewardWeights,
+    TrainingDraws,
     batch_reward,
     initial_state_box,
     scale_action,
@@ -63,8 +66,9 @@ from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
 from controllers.td3.sb3 import SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters
-from controllers.td3.train import TrainedAgent, build_model, make_env
+from controllers.td3.train import TRUTH_PREFIX, TrainedAgent, build_model, curve_columns, make_env
 from plants import ConfigError, Plant, make_plant
+from scenarios.disturbances import Disturbances
 
 AgentSpec = AgentConfig | tuple[Plant, str, int]
 """One agent of a population: its configuration (trainer ``population``), or ``(plant, preset name,
@@ -102,7 +106,6 @@ def _member(
     index: int, spec: AgentSpec, hyper: TD3Hyperparameters, total_steps: int | None, threads: int
 ) -> _Member:
     if isinstance(spec, AgentConfig):
-        spec.require_nominal()
         if spec.trainer != TRAINER:
             raise ConfigError(
                 f"agent {index}: its configuration is for trainer {spec.trainer}, not {TRAINER}"
@@ -132,11 +135,12 @@ def _member(
 
 def _groups(members: Sequence[_Member]) -> list[list[_Member]]:
     """Members grouped by what must be common to step together: plant (with its start and reference),
-    episode rule, step budget, hyperparameters and threads."""
+    episode rule, step budget, hyperparameters, threads and training scenario (whose draws differ per
+    agent, by its seed)."""
     groups: list[tuple[tuple[object, ...], list[_Member]]] = []
     for m in members:
         c = m.config
-        key = (m.plant, c.episode, c.total_steps, c.hyper, c.threads)
+        key = (m.plant, c.episode, c.total_steps, c.hyper, c.threads, c.scenario)
         for k, group in groups:
             if k == key:
                 group.append(m)
@@ -157,22 +161,92 @@ class _Plants:
         self.box = initial_state_box(plant, c0.episode) if c0.episode.random_init else None
         self.reference = np.asarray(plant.y_ref, dtype=float)
         self.x = np.empty((len(configs), plant.n_x))
+        found = [c.training_draws(plant) for c in configs]
+        self.draws = None if c0.scenario is None else [d for d in found if d is not None]
+        self.scenario = _Scenario(plant, self.weights) if self.draws is not None else None
 
     def reset(self, out: np.ndarray) -> None:
         """Start new episodes; write the first observations into ``out`` (P, observation_size)."""
         if self.box is None:
             self.x = np.tile(np.asarray(self.plant.x0, dtype=float), (len(self.x), 1))
-        else:
+        elif self.draws is None or not self.draws[0].start:
             self.x = self.rng.uniform(*self.box, size=self.x.shape)
-        self.observer.reset(self.x, self.reference, out=out)
+        if self.scenario is None or self.draws is None:
+            self.observer.reset(self.x, self.reference, out=out)
+            return
+        self.x = self.scenario.start(self.draws, self.x, self.reference)
+        self.scenario.reset(self.observer, self.x, out)
 
     def step(self, action: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Apply normalised actions (P, n_u); observations into ``out``; returns the rewards (P,)."""
         u = self.plant.saturate(scale_action(self.plant, action))
+        if self.scenario is not None:
+            self.x, o = self.scenario.step(self.observer, self.x, u, out)
+            return batch_reward(self.weights, o.e, o.e_dot, o.m, u)
         self.x = self.plant.step(self.x, u)
         o = self.observer
         o.observe(self.x, self.reference, out=out)
         return batch_reward(self.weights, o.e, o.e_dot, o.m, u)
+
+
+class _Scenario:
+    """The episodes of a group trained under a scenario: per agent its own drawn truth (the plant's
+    update evaluated with parameter arrays of shape (P,)), start, reference and disturbances, the
+    disturbances applied as :func:`bench.harness.simulate` applies them
+    (:class:`~controllers.td3.env.TrainingDraws`)."""
+
+    def __init__(self, plant: Plant, weights: StackedRewardWeights) -> None:
+        self.plant, self.episode, self.k = plant, 0, 0
+        self.truths: list[dict[str, np.ndarray]] = []
+        """Per episode started, the drawn parameters of every agent (name -> (P,))."""
+        self.params: dict[str, np.ndarray] = {}
+        self.reference: np.ndarray = np.asarray(plant.y_ref, dtype=float)
+        self.dist = Disturbances()
+        self.true_observer = BatchErrorObserver(plant, weights.K)
+
+    def start(self, draws: Sequence[TrainingDraws], x: np.ndarray, reference: np.ndarray) -> np.ndarray:
+        """Draw the next episode of every agent; its initial states (P, n_x) (``x`` unless drawn)."""
+        episodes = [d.draw(self.episode) for d in draws]
+        self.episode, self.k = self.episode + 1, 0
+        self.params = {n: np.array([e.truth.params[n] for e in episodes]) for n in self.plant.params}
+        self.truths.append(self.params)
+        self.reference = np.stack([e.reference for e in episodes]) if draws[0].reference else reference
+        self.dist = _stacked([e.disturbances for e in episodes])
+        return np.stack([e.x0 for e in episodes]) if draws[0].start else x
+
+    def reset(self, observer: BatchErrorObserver, x: np.ndarray, out: np.ndarray) -> None:
+        if self.dist.noise_z is not None:
+            self.true_observer.reset(x, self.reference)
+        observer.reset(self.dist.measured(x, 0), self.reference, out=out)
+
+    def step(
+        self, observer: BatchErrorObserver, x: np.ndarray, u: np.ndarray, out: np.ndarray
+    ) -> tuple[np.ndarray, BatchErrorObserver]:
+        """The next states (P, n_x) and the observer whose e, e', m the reward scores (the true state's)."""
+        dist, k = self.dist, self.k
+        x = self.plant.step(x, u if dist.load is None else u + dist.load[k], self.params)
+        if dist.process is not None:
+            x = x + dist.process[k]
+        self.k = k = k + 1
+        observer.observe(dist.measured(x, k), self.reference, out=out)
+        if dist.noise_z is None:
+            return x, observer
+        self.true_observer.observe(x, self.reference)
+        return x, self.true_observer
+
+
+def _stacked(parts: Sequence[Disturbances]) -> Disturbances:
+    """The disturbances of P agents in one record: per-sample arrays (steps, P, ...), per-state
+    standard deviations (P, n_x), so that :meth:`Disturbances.measured` and ``load[k]`` act on the
+    batch (the parts a scenario has are the same for every agent)."""
+    fields: dict[str, np.ndarray | None] = {}
+    for name in ("noise_z", "load", "process"):
+        values = [getattr(d, name) for d in parts]
+        fields[name] = None if values[0] is None else np.stack(values, axis=1)
+    for name in ("noise_abs", "noise_rel"):
+        values = [getattr(d, name) for d in parts]
+        fields[name] = None if values[0] is None else np.stack(values)
+    return Disturbances(**fields)
 
 
 @contextmanager
@@ -205,6 +279,8 @@ class _GroupRun:
     episode_ends: list[int]
     """Per finished episode, the group's step count at its end."""
     seconds: float
+    truths: list[dict[str, np.ndarray]] = dataclasses.field(default_factory=list)
+    """Per episode started under a training scenario, the drawn parameters (name -> (P,))."""
 
 
 def _train_group(
@@ -254,7 +330,8 @@ def _train_group(
             bar.update(P)
             if on_steps is not None:
                 on_steps(P)
-    return _GroupRun(learner, returns, ends, time.perf_counter() - start)
+    truths = [] if envs.scenario is None else envs.scenario.truths
+    return _GroupRun(learner, returns, ends, time.perf_counter() - start, truths)
 
 
 def _records(
@@ -266,14 +343,14 @@ def _records(
     for p, (m, model) in enumerate(zip(members, models, strict=True)):
         run.learner.export_sb3(p, model)
         model.num_timesteps, model._n_updates = steps, run.learner.updates
-        curve = pd.DataFrame(
-            {
-                "episode": np.arange(1, len(run.episode_ends) + 1),
-                "steps": run.episode_ends,
-                "return": [float(r[p]) for r in run.returns],
-            },
-            columns=["episode", "steps", "return"],
-        )
+        columns: dict[str, Any] = {
+            "episode": np.arange(1, len(run.episode_ends) + 1),
+            "steps": run.episode_ends,
+            "return": [float(r[p]) for r in run.returns],
+        }
+        for name in m.plant.params if run.truths else ():
+            columns[f"{TRUTH_PREFIX}{name}"] = [float(t[name][p]) for t in run.truths[: len(run.returns)]]
+        curve = pd.DataFrame(columns, columns=curve_columns(m.config))
         agent = PopulationAgent(model, curve, m.config, m.config.hash(), run.seconds, steps, group, p)
         out.append(agent)
     return out

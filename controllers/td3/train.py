@@ -27,9 +27,9 @@ from plants import ConfigError, Plant
 
 def make_env(config: AgentConfig, plant: Plant | None = None) -> ResponseShapingEnv:
     """The training environment of a configuration: its reward, episode rule and start, on ``plant``
-    (built from the configuration if omitted)."""
+    (built from the configuration if omitted), and its training scenario's episodes if it has one."""
     system = config.build_plant() if plant is None else plant
-    return ResponseShapingEnv(system, config.reward, config.episode)
+    return ResponseShapingEnv(system, config.reward, config.episode, draws=config.training_draws(system))
 
 
 def build_model(env: ResponseShapingEnv, hyper: TD3Hyperparameters, seed: int) -> SplitLRTD3:
@@ -62,6 +62,20 @@ def build_model(env: ResponseShapingEnv, hyper: TD3Hyperparameters, seed: int) -
     )
 
 
+TRUTH_PREFIX = "truth."
+"""Columns ``truth.<parameter>`` of the training curve of an agent trained under a scenario: the
+parameters of each episode's drawn truth."""
+
+
+def curve_columns(config: AgentConfig) -> list[str]:
+    """The columns of the training curve: ``episode, steps, return``, and ``truth.<parameter>`` per
+    parameter of the plant for an agent trained under a scenario."""
+    columns = ["episode", "steps", "return"]
+    if config.scenario is not None:
+        columns += [f"{TRUTH_PREFIX}{name}" for name in config.plant["params"]]
+    return columns
+
+
 class EpisodeLog(BaseCallback):
     """Records the return of every finished episode and drives an optional progress bar."""
 
@@ -78,8 +92,10 @@ class EpisodeLog(BaseCallback):
         self._return += float(self.locals["rewards"][0])
         self._bar.update(1)
         if self.locals["dones"][0]:
+            truth = self.locals["infos"][0].get("truth", {})
             self.rows.append(
                 {"episode": len(self.rows) + 1, "steps": self.num_timesteps, "return": self._return}
+                | {f"{TRUTH_PREFIX}{name}": value for name, value in truth.items()}
             )
             self._return = 0.0
             recent = [r["return"] for r in self.rows[-10:]]
@@ -99,7 +115,8 @@ class TrainedAgent:
 
     model: SplitLRTD3
     curve: pd.DataFrame
-    """One row per finished episode: ``episode, steps, return``."""
+    """One row per finished episode: ``episode, steps, return`` (and the drawn truth's parameters,
+    :func:`curve_columns`)."""
     config: AgentConfig
     """Everything that determined the run."""
     config_hash: str
@@ -144,12 +161,11 @@ def train_agent(config: AgentConfig, *, progress: bool = False) -> TrainedAgent:
     """
     if config.trainer != "sb3":
         raise ConfigError(f"train_agent trains with sb3; this configuration is for {config.trainer}")
-    config.require_nominal()
     torch.set_num_threads(config.threads)
     model = build_model(make_env(config), config.hyper, config.seed)
     log = EpisodeLog(config.total_steps, progress)
     start = time.perf_counter()
     model.learn(total_timesteps=config.total_steps, callback=log)
     seconds = time.perf_counter() - start
-    curve = pd.DataFrame(log.rows, columns=["episode", "steps", "return"])
+    curve = pd.DataFrame(log.rows, columns=curve_columns(config))
     return TrainedAgent(model, curve, config, config.hash(), seconds, config.total_steps)
