@@ -21,9 +21,11 @@ from tqdm import tqdm
 from bench.harness import simulate
 from bench.metrics import evaluate
 from bench.spec import SETTLED
+from bench.training import store_agent
 from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
 from bench.tune_study import PARAMETERS, abandon, set_constraints, violation
 from common.signals import shielded
+from controllers.td3.store import key_of
 
 if TYPE_CHECKING:
     import optuna
@@ -226,9 +228,6 @@ def _store_new_best(
 ) -> None:
     """Store the batch's best agent if it beats every completed trial (before the batch is told, so
     that its trial records the label)."""
-    from bench.training import store_agent
-    from controllers.td3.store import key_of
-
     i = min(range(len(results)), key=lambda k: results[k].rank)
     if results[i].rank >= _best_so_far(study):
         return
