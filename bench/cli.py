@@ -422,6 +422,12 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
         label = f"agent {request.key.label} (hash {config.hash()[:12]})"
         print(f"{label}; run it with: {run_command(config, request.key)}")
+        if config.scenario is not None:
+            robust = ["bench", "robust", "--plant", config.plant_name, "--scenario", args.scenario]
+            robust += ["--controllers", f"td3,td3@{request.key.label}", "--set", f"K={config.K:g}"]
+            if args.store is not None:
+                robust += ["--set", f"td3@{request.key.label}.store={args.store}"]
+            print(f"beside the nominal agent, on its scenario: {shlex.join(robust)}")
     return 0
 
 

@@ -33,6 +33,7 @@ from bench.scenario import Scenario, load_scenario
 from common import validate
 from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS
 from controllers import Specification, get_controller, list_controllers
+from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
 
@@ -119,8 +120,23 @@ def apply_plant_overrides(plant: Plant, overrides: Mapping[str, Any]) -> Plant:
 
 
 def parse_controllers(text: str) -> tuple[str, ...]:
-    """``"place,lqr"`` -> ``("place", "lqr")``: distinct registered names, no empty entry."""
-    return validate.name_list(text, "--controllers", valid=list_controllers(), what="controller")
+    """``"place,lqr"`` -> ``("place", "lqr")``: distinct registered names, no empty entry.
+
+    A name may carry a variant, ``td3@LABEL`` (:data:`controllers.registry.VARIANT`): another
+    instance of the controller, labelled so in the results, whose settings default to the variant's
+    (for td3: the agent ``LABEL``), so that two agents run side by side (``td3,td3@LABEL``).
+    """
+    names = validate.name_list(text, "--controllers", what="controller")
+    valid = list_controllers()
+    unknown = [name for name in names if name.partition(VARIANT)[0] not in valid]
+    if unknown:
+        raise ConfigError(
+            f"unknown controller(s) {', '.join(unknown)} in --controllers; valid: {', '.join(valid)} "
+            f"(each also as <name>{VARIANT}<label>, e.g. td3{VARIANT}table1-1+mismatch)"
+        )
+    for name in names:
+        get_controller(name)  # a variant's value is checked by its settings
+    return names
 
 
 def _tuple(text: str, hint: Any, key: str) -> tuple[Any, ...]:
@@ -261,6 +277,11 @@ def resolve(
     for assignment in overrides:
         key, value = split_assignment(assignment)
         head, _, tail = key.partition(".")
+        # A variant's label may hold dots (td3@k0.5-1a2b3c4d.seed=1): the longest controller that prefixes.
+        named = [n for n in settings if key.startswith(f"{n}.") and len(key) > len(n) + 1]
+        if named:
+            head = max(named, key=len)
+            tail = key[len(head) + 1 :]
         if key in _RUN_KEYS:
             run[key] = _RUN_KEYS[key](value, key)
         elif head == "plant" and tail:

@@ -31,6 +31,8 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import keyword
+import re
+import typing
 from collections.abc import Callable, Iterator, Mapping
 from dataclasses import dataclass
 from importlib.metadata import EntryPoint, entry_points
@@ -60,6 +62,10 @@ class ControllerEntry:
     """Whether it reads the plant's model (TD3 does not)."""
     description: str
     """One line for ``bench list``."""
+    variant_field: str | None = None
+    """The settings field that a variant ``<name>@<value>`` sets to ``value`` by default (td3:
+    ``agent``, so ``td3@table1-1+mismatch`` is the stored agent of that label); ``None``: the value
+    only names the variant (its settings are the defaults, changed with ``--set <name>@<value>.<field>``)."""
 
     def load(self) -> Factory:
         """The factory, imported if it was given as an import string.
@@ -120,6 +126,7 @@ _BUILT_IN = (
         TD3Settings,
         False,
         "the paper's TD3 response-shaping agent, from the model store",
+        "agent",
     ),
 )
 
@@ -246,9 +253,45 @@ def get_controller(name: str) -> ControllerEntry:
         If no controller has that name (the message lists the valid ones), or its entry point
         cannot be loaded.
     """
-    if name not in list_controllers():
-        raise ConfigError(f"unknown controller {name!r}; valid: {', '.join(list_controllers())}")
+    base, sep, value = name.partition(VARIANT)
+    if base not in list_controllers():
+        raise ConfigError(f"unknown controller {base!r}; valid: {', '.join(list_controllers())}")
+    if sep:
+        return _variant(_resolve(base), name, value)
     return _resolve(name)
+
+
+VARIANT = "@"
+"""Separates a controller's name from a variant: ``td3@LABEL`` is a second TD3 controller in the same
+run (its results are labelled ``td3@LABEL``), whose settings default to the entry's
+:attr:`ControllerEntry.variant_field` set to ``LABEL``."""
+VARIANT_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+/-]{0,127}")
+"""What may follow ``@``: a label (letters, digits, ``. _ + - /``), 1 to 128 characters."""
+_VARIANTS: dict[str, ControllerEntry] = {}
+"""Variants made so far, by full name (one settings class each, so that isinstance checks hold)."""
+
+
+def _variant(entry: ControllerEntry, name: str, value: str) -> ControllerEntry:
+    """The entry of ``<entry.name>@<value>``: the same factory, settings whose ``variant_field``
+    defaults to ``value`` (validated by the settings class)."""
+    made = _VARIANTS.get(name)
+    if made is not None and made.factory == entry.factory:
+        return made
+    if not VARIANT_PATTERN.fullmatch(value):
+        raise ConfigError(
+            f"controller {name!r}: after {VARIANT!r} give a label of letters, digits, '.', '_', '+', '-' or "
+            f"'/' (e.g. td3@table1-1+mismatch), got {value!r}"
+        )
+    settings = entry.settings
+    if entry.variant_field is not None:
+        hints = typing.get_type_hints(settings)
+        fields = [(entry.variant_field, hints[entry.variant_field], dataclasses.field(default=value))]
+        settings = dataclasses.make_dataclass(settings.__name__, fields, bases=(settings,), frozen=True)
+        settings.__doc__ = entry.settings.__doc__
+        settings()  # the value is checked by the settings' own validation, now
+    made = dataclasses.replace(entry, name=name, settings=settings)
+    _VARIANTS[name] = made
+    return made
 
 
 class _Controllers(Mapping[str, ControllerEntry]):

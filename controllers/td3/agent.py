@@ -443,8 +443,11 @@ def check_name(name: str, *, preset: str | None = None) -> str:
 def design_name(config: AgentConfig, *, label: str | None = None, preset: str | None = None) -> str:
     """The first part of the agent's label: ``label`` if given; else the preset's name where the
     design is the preset's, or ``k<K>-<first 8 hex digits of the design hash>``, followed by
-    ``+<scenario>`` for an agent trained under a scenario (``table1-1+mismatch``), so that it never
-    shares a name with the nominal agent of the same design.
+    ``+<scenario>`` for an agent trained under a scenario (``table1-1+mismatch``; the hash is then the
+    nominal design's, so the pair reads as one design), so that it never shares a name with the
+    nominal agent of the same design. Two scenarios of one name but other contents would share a
+    label: the store refuses the second (:meth:`~controllers.td3.store.ModelStore.holds`), give it
+    a ``label``.
 
     Raises
     ------
@@ -455,8 +458,8 @@ def design_name(config: AgentConfig, *, label: str | None = None, preset: str | 
         return check_name(label, preset=preset)
     if preset is not None and config.preset_name() == preset:
         name = preset
-    else:
-        name = f"k{config.K:g}-{config.design_hash()[:8]}"
+    else:  # the nominal design's name: the two agents of one design read as a pair
+        name = f"k{config.K:g}-{dataclasses.replace(config, scenario=None).design_hash()[:8]}"
     if config.scenario is None:
         return name
     name = f"{name}+{config.scenario['name']}"

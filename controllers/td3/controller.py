@@ -169,6 +169,7 @@ class TD3Controller:
             "config_hash": metadata.get("config_hash", metadata["agent_hash"]),
             "model_sha256": metadata["model_sha256"],
             "training_steps": metadata.get("steps"),
+            "training_scenario": None if agent.get("scenario") is None else agent["scenario"]["name"],
         }
         self._plant = plant
         self._observer = ErrorObserver(plant, K)
