@@ -159,3 +159,20 @@ def test_bench_robust_runs_the_nominal_and_the_scenario_trained_agent_side_by_si
     assert designs[variant]["label"] == under.key.label and designs["td3"]["label"] == nominal.key.label
     assert designs[variant]["agent_hash"] == under.config.hash()
     assert designs[variant]["training_scenario"] == "mismatch" and designs["td3"]["training_scenario"] is None
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["train", "--plant", "first_order", "--scenario", "nosuch"], "unknown scenario 'nosuch'"),
+        (["run", "--plant", "first_order", "--controllers", "td3@"], "after '@' give a label"),
+        (["run", "--plant", "first_order", "--controllers", "nosuch@x"], "unknown controller"),
+        (["run", "--plant", "first_order", "--controllers", "td3@x,td3@x"], "more than once"),
+        (["run", "--plant", "first_order", "--controllers", "td3@bad label"], "after '@' give a label"),
+    ],
+)
+def test_bad_scenario_training_and_variant_input_exits_2(tmp_path, capsys, args, message):
+    from bench.cli import main
+
+    assert main([*args, "--no-progress"]) == 2
+    assert message in capsys.readouterr().err
