@@ -25,7 +25,7 @@ from __future__ import annotations
 import dataclasses
 import types
 import typing
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -184,6 +184,21 @@ _RUN_KEYS: dict[str, Callable[[str, str], float | int]] = {
 """Run-level ``--set`` keys and their parsers."""
 
 
+def setting_owner(key: str, controllers: Iterable[str]) -> tuple[str, str]:
+    """``(head, field)`` of a ``--set`` key: the controller among ``controllers`` it sets, else the
+    part before the first dot (``plant``, or an unknown name).
+
+    A variant's label may hold dots (``td3@k0.5-1a2b3c4d.seed=1``): the longest controller name that
+    prefixes the key wins.
+    """
+    named = [n for n in controllers if key.startswith(f"{n}.") and len(key) > len(n) + 1]
+    if named:
+        head = max(named, key=len)
+        return head, key[len(head) + 1 :]
+    head, _, tail = key.partition(".")
+    return head, tail
+
+
 def split_assignment(assignment: str) -> tuple[str, str]:
     """``"key=value"`` -> ``("key", "value")``; the key stripped, the value as given."""
     key, sep, value = assignment.partition("=")
@@ -276,12 +291,7 @@ def resolve(
     plant_overrides: dict[str, Any] = {}
     for assignment in overrides:
         key, value = split_assignment(assignment)
-        head, _, tail = key.partition(".")
-        # A variant's label may hold dots (td3@k0.5-1a2b3c4d.seed=1): the longest controller that prefixes.
-        named = [n for n in settings if key.startswith(f"{n}.") and len(key) > len(n) + 1]
-        if named:
-            head = max(named, key=len)
-            tail = key[len(head) + 1 :]
+        head, tail = setting_owner(key, settings)
         if key in _RUN_KEYS:
             run[key] = _RUN_KEYS[key](value, key)
         elif head == "plant" and tail:

@@ -35,7 +35,7 @@ import pandas as pd
 from threadpoolctl import threadpool_limits
 
 from bench import provenance
-from bench.config import RunConfig, resolve
+from bench.config import RunConfig, resolve, setting_owner
 from bench.grid import PREFIX, Drawn, Vary, draw_grid, loops_of, parse_vary, run_loops
 from bench.harness import Trajectory
 from bench.runner import build_controllers, trajectory_table
@@ -252,11 +252,11 @@ def replay_command(config: RobustConfig, controller: str, episode: int, vary_val
         words += ["--preset", config.preset]
     if config.steps_arg is not None:
         words += ["--steps", str(config.steps_arg)]
-    others = set(run.controllers) - {controller}
     for assignment in config.overrides:
         # Another controller's settings are refused by a run without it: keep the run's, the plant's
         # and this controller's.
-        if assignment.partition("=")[0].strip().partition(".")[0] not in others:
+        owner, _ = setting_owner(assignment.partition("=")[0].strip(), run.controllers)
+        if owner == controller or owner not in run.controllers:
             words += ["--set", assignment]
     if config.vary is not None and vary_value is not None and not math.isnan(vary_value):
         words += ["--truth", f"{PREFIX}{config.vary.parameter}={float(vary_value)!r}"]

@@ -188,6 +188,22 @@ def test_the_worst_episode_is_replayed_by_its_command(tmp_path, capsys):
     capsys.readouterr()
 
 
+def test_a_replay_keeps_its_own_settings_also_when_a_variant_label_holds_dots():
+    from bench.robust import replay_command
+
+    config = resolve_robust(
+        "first_order",
+        "lqr,lqr@v0.5",
+        scenario="nominal",
+        episodes=1,
+        overrides=["lqr@v0.5.R=0.2", "lqr.R=0.3", "K=3"],
+    )
+    plain = shlex.split(replay_command(config, "lqr", 0, None))
+    variant = shlex.split(replay_command(config, "lqr@v0.5", 0, None))
+    assert "lqr.R=0.3" in plain and "lqr@v0.5.R=0.2" not in plain and "K=3" in plain
+    assert "lqr@v0.5.R=0.2" in variant and "lqr.R=0.3" not in variant and "K=3" in variant
+
+
 def test_the_grid_gives_one_row_per_value_and_controller(tmp_path):
     out = _robust(
         tmp_path, "out", "--plant", "second_order", "--controllers", "lqr,pid", "--scenario", "random-start",
