@@ -78,6 +78,12 @@ def _fmt(value: float) -> str:
     return str(int(value)) if value.is_integer() and abs(value) < 1e15 else repr(value)
 
 
+EQUAL_WITHIN = 1e-9
+"""Relative distance (of ``max(1, |bound|)``) within which a metric equals its bound. Times are
+sample counts times ``dt`` in floating point (7 x 0.05 s is 0.35000000000000003 s): without it
+``Tr<=0.35`` would fail a rise in exactly 0.35 s by 3e-17."""
+
+
 @dataclass(frozen=True)
 class Constraint:
     """One bound on one metric: ``metric op bound``, e.g. ``SSE <= 2``."""
@@ -97,10 +103,18 @@ class Constraint:
         """Whether the bound is from above (``<=`` or ``<``)."""
         return self.op in ("<=", "<")
 
+    def _snapped(self, value: float) -> float:
+        """``value``, or the bound itself where it lies within :data:`EQUAL_WITHIN` of it."""
+        if math.isfinite(value) and abs(value - self.bound) <= EQUAL_WITHIN * max(1.0, abs(self.bound)):
+            return self.bound
+        return value
+
     def holds(self, value: float) -> bool:
-        """Whether ``value`` satisfies the constraint (NaN never does)."""
+        """Whether ``value`` satisfies the constraint (NaN never does); a value within
+        :data:`EQUAL_WITHIN` of the bound counts as equal to it."""
         if math.isnan(value):
             return False
+        value = self._snapped(value)
         return {
             "<=": value <= self.bound,
             "<": value < self.bound,
@@ -118,6 +132,7 @@ class Constraint:
         """
         if math.isnan(value):
             return math.inf
+        value = self._snapped(value)
         diff = value - self.bound if self.upper else self.bound - value
         margin = diff / (abs(self.bound) if self.bound != 0 else 1.0)
         if margin == 0 and self.op in ("<", ">"):

@@ -287,3 +287,12 @@ def test_spec_to_dict_records_the_text_and_constraints():
         {"metric": "O", "op": "<", "bound": 10.0},
     ]
     assert Spec(tuple(Constraint(**c) for c in data["constraints"])) == parse_spec(data["text"])
+
+
+def test_a_time_of_whole_samples_meets_a_bound_it_equals_up_to_rounding():
+    tr = 7 * 0.05  # 0.35000000000000003: how a rise in seven samples of 0.05 s comes out
+    assert tr > 0.35
+    upper, strict = parse_spec("Tr<=0.35").constraints[0], parse_spec("Tr<0.35").constraints[0]
+    assert upper.holds(tr) and upper.margin(tr) == 0
+    assert not strict.holds(tr) and strict.margin(tr) > 0  # equal to the bound: not below it
+    assert not upper.holds(0.35 + 1e-6) and upper.margin(0.35 + 1e-6) > 0  # a real miss stays one
