@@ -199,6 +199,9 @@ def _parser() -> argparse.ArgumentParser:
     perf.add_argument("--threads", type=int, default=1, help="torch threads of both trainers (default 1)")
     perf.add_argument("--plant", default="first_order", help="plant (default first_order)")
     perf.add_argument("--preset", default="table1-1", help="preset (default table1-1)")
+    from bench import tune_cli
+
+    tune_cli.add_parser(sub)
     return parser
 
 
@@ -538,6 +541,12 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _tune(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.tune_cli import run_cli
+
+    return run_cli(args, argv)
+
+
 _COMMANDS = {
     "list": lambda args, argv: _list(),
     "run": _run,
@@ -548,6 +557,7 @@ _COMMANDS = {
     "report": lambda args, argv: _report(args),
     "check": lambda args, argv: _check(args),
     "perf": lambda args, argv: _perf(args),
+    "tune": lambda args, argv: _tune(args, argv),
 }
 
 PATH_ERRNOS = frozenset(
