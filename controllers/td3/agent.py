@@ -492,6 +492,6 @@ def run_command(config: AgentConfig, key: Any) -> str:
     found = differences(config.plant, plant_identity(make_plant(config.plant_name)))
     changes = plant_overrides(found)
     return (
-        f"bench run --plant {config.plant_name} --controllers td3,pid,place,lqr,mpc --set K={config.K:g}"
+        f"bench run --plant {config.plant_name} --controllers td3,pid,place,lqr,mpc --set K={config.K!r}"
         f"{f' {changes}' if changes else ''} --set td3.agent={key.label}"
     )
