@@ -473,11 +473,15 @@ def _report(args: argparse.Namespace) -> int:
     from plants import ConfigError
 
     if not args.dir.is_dir():
-        raise ConfigError(f"{args.dir} is not a directory; give a folder written by bench run or reproduce")
+        raise ConfigError(
+            f"{args.dir} is not a directory; give a folder written by bench run, robust, tune or reproduce"
+        )
     if reports.is_reproduction(args.dir):
         written = reports.render_reproduction(args.dir, title=args.title)
     elif reports.is_robust(args.dir):
         written = reports.render_robust(args.dir, title=args.title)
+    elif reports.is_tune(args.dir):
+        written = reports.render_tune(args.dir, title=args.title)
     else:
         written = reports.render(args.dir, title=args.title)
     print(f"rendered {len(written)} files in {args.dir}/: " + ", ".join(p.name for p in written[-2:]))

@@ -32,8 +32,11 @@ names another database): ``tune.json`` (the tune's identity and storage), ``tria
 trial: number, state, the weights, metrics, margins, total violation, feasible, agent hash and, for
 the trials that were best when they were found, the label of their stored agent) and ``best.json``
 (the best feasible candidate, lowest CE; where none is feasible, the one of least total violation,
-with ``"met": false``), both rewritten atomically after every batch. Each candidate that is the best
-so far when its batch ends is put in the model store at once (``tune-<spec>-<id>-t<trial>/
+with ``"met": false``), both rewritten atomically after every batch. When the study holds its budget,
+:func:`finish` writes ``importances.csv`` (PED-ANOVA, or ``importances.txt`` saying why not),
+``best-run/`` (the best agent beside pid, place, lqr and mpc: best.json's ``bench run``) and the report
+(``report.md``, ``report.html``); rerunning a finished tune's command does only these. Each candidate
+that is the best so far when its batch ends is put in the model store at once (``tune-<spec>-<id>-t<trial>/
 population-seed<S>``), so an interrupted tune loses at most its running batch.
 """
 
@@ -384,6 +387,7 @@ def run_tune(plan: TunePlan, *, progress: bool = False, command: str = API_COMMA
 
         work = run_batches(plan, study, progress=progress, command=command)
         trials, best = write_outputs(plan, study)
+        finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds
     rate = work.agent_steps / training if training > 0 else math.nan
     return TuneResult(plan.out, trials, best, work.candidates, seconds, training, rate)
@@ -399,3 +403,16 @@ def write_outputs(plan: TunePlan, study: optuna.Study) -> tuple[pd.DataFrame, di
     if best is not None:
         write_json(plan.out / BEST_FILE, best)
     return table, best
+
+
+def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) -> None:
+    """The finishing steps of a tune whose study holds its budget: ``importances.csv`` (or
+    ``importances.txt``, why not), ``best-run/`` (best.json's ``bench run``) and the report
+    (``report.md``, ``report.html``, ``figures/``: :func:`reports.render_tune`). Rerunning the command
+    of a finished tune does only these."""
+    import reports
+    from bench.tune_loop import write_best_run, write_importances
+
+    write_importances(plan, study)
+    write_best_run(plan, best)
+    reports.render_tune(plan.out)

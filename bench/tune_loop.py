@@ -329,3 +329,103 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
             "run_command": _run_command(plan, config, label),
         }
     )
+
+
+IMPORTANCES_FILE, IMPORTANCES_REASON_FILE, BEST_RUN_DIR = "importances.csv", "importances.txt", "best-run"
+"""The finishing outputs (:func:`write_importances`, :func:`write_best_run`)."""
+_RANK_TARGET_QUANTILE = 0.1
+"""PED-ANOVA's top quantile: the importances say what it takes to be among the best 10 %."""
+
+
+def write_importances(plan: TunePlan, study: optuna.Study) -> None:
+    """``importances.csv`` (``parameter``, ``importance``, summing to 1), or ``importances.txt`` saying
+    why there is none (fewer than 2 completed trials, fewer than 2 searched parameters, or the
+    evaluator failed); the other file is removed.
+
+    The evaluator is :class:`optuna.importance.PedAnovaImportanceEvaluator` (Optuna 5's default,
+    which needs nothing beyond Optuna; fANOVA needs scikit-learn). Its target is each completed trial's
+    place in the tune's order (less total violation, then less ``CE_abs``), so that an infeasible
+    candidate of low effort does not count as a good one.
+    """
+    import warnings
+
+    import optuna
+
+    from common.atomic import write_atomic
+
+    done = _completed(study)
+    reason = ""
+    table = None
+    if len(done) < 2:
+        reason = f"{len(done)} completed trial(s): importances need at least 2"
+    elif len(plan.space.free) < 2:
+        reason = "one searched parameter: its importance is 1 by definition"
+    else:
+        order = sorted(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t), t.number))
+        place = {t.number: float(i) for i, t in enumerate(order)}
+        evaluator = optuna.importance.PedAnovaImportanceEvaluator(target_quantile=_RANK_TARGET_QUANTILE)
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                found = optuna.importance.get_param_importances(
+                    study, evaluator=evaluator, target=lambda t: place[t.number]
+                )
+        except Exception as exc:  # any failure of the evaluator is reported, not raised
+            reason = f"the importance evaluator failed: {type(exc).__name__}: {exc}"
+        else:
+            table = pd.DataFrame({"parameter": list(found), "importance": list(found.values())})
+    keep, drop = (
+        (IMPORTANCES_FILE, IMPORTANCES_REASON_FILE)
+        if table is not None
+        else (
+            IMPORTANCES_REASON_FILE,
+            IMPORTANCES_FILE,
+        )
+    )
+    if table is not None:
+        write_atomic(plan.out / keep, table.to_csv(index=False))
+    else:
+        write_atomic(plan.out / keep, reason + "\n")
+    (plan.out / drop).unlink(missing_ok=True)
+
+
+def run_arguments(command: str) -> dict[str, Any]:
+    """The arguments of :func:`bench.config.resolve` of a ``bench run`` command as best.json writes it
+    (``--plant``, ``--controllers``, ``--steps``, ``--set``)."""
+    import shlex
+
+    words = shlex.split(command)[2:]
+    found: dict[str, Any] = {"overrides": []}
+    for option, value in zip(words[::2], words[1::2], strict=True):
+        if option == "--set":
+            found["overrides"].append(value)
+        elif option == "--steps":
+            found["steps"] = int(value)
+        else:
+            found[option.removeprefix("--")] = value
+    return found
+
+
+def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
+    """``best-run/``: best.json's ``bench run`` (the best agent beside pid, place, lqr and mpc at its K
+    and the tune's test condition), a run folder written atomically (replacing the previous one)."""
+    from bench.config import resolve
+    from bench.runner import run
+    from common.atomic import replace_directory
+
+    target = plan.out / BEST_RUN_DIR
+    if best is None or not best.get("run_command"):
+        return
+    command = str(best["run_command"])
+    args = run_arguments(command)
+    config = resolve(args.pop("plant"), args.pop("controllers"), **args)
+    if not target.exists():
+        run(config, target, command=command)
+        return
+    staged = plan.out / f"{BEST_RUN_DIR}.new"
+    if staged.exists():
+        import shutil
+
+        shutil.rmtree(staged)
+    run(config, staged, command=command)
+    replace_directory(staged, target)

@@ -3,9 +3,10 @@
 The package is a pure function of the files in a folder: a run directory (``config.json``,
 ``metrics.csv``, ``trajectories.csv``), a robust folder (``bench robust``: ``config.json`` with
 ``"kind": "robust"``, ``episodes.csv``, ``metrics.csv``, ``trajectories.csv.gz``, ``summary.csv``)
-or a reproduction folder; the schemas are documented in :mod:`reports.schema`. It recomputes nothing
-and imports nothing from ``bench``, ``plants`` or ``controllers``, so the command line can call it
-without an import cycle.
+a tune folder (``bench tune``: ``tune.json``, ``trials.csv``, ``best.json``, ``importances.csv``,
+``best-run/``) or a reproduction folder; the schemas are documented in :mod:`reports.schema`. It
+recomputes nothing and imports nothing from ``bench``, ``plants`` or ``controllers``, so the command
+line can call it without an import cycle.
 
 >>> import reports
 >>> run = reports.read_run("runs/example")  # doctest: +SKIP
@@ -26,16 +27,22 @@ from reports.render import render
 from reports.reproduction import is_reproduction, render_reproduction
 from reports.robust import is_robust, render_robust
 from reports.robust_reading import Robust, read_robust
+from reports.tune import is_tune, render_tune
+from reports.tune_reading import Tune, read_tune
 
 __all__ = [
     "ReportError",
     "Robust",
     "Run",
+    "Tune",
     "is_reproduction",
     "is_robust",
+    "is_tune",
     "read_robust",
     "read_run",
+    "read_tune",
     "render",
     "render_reproduction",
     "render_robust",
+    "render_tune",
 ]

@@ -1,0 +1,199 @@
+"""Render a tune folder (``bench tune``) to figures, ``report.md`` and a self-contained ``report.html``.
+
+Like :func:`reports.render`, this reads only the stored files (:mod:`reports.tune_reading`) and
+recomputes nothing they hold: the metrics, margins, violations, the verdict and the importances are
+the files'. What the report adds is presentation: the running minimum of the history, the
+non-dominated feasible candidates in (Tr, CE_abs), the figures and the sortable trials table.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from common.atomic import write_atomic
+from reports.context import Item, _text
+from reports.figures import FigureFile
+from reports.render import HTML_FILE, MARKDOWN_FILE, _environment
+from reports.schema import METRICS, Metric
+from reports.table import MISSING, MetricRow, metric_rows, sort_key
+from reports.tune_figures import draw_tune_figures, history, pareto_front
+from reports.tune_reading import PARAMETERS, Tune, is_tune, read_tune
+
+__all__ = ["history", "is_tune", "pareto_front", "render_tune"]
+
+_SHOWN_METRICS = ("Tr", "Ts", "O", "SSE", "CE_abs", "IAE", "sat_frac")
+"""The metric columns of the trials table (trials.csv holds them all)."""
+_FORMATS = {m.column: m.fmt for m in METRICS}
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One printed value and its exact sort key (``""`` for text or a missing number)."""
+
+    text: str
+    sort_key: str
+
+
+@dataclass(frozen=True)
+class Table:
+    """A table as printed: headers, which columns are numeric, rows of cells."""
+
+    headers: tuple[str, ...]
+    numeric: tuple[bool, ...]
+    rows: tuple[tuple[Cell, ...], ...]
+
+
+@dataclass(frozen=True)
+class TuneReport:
+    """Everything the templates print."""
+
+    title: str
+    summary: tuple[Item, ...]
+    space: tuple[Item, ...]
+    met: bool | None
+    """best.json's verdict (``None``: no candidate completed)."""
+    verdict: tuple[Item, ...]
+    run_command: str
+    front: tuple[int, ...]
+    """Trial numbers of the Pareto front, by Tr."""
+    front_table: Table
+    importances_reason: str
+    figures: dict[str, FigureFile]
+    """By name (``history``, ``front``, ``importances``, ``best-output``, ``best-input``)."""
+    best_metrics: tuple[MetricRow, ...]
+    metrics: tuple[Metric, ...]
+    trials: Table
+
+
+def _number(value: Any, fmt: str = ".4g") -> Cell:
+    value = float(value)
+    text = MISSING if math.isnan(value) else format(value, fmt)
+    return Cell(text, sort_key(value))
+
+
+def _trials_table(tune: Tune, numbers: tuple[int, ...] | None = None) -> Table:
+    rows = tune.trials.sort_values("number", kind="stable")
+    if numbers is not None:
+        rows = rows.set_index("number", drop=False).loc[list(numbers)]
+    headers = ("trial", "state", *PARAMETERS, *_SHOWN_METRICS, "violation", "feasible", "label", "notes")
+    numeric = tuple(h not in ("state", "feasible", "label", "notes") for h in headers)
+    table = []
+    for r in rows.to_dict("records"):
+        cells = [Cell(str(int(r["number"])), str(int(r["number"]))), Cell(r["state"], "")]
+        cells += [_number(r[p], ".4g") for p in PARAMETERS]
+        cells += [_number(r[m], _FORMATS[m]) for m in _SHOWN_METRICS]
+        cells.append(_number(r["violation"], ".3g"))
+        done = r["state"] == "COMPLETE"
+        cells.append(Cell(("yes" if r["feasible"] else "no") if done else "", ""))
+        cells += [Cell(r["label"], ""), Cell(r["notes"].strip(), "")]
+        table.append(tuple(cells))
+    return Table(headers, numeric, tuple(table))
+
+
+def _space(identity: dict[str, Any]) -> tuple[Item, ...]:
+    space = identity["space"]
+    items = []
+    for name, p in space.get("searched", {}).items():
+        scale = "log" if p.get("log") else "linear"
+        off = f"; below {_text(p['off_below'])} it is 0" if p.get("off_below") is not None else ""
+        items.append(Item(name, f"{_text(p['low'])} to {_text(p['high'])} ({scale}){off}"))
+    items += [Item(name, f"pinned at {_text(v)}") for name, v in space.get("pinned", {}).items()]
+    return tuple(items)
+
+
+def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:
+    """Gather the printable content of ``tune``."""
+    identity, best = tune.identity, tune.best
+    agent = identity["agent"]
+    completed = tune.completed()
+    summary = (
+        Item("plant", tune.plant),
+        Item("specification", tune.spec),
+        Item("objective", f"minimise {identity.get('objective', 'CE_abs')} among the feasible candidates"),
+        Item("candidates", f"{len(completed)} completed of {len(tune.trials)} trials"),
+        Item("feasible", str(int(completed["feasible"].sum()))),
+        Item(
+            "training per candidate",
+            f"{_text(agent.get('total_steps'))} steps, seed {_text(agent.get('seed'))}",
+        ),
+        Item(
+            "evaluation",
+            f"{_text(identity.get('evaluation', {}).get('horizon'))} samples from x0 = "
+            f"{_text(identity.get('evaluation', {}).get('x0'))}",
+        ),
+        Item("storage", _text(tune.record.get("storage") or "study.db in this folder")),
+    )
+    verdict: tuple[Item, ...] = ()
+    command = ""
+    if best is not None:
+        metrics = best["metrics"]
+        verdict = (
+            Item("verdict", _text(best.get("verdict", "met" if best["met"] else "not met"))),
+            Item("trial", _text(best["trial"])),
+            Item("weights", ", ".join(f"{k} = {_text(v)}" for k, v in best["weights"].items())),
+            Item(
+                "metrics",
+                ", ".join(
+                    f"{k} = {format(float(v), _FORMATS.get(k, '.4g'))}"
+                    for k, v in metrics.items()
+                    if isinstance(v, int | float) and not isinstance(v, bool)
+                ),
+            ),
+            Item("agent", _text(best.get("label") or "not stored")),
+        )
+        command = str(best.get("run_command") or "")
+    front = pareto_front(tune)
+    return TuneReport(
+        title=title if title is not None else f"Tune report: {tune.plant}, {tune.spec}",
+        summary=summary,
+        space=_space(identity),
+        met=None if best is None else bool(best["met"]),
+        verdict=verdict,
+        run_command=command,
+        front=front,
+        front_table=_trials_table(tune, front),
+        importances_reason=tune.importances_reason,
+        figures={f.name: f for f in figures},
+        best_metrics=metric_rows(tune.best_run.metrics) if tune.best_run is not None else (),
+        metrics=METRICS,
+        trials=_trials_table(tune),
+    )
+
+
+def render_tune(folder: str | Path, title: str | None = None) -> list[Path]:
+    """Write the figures and the Markdown and HTML reports of one tune folder, inside it.
+
+    Parameters
+    ----------
+    folder : str or Path
+        A folder written by ``bench tune`` (``tune.json``, ``trials.csv``, ``best.json``, and where the
+        study holds its budget ``importances.csv`` or ``importances.txt`` and ``best-run/``).
+    title : str, optional
+        Report title; by default ``"Tune report: <plant>, <spec>"``.
+
+    Returns
+    -------
+    list of Path
+        ``figures/history.png``, ``figures/front.png``, ``figures/importances.png`` (where stored),
+        ``figures/best-output.png`` and ``figures/best-input.png`` (where ``best-run/`` is), then
+        ``report.md`` and ``report.html``.
+
+    Raises
+    ------
+    ReportError
+        If the folder's files are missing or damaged (:func:`reports.tune_reading.read_tune`); nothing
+        is written then.
+    """
+    tune = read_tune(folder)
+    figures = draw_tune_figures(tune)
+    report = build_tune_report(tune, figures, title)
+    environment = _environment()
+    markdown = environment.get_template("tune.md.j2").render(report=report)
+    html = environment.get_template("tune.html.j2").render(report=report)
+    written = [write_atomic(tune.path / figure.relpath, figure.png) for figure in figures]
+    written.append(write_atomic(tune.path / MARKDOWN_FILE, markdown.encode("utf-8")))
+    written.append(write_atomic(tune.path / HTML_FILE, html.encode("utf-8")))
+    return written
