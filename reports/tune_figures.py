@@ -18,6 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.ticker import MaxNLocator
 
 from reports.figures import FigureFile, _png, draw_figures
+from reports.reading import Run
 from reports.tune_reading import Tune
 
 _SIZE_IN = (8.0, 3.8)
@@ -86,7 +87,8 @@ def draw_tune_figures(tune: Tune) -> tuple[FigureFile, ...]:
         FigureFile(
             "front",
             "Feasible region and Pareto front: rise time Tr against control effort CE_abs per completed "
-            "candidate; the non-dominated feasible candidates are joined.",
+            "candidate (log axes where the values span more than a decade); the non-dominated feasible "
+            "candidates are joined.",
             _front(tune),
         ),
     ]
@@ -100,12 +102,20 @@ def draw_tune_figures(tune: Tune) -> tuple[FigureFile, ...]:
             )
         )
     if tune.best_run is not None:
+        span = response_span(tune.best_run)
+        figures.append(
+            FigureFile(
+                "best-response",
+                "The best agent (td3) beside the classical designs, from best-run/: output y and reference "
+                f"r (dashed, top), applied input u (bottom), over the first {span:g} s (three times the "
+                "longest stored settling time Ts; the whole run is in the two figures below).",
+                _response(tune.best_run, span),
+            )
+        )
         drawn = {f.name: f for f in draw_figures(tune.best_run)}
         for name in ("output", "input"):
             figure = drawn[name]
-            figures.append(
-                FigureFile(f"best-{name}", f"Best agent beside the designs: {figure.caption}", figure.png)
-            )
+            figures.append(FigureFile(f"best-{name}", f"Whole run: {figure.caption}", figure.png))
     return tuple(figures)
 
 
@@ -168,6 +178,11 @@ def _front(tune: Tune) -> bytes:
     bound = bounds(tune.spec).get("Tr")
     if bound is not None:
         ax.axvline(bound[1], color="0.35", linestyle=(0, (4, 3)), label=f"spec Tr {bound[0]} {bound[1]:g}")
+    for values, scale in ((rows["Tr"], ax.set_xscale), (rows["CE_abs"], ax.set_yscale)):
+        finite = values.to_numpy(dtype=float)
+        finite = finite[np.isfinite(finite)]
+        if finite.size and finite.min() > 0 and finite.max() > 10 * finite.min():
+            scale("log")  # candidates far from the spec would squash the feasible corner
     ax.set_xlabel("rise time Tr [s]")
     ax.set_ylabel("control effort CE_abs")
     ax.set_title("Feasible region and Pareto front")
@@ -182,3 +197,43 @@ def _importances(table: pd.DataFrame) -> bytes:
     ax.set_xlabel("importance (sums to 1)")
     ax.set_title("Parameter importances")
     return _png(fig)
+
+
+def response_span(run: Run) -> float:
+    """The time shown by the response figure: three times the longest finite stored ``Ts`` of
+    ``best-run/metrics.csv``, at least ten samples, at most the run."""
+    t = run.trajectories["t"].to_numpy(dtype=float)
+    t = t[np.isfinite(t)]
+    end = float(t.max()) if t.size else 1.0
+    dt = float(run.config["plant"]["dt"])
+    ts = run.metrics["Ts"].to_numpy(dtype=float)
+    ts = ts[np.isfinite(ts)]
+    if not ts.size:
+        return end
+    return float(min(end, max(3.0 * float(ts.max()), 10 * dt)))
+
+
+def _response(run: Run, span: float) -> bytes:
+    fig, (top, bottom) = _figure(2)
+    for i, name in enumerate(run.controllers):
+        rows = run.trajectory(name)
+        rows = rows[rows["t"] <= span]
+        t = rows["t"].to_numpy(dtype=float)
+        width = 2.2 if name == "td3" else 1.3
+        top.plot(t, _clean(rows["y"]), color=f"C{i % 10}", linewidth=width, label=name)
+        bottom.plot(t, _clean(rows["u"]), color=f"C{i % 10}", linewidth=width)
+    longest = max(run.controllers, key=lambda name: len(run.trajectory(name)))
+    rows = run.trajectory(longest)
+    rows = rows[rows["t"] <= span]
+    top.plot(rows["t"], _clean(rows["r"]), color="black", linestyle="--", label="reference r")
+    top.set_title("Best agent beside pid, place, lqr and mpc")
+    top.set_ylabel(f"output {run.config['plant']['output_names'][0]}")
+    bottom.set_ylabel(f"input {run.config['plant']['input_names'][0]}")
+    bottom.set_xlabel("time t [s]")
+    fig.legend(loc="outside right upper", fontsize="small")
+    return _png(fig)
+
+
+def _clean(values: pd.Series) -> np.ndarray:
+    array = values.to_numpy(dtype=float)
+    return np.where(np.isfinite(array), array, np.nan)

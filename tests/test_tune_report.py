@@ -78,7 +78,13 @@ def folder(tmp_path_factory):
 
 def test_the_report_names_the_hand_computed_front_and_the_cumulative_best(folder):
     out, written = folder
-    assert {p.name for p in written} >= {"history.png", "front.png", "importances.png", "best-output.png"}
+    assert {p.name for p in written} >= {
+        "history.png",
+        "front.png",
+        "importances.png",
+        "best-output.png",
+        "best-response.png",
+    }
     tune = read_tune(out)
     assert pareto_front(tune) == FRONT
     markdown = (out / "report.md").read_text()
