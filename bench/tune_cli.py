@@ -104,6 +104,9 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
         print(f"best: trial {best['trial']} ({best['verdict']}): {weights}")
         print(f"      {shown}")
         if best["label"]:
-            print(f"      stored as {best['label']} in {best['store']}; evaluate with: {best['run_command']}")
-    print(f"wrote {result.out / TRIALS_FILE} and {result.out / BEST_FILE}")
+            where = best["store"] or "the default model store"
+            print(f"      stored as {best['label']} in {where}; evaluate with: {best['run_command']}")
+    done = (result.out / "report.md").is_file()  # written once the budget is complete
+    finished = ", importances, best-run/, report.md, report.html" if done else ""
+    print(f"wrote {result.out}/ ({TRIALS_FILE}, {BEST_FILE}{finished})")
     return 0

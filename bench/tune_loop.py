@@ -286,14 +286,21 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
 def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:
     """The ``bench run`` that evaluates the stored agent of ``label`` at the tune's test condition."""
     from controllers.td3.agent import run_command
-    from controllers.td3.store import default_root, parse_label
+    from controllers.td3.store import parse_label
 
     if label is None:
         return None
     command = f"{run_command(config, parse_label(config.plant_name, label))} --steps {plan.horizon}"
-    if plan.store.root.resolve() != default_root().resolve():
+    if not _default_store(plan):
         command += f" --set td3.store={plan.store.root}"
     return command
+
+
+def _default_store(plan: TunePlan) -> bool:
+    """Whether the tune stores its agents in the default store (``$BENCH_MODEL_STORE`` or the shipped one)."""
+    from controllers.td3.store import default_root
+
+    return plan.store.root.resolve() == default_root().resolve()
 
 
 def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
@@ -325,7 +332,9 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
             "agent_hash": attrs["agent_hash"],
             "agent": attrs["agent"],
             "label": label,
-            "store": str(plan.store.root),
+            # The shipped store is wherever this project is installed: recorded as null, not as a path
+            # of this machine; another store is recorded as it was given.
+            "store": None if _default_store(plan) else str(plan.store.root),
             "run_command": _run_command(plan, config, label),
         }
     )
