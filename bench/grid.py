@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import multiprocessing
 import sys
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -31,7 +30,7 @@ from bench.scenario import Episode, Scenario, draw_episodes
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_GRID
-from common.signals import init_worker
+from common.signals import worker_pool
 from controllers import Controller
 from plants import Plant
 
@@ -228,8 +227,8 @@ def run_loops(
 ) -> list[list[tuple[Trajectory, dict[str, Any]]]]:
     """Every controller on every loop: per controller, per loop, the trajectory and its metric row.
 
-    With ``workers > 1`` the loops run on forked processes (``multiprocessing.Pool`` with
-    :func:`common.signals.init_worker`, as ``bench sweep``); an interrupt terminates them.
+    With ``workers > 1`` the loops run on forked processes (:func:`common.signals.worker_pool`, as
+    ``bench sweep``); an interrupt terminates them.
     """
     _SHARED.update(
         controllers=list(controllers),
@@ -265,12 +264,5 @@ def _results(
         yield from map(_run_task, tasks)
         return
     # fork: the workers inherit the built controllers (a TD3 policy, a CasADi solver) from _SHARED
-    pool = multiprocessing.get_context("fork").Pool(min(workers, len(tasks)), initializer=init_worker)
-    try:
+    with worker_pool(min(workers, len(tasks)), start_method="fork") as pool:
         yield from pool.imap_unordered(_run_task, tasks)
-        pool.close()
-    except BaseException:
-        pool.terminate()
-        raise
-    finally:
-        pool.join()

@@ -25,7 +25,7 @@ from bench.config import parse_controllers, resolve
 from bench.runner import run
 from common import validate
 from common.limits import MAX_SEED, MAX_TRAIN_STEPS
-from common.signals import init_worker
+from common.signals import worker_pool
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
@@ -240,28 +240,18 @@ def _run_local(
     exit that runs the clean-up, so an agent being stored is removed by the atomic writer (and one
     killed harder is a stale temporary, cleaned by the next save). Agents already stored stay stored.
     """
-    # multiprocessing.Pool rather than concurrent.futures: its terminate() stops running tasks,
-    # where ProcessPoolExecutor's workers would finish every queued task after an interrupt.
-    with multiprocessing.Manager() as manager:
+    with multiprocessing.Manager() as manager, worker_pool(WORKERS) as pool:
         queue = manager.Queue()
-        pool = multiprocessing.Pool(WORKERS, initializer=init_worker)
-        try:
-            args = (plan.trainer, plan.steps, str(plan.store.root), queue, plan.command)
-            pending = [(pool.apply_async(train_task, (task, *args)), len(task)) for task in tasks]
-            while pending:
-                pending[0][0].wait(timeout=0.5)
-                while not queue.empty():
-                    steps_done(queue.get())
-                for result, size in [p for p in pending if p[0].ready()]:
-                    result.get()  # a failed task raises here
-                    agents_done(size)
-                pending = [p for p in pending if not p[0].ready()]
-            pool.close()
-        except BaseException:
-            pool.terminate()
-            raise
-        finally:
-            pool.join()
+        args = (plan.trainer, plan.steps, str(plan.store.root), queue, plan.command)
+        pending = [(pool.apply_async(train_task, (task, *args)), len(task)) for task in tasks]
+        while pending:
+            pending[0][0].wait(timeout=0.5)
+            while not queue.empty():
+                steps_done(queue.get())
+            for result, size in [p for p in pending if p[0].ready()]:
+                result.get()  # a failed task raises here
+                agents_done(size)
+            pending = [p for p in pending if not p[0].ready()]
 
 
 def _run_ray(

@@ -8,9 +8,11 @@ signals, and the command line prints one line instead of a traceback.
 from __future__ import annotations
 
 import contextlib
+import multiprocessing
 import signal
 import threading
 from collections.abc import Iterator
+from multiprocessing.pool import Pool
 from types import FrameType
 
 INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -43,6 +45,28 @@ def init_worker() -> None:
     so the worker's clean-up runs and it ends without printing a traceback."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_quietly)
+
+
+@contextlib.contextmanager
+def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[Pool]:
+    """A ``multiprocessing.Pool`` of ``processes`` workers (initialised by :func:`init_worker`) that
+    is closed and joined when the block ends, and terminated at once when it raises, an interrupt
+    included: each worker gets SIGTERM and runs its clean-up.
+
+    ``multiprocessing.Pool`` rather than ``concurrent.futures``: its ``terminate()`` stops running
+    tasks, where ``ProcessPoolExecutor``'s workers would finish every queued task after an interrupt.
+    ``start_method`` picks a context (``"fork"`` lets the workers inherit the parent's objects).
+    """
+    context = multiprocessing.get_context(start_method)
+    pool = context.Pool(processes, initializer=init_worker)
+    try:
+        yield pool
+        pool.close()
+    except BaseException:
+        pool.terminate()
+        raise
+    finally:
+        pool.join()
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:
