@@ -146,3 +146,13 @@ def test_summarising_five_controllers_of_100_episodes_is_fast():
     elapsed = time.perf_counter() - start
     print(f"summarise_episodes: 5 controllers x 100 episodes x 11 columns in {elapsed:.2f} s")
     assert len(table) == 5 * 11 and elapsed < 10.0
+
+
+def test_the_reports_schema_requires_the_summary_columns_the_statistics_write():
+    # reports/ may not import bench/, so summary.csv's columns are listed on both sides: keep them one.
+    from reports.schema import SUMMARY_COLUMNS as REQUIRED
+
+    written = ("controller", "metric", *SUMMARY_COLUMNS)
+    assert set(REQUIRED) <= set(written)
+    assert [c for c in written if c in REQUIRED] == list(REQUIRED)  # in the same order
+    assert set(written) - set(REQUIRED) == {"episodes"}  # the one optional column
