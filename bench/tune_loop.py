@@ -173,40 +173,97 @@ def run_batches(plan: TunePlan, study: optuna.Study, *, progress: bool, command:
     return work
 
 
-def _batch(plan: TunePlan, study: optuna.Study, size: int, bar: _Bar, command: str) -> float:
-    """One batch: ask, train as one population, evaluate, store a new best, tell; returns the training
-    time. A trial not told when something stops the batch is marked FAIL and its candidate enqueued
-    (asked again)."""
+@dataclass(frozen=True)
+class BatchResult:
+    """What training and evaluating one batch gives (:func:`train_and_evaluate`)."""
+
+    agents: list[PopulationAgent]
+    """The trained agents, in the order of the configurations."""
+    results: list[Evaluation]
+    """Each agent's evaluation, in the same order."""
+    training_seconds: float
+    """Wall time of the training (building the models, training, exporting them)."""
+
+
+def train_and_evaluate(
+    plan: TunePlan, configs: Sequence[AgentConfig], on_steps: typing.Callable[[int], None] | None = None
+) -> BatchResult:
+    """Train ``configs`` together as one population and evaluate every agent (:func:`evaluate_agent`).
+
+    Touches neither the study nor the store: the part of a batch that may run anywhere (a Ray worker).
+    The thread count of the evaluation is the template's (it can change the bits); the caller's is
+    restored.
+    """
     import torch
 
     from controllers.td3.population import train_population
 
-    trials = [study.ask() for _ in range(size)]
-    told: set[int] = set()
     threads = torch.get_num_threads()
     try:
-        for trial in trials:
-            plan.space.suggest(trial)
-        configs = [plan.candidate(plan.space.weights(t.params)) for t in trials]
-        bar.since, bar.steps = time.perf_counter(), 0
-        agents = train_population(configs, on_steps=bar.on_steps)
-        training = time.perf_counter() - bar.since  # with building and exporting the models
-        torch.set_num_threads(plan.template.threads)  # the thread count can change the bits
+        start = time.perf_counter()
+        agents = train_population(list(configs), on_steps=on_steps)
+        training = time.perf_counter() - start
+        torch.set_num_threads(plan.template.threads)
         results = [evaluate_agent(plan, agent) for agent in agents]
-        _store_new_best(plan, study, trials, agents, results, command)
-        for trial, agent, result in zip(trials, agents, results, strict=True):
-            _record(trial, plan, agent, result)
-            study.tell(trial, result.value)
-            told.add(trial.number)
-            bar.told(result)
-    except BaseException:
-        with shielded():
-            left = [t for t in trials if t.number not in told]
-            abandon(study, [t.number for t in left], [t.params for t in left])
-        raise
     finally:
         torch.set_num_threads(threads)
-    return training
+    return BatchResult(agents, results, training)
+
+
+def ask_batch(plan: TunePlan, study: optuna.Study, size: int) -> tuple[list[optuna.Trial], list[AgentConfig]]:
+    """Ask the study for ``size`` trials and suggest their parameters; returns the trials and the
+    candidates' configurations. On failure the trials asked so far are abandoned (see :func:`tell_batch`)."""
+    trials: list[optuna.Trial] = []
+    try:
+        for _ in range(size):
+            trials.append(study.ask())
+            plan.space.suggest(trials[-1])
+        return trials, [plan.candidate(plan.space.weights(t.params)) for t in trials]
+    except BaseException:
+        with shielded():
+            abandon(study, [t.number for t in trials], [t.params for t in trials])
+        raise
+
+
+def tell_batch(
+    plan: TunePlan,
+    study: optuna.Study,
+    trials: Sequence[optuna.Trial],
+    batch: BatchResult,
+    bar: _Bar,
+    command: str,
+    told: set[int],
+) -> None:
+    """Store a new best, record and tell every trial of a trained batch (adding each to ``told``)."""
+    _store_new_best(plan, study, trials, batch.agents, batch.results, command)
+    for trial, agent, result in zip(trials, batch.agents, batch.results, strict=True):
+        _record(trial, plan, agent, result)
+        study.tell(trial, result.value)
+        told.add(trial.number)
+        bar.told(result)
+
+
+def abandon_untold(study: optuna.Study, trials: Sequence[optuna.Trial], told: set[int]) -> None:
+    """Mark the trials not in ``told`` FAIL and enqueue their candidates again (shielded from signals)."""
+    with shielded():
+        left = [t for t in trials if t.number not in told]
+        abandon(study, [t.number for t in left], [t.params for t in left])
+
+
+def _batch(plan: TunePlan, study: optuna.Study, size: int, bar: _Bar, command: str) -> float:
+    """One batch: ask, train as one population, evaluate, store a new best, tell; returns the training
+    time. A trial not told when something stops the batch is marked FAIL and its candidate enqueued
+    (asked again)."""
+    trials, configs = ask_batch(plan, study, size)
+    told: set[int] = set()
+    try:
+        bar.since, bar.steps = time.perf_counter(), 0
+        batch = train_and_evaluate(plan, configs, on_steps=bar.on_steps)
+        tell_batch(plan, study, trials, batch, bar, command, told)
+    except BaseException:
+        abandon_untold(study, trials, told)
+        raise
+    return batch.training_seconds
 
 
 def _record(trial: optuna.Trial, plan: TunePlan, agent: PopulationAgent, result: Evaluation) -> None:
