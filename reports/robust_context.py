@@ -48,6 +48,9 @@ class SuccessRow:
 
     controller: str
     """Controller name."""
+    shown: str
+    """The name shown (:func:`~reports.robust_reading.shown_names`: a TD3 agent's says what it was
+    trained on)."""
     vary: str
     """The grid value (``""`` without a grid)."""
     cells: tuple[Cell, ...]
@@ -76,6 +79,8 @@ class WorstRow:
 
     controller: str
     """Controller name."""
+    shown: str
+    """The name shown, as in :class:`SuccessRow`."""
     episode: int
     """Episode index."""
     seed: int
@@ -198,7 +203,8 @@ def _summary(robust: Robust) -> tuple[Item, ...]:
         Item("steps", f"{steps} ({format(steps * dt, '.6g')} s, dt = {_text(plant['dt'])} s)"),
         Item("episodes per controller", _text(config["episodes"])),
         Item("seed", _text(config["seed"])),
-        Item("controllers", ", ".join(robust.controllers)),
+        Item("controllers", ", ".join(robust.shown.values())),
+        *_agents(robust),
     ]
     k = _spec_k(config)
     if k is not None:
@@ -207,6 +213,18 @@ def _summary(robust: Robust) -> tuple[Item, ...]:
         values = ", ".join(_text(v) for v in robust.vary["values"])
         items.append(Item("robustness grid", f"truth {robust.vary['parameter']} ∈ {{{values}}}"))
     return tuple(items)
+
+
+def _agents(robust: Robust) -> list[Item]:
+    """One line per controller shown under another name (a TD3 agent): its name, agent label and hash."""
+    designs = robust.config.get("designs") or {}
+    items = []
+    for name, shown in robust.shown.items():
+        if shown != name:
+            design = designs[name]
+            agent = f"agent {design.get('label')}, hash {str(design.get('agent_hash'))[:12]}"
+            items.append(Item(shown, f"{name}: {agent}, {design.get('training_steps')} steps"))
+    return items
 
 
 def _spec_k(config: dict[str, Any]) -> Any:
@@ -265,7 +283,7 @@ def success_rows(robust: Robust) -> tuple[SuccessRow, ...]:
             if VARY_COLUMN in summary and pd.notna(record[VARY_COLUMN])
             else ""
         )
-        rows.append(SuccessRow(name, vary, cells, _reason(list(failed["failure"]))))
+        rows.append(SuccessRow(name, robust.shown[name], vary, cells, _reason(list(failed["failure"]))))
     return tuple(rows)
 
 
@@ -336,6 +354,7 @@ def worst_row(robust: Robust, controller: str) -> WorstRow:
     )
     return WorstRow(
         controller=controller,
+        shown=robust.shown[controller],
         episode=episode,
         seed=seed,
         vary="" if pd.isna(value) else _text(_whole(value)),

@@ -49,6 +49,9 @@ class Samples:
     """The finite values of each controller's episodes, shape (n_c,), in ``metrics.csv`` order."""
     undefined: tuple[int, ...]
     """How many episodes of each controller have no value (NaN: diverged, or undefined)."""
+    shown: tuple[str, ...] = ()
+    """The names shown on the axis (:attr:`~reports.robust_reading.Robust.shown`); ``()``: the
+    controller names."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -69,6 +72,8 @@ class Envelope:
     """Number of episodes."""
     stopped: int
     """Of them, how many the harness stopped before the horizon (their samples end there)."""
+    shown: str = ""
+    """The name shown in the title; ``""``: the controller name."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -95,7 +100,8 @@ def metric_samples(robust: Robust, column: str) -> Samples:
         stored = rows.loc[rows["controller"] == name, column].to_numpy(dtype=float)
         values.append(stored[np.isfinite(stored)])
         undefined.append(int(np.count_nonzero(~np.isfinite(stored))))
-    return Samples(metric, robust.controllers, tuple(values), tuple(undefined))
+    shown = tuple(robust.shown[name] for name in robust.controllers)
+    return Samples(metric, robust.controllers, tuple(values), tuple(undefined), shown)
 
 
 def envelope(robust: Robust, controller: str) -> Envelope:
@@ -109,7 +115,8 @@ def envelope(robust: Robust, controller: str) -> Envelope:
         warnings.simplefilter("ignore", RuntimeWarning)  # all-NaN samples (every episode stopped): NaN
         t = np.nanmax(times, axis=1)
         bands = {c: np.nanpercentile(_finite(wide[c]), BAND, axis=1) for c in ("y", "u", "r")}
-    return Envelope(controller, t, bands["y"], bands["u"], bands["r"], wide["y"].shape[1], int(stopped.sum()))
+    count, shown = wide["y"].shape[1], robust.shown[controller]
+    return Envelope(controller, t, bands["y"], bands["u"], bands["r"], count, int(stopped.sum()), shown)
 
 
 def grid_panels(robust: Robust) -> tuple[GridPanel, ...]:
@@ -147,9 +154,9 @@ def draw_robust_figures(robust: Robust) -> tuple[FigureFile, ...]:
         env = envelope(robust, name)
         stopped = f" {env.stopped} of them stopped early (their samples end there)." if env.stopped else ""
         caption = (
-            f"{name}: median (line) and 10–90 % band of the output {output} (top) and the applied input "
-            f"{inputs} (bottom) over the {env.episodes} episodes{pooled}; the reference r dashed, with its "
-            f"band where it varies.{stopped}"
+            f"{env.shown or name}: median (line) and 10–90 % band of the output {output} (top) and the "
+            f"applied input {inputs} (bottom) over the {env.episodes} episodes{pooled}; the reference r "
+            f"dashed, with its band where it varies.{stopped}"
         )
         figures.append(FigureFile(f"envelope-{i + 1}-{_slug(name)}", caption, draw_envelope(env, i)))
     panels = grid_panels(robust)
@@ -161,7 +168,9 @@ def draw_robust_figures(robust: Robust) -> tuple[FigureFile, ...]:
             "(the controllers keep their nominal design), one line per controller, from summary.csv; the "
             "bands are the 95 % bootstrap intervals."
         )
-        figures.append(FigureFile("grid", caption, draw_grid(panels, parameter, robust.controllers)))
+        figures.append(
+            FigureFile("grid", caption, draw_grid(panels, parameter, robust.controllers, robust.shown))
+        )
     return tuple(figures)
 
 
@@ -182,7 +191,7 @@ def draw_metric(samples: Samples) -> bytes:
         ax.plot(positions[i] + offsets, values, "o", color=f"C{i % 10}", markersize=3, alpha=0.6)
     labels = [
         f"{name}\n({n} undefined)" if n else name
-        for name, n in zip(samples.controllers, samples.undefined, strict=True)
+        for name, n in zip(samples.shown or samples.controllers, samples.undefined, strict=True)
     ]
     ax.set_xticks(positions, labels)
     ax.set_xlim(0.4, len(positions) + 0.6)
@@ -205,7 +214,7 @@ def draw_envelope(env: Envelope, index: int) -> bytes:
     _band(top, t, yview.draw(env.y), color, "output y")
     uview = _view(env.u.ravel())
     _band(bottom, t, uview.draw(env.u), color, "applied input u")
-    top.set_title(f"{env.controller}: {env.episodes} episodes")
+    top.set_title(f"{env.shown or env.controller}: {env.episodes} episodes")
     top.set_ylabel("output y")
     bottom.set_ylabel("input u")
     bottom.set_xlabel("time t [s]")
@@ -215,8 +224,14 @@ def draw_envelope(env: Envelope, index: int) -> bytes:
     return _png(fig)
 
 
-def draw_grid(panels: tuple[GridPanel, ...], parameter: str, controllers: tuple[str, ...]) -> bytes:
-    """One panel per :class:`GridPanel`, the statistic against ``parameter`` with its interval as a band."""
+def draw_grid(
+    panels: tuple[GridPanel, ...],
+    parameter: str,
+    controllers: tuple[str, ...],
+    shown: dict[str, str] | None = None,
+) -> bytes:
+    """One panel per :class:`GridPanel`, the statistic against ``parameter`` with its interval as a
+    band; the legend names each controller as ``shown`` does (default: its name)."""
     fig = _figure((4.0 * len(panels), 3.4))
     axes = np.atleast_1d(fig.subplots(1, len(panels)))
     for ax, panel in zip(axes, panels, strict=True):
@@ -229,7 +244,8 @@ def draw_grid(panels: tuple[GridPanel, ...], parameter: str, controllers: tuple[
             ax.plot(x, estimate, color=color, marker="o", markersize=3)
         if panel.metric == SUCCESS:
             ax.set_ylim(-0.05, 1.05)
-    handles = [axes[0].plot([], [], color=f"C{i % 10}", label=name)[0] for i, name in enumerate(controllers)]
+    names = [(shown or {}).get(name, name) for name in controllers]
+    handles = [axes[0].plot([], [], color=f"C{i % 10}", label=name)[0] for i, name in enumerate(names)]
     fig.legend(handles=handles, loc="outside right upper", fontsize="small")
     return _png(fig)
 
@@ -247,7 +263,8 @@ def _finite(wide: pd.DataFrame) -> np.ndarray:
 
 
 def _undefined_text(samples: Samples) -> str:
-    counts = [f"{n} of {name}" for name, n in zip(samples.controllers, samples.undefined, strict=True) if n]
+    names = samples.shown or samples.controllers
+    counts = [f"{n} of {name}" for name, n in zip(names, samples.undefined, strict=True) if n]
     if not counts:
         return "Every episode has a value."
     return "Without a value (diverged, or undefined), counted, not drawn: " + ", ".join(counts) + "."

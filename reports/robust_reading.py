@@ -5,6 +5,7 @@ The schema is documented in :mod:`reports.schema`.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -74,6 +75,11 @@ class Robust:
         return tuple(dict.fromkeys(self.scenario_metrics()["controller"]))
 
     @property
+    def shown(self) -> dict[str, str]:
+        """Each controller's name as the report shows it (see :func:`shown_names`)."""
+        return shown_names(self.config, self.controllers)
+
+    @property
     def worst(self) -> dict[str, dict[str, Any]]:
         """``config.json``'s ``worst_episodes`` (controller -> ``{"episode", "vary_value", "command",
         ...}``: ``bench robust``'s choice of each controller's worst episode), or ``{}``."""
@@ -111,6 +117,50 @@ class Robust:
         for column, value in zip(self.keys, key, strict=True):
             rows = rows[rows[column] == value]
         return rows.sort_values("k", kind="stable")
+
+
+def shown_names(config: dict[str, Any], controllers: tuple[str, ...]) -> dict[str, str]:
+    """The name the report shows for each controller: a learned agent's says what it was trained on.
+
+    Parameters
+    ----------
+    config : dict
+        ``config.json`` of the folder; its ``designs`` are read.
+    controllers : tuple of str
+        The controller names, as ``metrics.csv`` holds them (``td3``, ``td3@<agent>``, ``pid``).
+
+    Returns
+    -------
+    dict
+        Controller name -> shown name. A controller whose design records ``training_scenario`` (a
+        TD3 agent: the scenario's name, or null for the nominal plant) shows as ``<controller>
+        (trained: <scenario>|nominal)``, its name before any ``@<variant>``; where two shown names
+        would be equal, the design's trainer and seed are added (``td3 (trained: nominal, sb3 seed
+        0)``), and where they are still equal, the controller's full name is kept. Every other
+        controller shows its own name, as does an agent recorded before designs named their training
+        scenario.
+    """
+    designs = config.get("designs") or {}
+    trained = {
+        name: designs[name]
+        for name in controllers
+        if isinstance(designs.get(name), dict) and "training_scenario" in designs[name]
+    }
+
+    def shown(name: str, detail: bool) -> str:
+        design = trained[name]
+        text = f"trained: {design['training_scenario'] or 'nominal'}"
+        if detail:
+            text += f", {design.get('trainer')} seed {design.get('seed')}"
+        return f"{name.split('@', 1)[0]} ({text})"
+
+    names = {name: shown(name, False) if name in trained else name for name in controllers}
+    for detail in (True, None):
+        counts = Counter(names.values())
+        for name in trained:
+            if counts[names[name]] > 1:
+                names[name] = name if detail is None else shown(name, True)
+    return names
 
 
 def is_robust(folder: str | Path) -> bool:

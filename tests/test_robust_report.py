@@ -594,3 +594,78 @@ def test_a_real_bench_robust_folder_reports_what_its_files_hold(tmp_path: Path) 
     # The replayed run folder, with its scenario and episode columns, renders too.
     markdown = (tmp_path / "replay" / "report.md").read_text(encoding="utf-8")
     assert "- **scenario**: combined\n" in markdown and f"- **episode**: {episode}\n" in markdown
+
+
+NOMINAL_AGENT = "td3@table1-1/population-seed0"
+TRAINED_AGENT = "td3@table1-1+combined/population-seed0"
+
+
+def _td3_design(label: str, scenario: str | None, trainer: str = "population") -> dict[str, Any]:
+    """A TD3 design record as ``bench robust`` writes it (the fields the report reads)."""
+    return {
+        "label": label,
+        "agent_hash": "0123456789abcdef" * 4,
+        "trainer": trainer,
+        "seed": 0,
+        "training_steps": 150000,
+        "training_scenario": scenario,
+    }
+
+
+def test_shown_names_say_what_each_agent_was_trained_on() -> None:
+    from reports.robust_reading import shown_names
+
+    designs = {
+        "td3": _td3_design("table1-1/sb3-seed0", None, trainer="sb3"),
+        NOMINAL_AGENT: _td3_design("table1-1/population-seed0", None),
+        TRAINED_AGENT: _td3_design("table1-1+combined/population-seed0", "combined"),
+        "lqr": {"K": [1.2]},
+    }
+    names = ("td3", NOMINAL_AGENT, TRAINED_AGENT, "lqr", "pid")
+    assert shown_names({"designs": designs}, names) == {
+        "td3": "td3 (trained: nominal, sb3 seed 0)",
+        NOMINAL_AGENT: "td3 (trained: nominal, population seed 0)",
+        TRAINED_AGENT: "td3 (trained: combined)",
+        "lqr": "lqr",
+        "pid": "pid",
+    }
+    # Two agents alike in trainer and seed keep their full names; a design without the field (a folder
+    # written before designs named their training scenario) keeps its own.
+    twin = {"td3": designs[NOMINAL_AGENT], NOMINAL_AGENT: designs[NOMINAL_AGENT], "pid": {}}
+    assert shown_names({"designs": twin}, ("td3", NOMINAL_AGENT, "pid")) == {
+        "td3": "td3",
+        NOMINAL_AGENT: NOMINAL_AGENT,
+        "pid": "pid",
+    }
+    assert shown_names({"designs": {"td3": {"label": "x"}}}, ("td3",)) == {"td3": "td3"}
+
+
+def test_nominal_and_scenario_trained_agents_are_told_apart_in_the_report(tmp_path: Path) -> None:
+    """The synthetic folder with place and lqr renamed to two TD3 agents: the tables, captions and
+    the run's list show what each was trained on, and name the agent behind each."""
+    folder = write_robust(tmp_path / "robust")
+    rename = {"place": NOMINAL_AGENT, "lqr": TRAINED_AGENT}
+    for file in ("metrics.csv", "trajectories.csv.gz", "summary.csv"):
+        table = pd.read_csv(folder / file)
+        table["controller"] = table["controller"].replace(rename)
+        table.to_csv(folder / file, index=False)
+    config = json.loads((folder / "config.json").read_text())
+    config["controllers"] = {rename.get(k, k): v for k, v in config["controllers"].items()}
+    config["designs"] = {
+        NOMINAL_AGENT: _td3_design("table1-1/population-seed0", None),
+        TRAINED_AGENT: _td3_design("table1-1+combined/population-seed0", "combined"),
+    }
+    (folder / "config.json").write_text(json.dumps(config))
+    reports.render_robust(folder)
+    facts = _facts(folder)
+    shown = ["td3 (trained: nominal)", "td3 (trained: combined)", "pid"]
+    assert [row[0][0] for row in facts.tables["success-rate"]] == shown
+    markdown = (folder / "report.md").read_text(encoding="utf-8")
+    assert f"- **controllers**: {', '.join(shown)}\n" in markdown
+    assert f"- **td3 (trained: combined)**: {TRAINED_AGENT}: agent table1-1+combined/population-seed0" in (
+        markdown
+    )
+    assert "*td3 (trained: nominal): median (line)" in markdown
+    assert "- **td3 (trained: combined)**: episode" in markdown  # the worst episodes
+    # summary.csv's table and the replay commands keep the stored names.
+    assert {row[0][0] for row in facts.tables["summary-table"]} == {NOMINAL_AGENT, TRAINED_AGENT, "pid"}
