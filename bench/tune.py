@@ -16,6 +16,9 @@ mapping for one plant and one specification (:func:`bench.spec.parse_spec`, e.g.
 3. each agent runs through the harness (:func:`bench.harness.simulate`) on the nominal plant at its
    test condition (``x0`` to ``y_ref``, one training episode long), is scored by
    :func:`bench.metrics.evaluate` and judged by the spec's margins (:meth:`bench.spec.Spec.margins`);
+   with ``--scenario S`` it runs instead on the episodes of ``S`` that ``bench robust`` draws from
+   ``--seed``, and is feasible when at least ``--fraction`` of them meet the spec
+   (:mod:`bench.tune_scenario`: the constraints, the metrics and the objective of that case);
 4. the margins become the trial's Optuna constraints (feasible when every margin <= 0), the
    objective is the control effort ``CE_abs``, and the trials are told.
 
@@ -56,6 +59,7 @@ import pandas as pd
 
 from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
 from bench.spec import Spec, parse_spec
+from bench.tune_scenario import TuneScenario, resolve_scenario
 from bench.tune_study import DB_FILE, PARAMETERS, SearchSpace, check_storage, refusal, storage_url
 from common import stored, validate
 from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
@@ -104,7 +108,10 @@ class TunePlan:
     store: ModelStore
     """Where the best agents are stored."""
     min_step: float
-    """Smallest step with step metrics (the nominal scenario's)."""
+    """Smallest step with step metrics (the nominal scenario's, or ``scenario``'s)."""
+    scenario: TuneScenario | None = None
+    """``--scenario``: the candidates are judged on its episodes (:mod:`bench.tune_scenario`);
+    ``None``: on the nominal plant at its test condition."""
 
     @property
     def horizon(self) -> int:
@@ -123,13 +130,16 @@ class TunePlan:
 
         agent = self.template.to_dict()
         agent.pop("reward")
+        evaluation = {"horizon": self.horizon, "min_step": self.min_step, "x0": list(self.plant.x0)}
+        if self.scenario is not None:  # a nominal tune's identity is the one it always was
+            evaluation |= self.scenario.identity()
         return {
             "format": FORMAT,
             "spec": self.spec.text,
             "objective": OBJECTIVE,
             "space": self.space.to_dict(),
             "agent": agent,
-            "evaluation": {"horizon": self.horizon, "min_step": self.min_step, "x0": list(self.plant.x0)},
+            "evaluation": evaluation,
         }
 
     def design_name(self, number: int) -> str:
@@ -201,6 +211,18 @@ def _template(plant: Plant, changes: _Changes, steps: int | None, seed: int, thr
     )
 
 
+def _trained_under(template: AgentConfig, plant: Plant, scenario: str) -> AgentConfig:
+    """The template trained under ``scenario`` (``--train-scenario``, as ``bench train --scenario``:
+    :attr:`~controllers.td3.agent.AgentConfig.scenario`); refused where the plant cannot draw it."""
+    from bench.scenario import load_scenario
+    from controllers.td3.agent import scenario_field
+
+    chosen = load_scenario(validate.text(scenario, "--train-scenario"))
+    config = dataclasses.replace(template, scenario=scenario_field(chosen, plant.name))
+    config.training_draws(plant)
+    return config
+
+
 def _check_out(out: Path, option: str | None, url: str, identity: Mapping[str, Any]) -> None:
     """``out`` must be new (and creatable), or the folder of this very tune."""
     record = out / TUNE_FILE
@@ -236,6 +258,10 @@ def resolve_tune(
     steps_per_candidate: int | None = None,
     threads: int = 1,
     store: Path | str | None = None,
+    scenario: str | None = None,
+    episodes: object = None,
+    fraction: object = None,
+    train_scenario: str | None = None,
 ) -> TunePlan:
     """Validate a tune (see :func:`tune`); nothing is written.
 
@@ -245,7 +271,8 @@ def resolve_tune(
         On a malformed spec (listing the valid metrics), a budget outside ``[1, MAX_BUDGET]``, a batch
         outside ``[1, MAX_POPULATION]``, an unknown plant or setting, every parameter pinned, a
         training too short to learn, an output folder that is not this tune's, or a storage or model
-        store that cannot be written.
+        store that cannot be written; an unknown scenario (listing the valid ones), ``episodes``
+        outside ``[1, MAX_EPISODES]``, ``fraction`` outside ``(0, 1]``, or either without a scenario.
     """
     from bench.scenario import load_scenario
 
@@ -262,6 +289,9 @@ def resolve_tune(
         raise ConfigError("every parameter is pinned with --set: nothing to search (bench train trains it)")
     nominal = apply_plant_overrides(make_plant(plant), changes.plant)
     template = _template(nominal, changes, steps_per_candidate, seed, threads)
+    if train_scenario is not None:
+        template = _trained_under(template, nominal, train_scenario)
+    judged_on = resolve_scenario(scenario, episodes, fraction, nominal, template.episode.episode_steps, seed)
     folder = (
         validate.path(out, "--out") if out is not None else Path("runs", "tune", plant, spec_slug(parsed))
     )
@@ -271,7 +301,11 @@ def resolve_tune(
     models = ModelStore(validate.path(store, "--store")) if store is not None else ModelStore()
     models.require_writable()
     min_step = load_scenario("nominal").for_plant(nominal.name).min_step
-    plan = TunePlan(nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step)
+    if judged_on is not None:
+        min_step = judged_on.min_step
+    plan = TunePlan(
+        nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step, judged_on
+    )
     _check_out(folder, option, url, plan.identity())
     return plan
 
@@ -309,6 +343,10 @@ def tune(
     threads: int = 1,
     store: Path | str | None = None,
     command: str = API_COMMAND,
+    scenario: str | None = None,
+    episodes: object = None,
+    fraction: object = None,
+    train_scenario: str | None = None,
 ) -> TuneResult:
     """Search K and the reward weights of eq. (5) for agents that meet ``spec`` on ``plant``.
 
@@ -341,6 +379,16 @@ def tune(
         Model store of the best agents (default: $BENCH_MODEL_STORE, else the shipped store).
     command : str
         Recorded in the stored agents' provenance.
+    scenario : str, optional
+        Judge every candidate on the episodes of this scenario (a library name or a ``.toml`` path,
+        as ``bench robust --scenario``) instead of the nominal test condition; the episodes are drawn
+        from ``seed`` (:mod:`bench.tune_scenario`).
+    episodes : int, optional
+        Episodes of ``scenario`` per candidate (default 20).
+    fraction : float, optional
+        Share of the judged episodes that must meet the spec, in ``(0, 1]`` (default 0.9).
+    train_scenario : str, optional
+        Train the candidates under this scenario (``bench train --scenario``); default the nominal plant.
 
     Raises
     ------
@@ -359,6 +407,10 @@ def tune(
         steps_per_candidate=steps_per_candidate,
         threads=threads,
         store=store,
+        scenario=scenario,
+        episodes=episodes,
+        fraction=fraction,
+        train_scenario=train_scenario,
     )
     return run_tune(plan, progress=progress, command=command)
 

@@ -44,6 +44,23 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="output folder (default: runs/tune/<plant>/<spec>); rerun to resume",
     )
     tune.add_argument(
+        "--scenario",
+        default=None,
+        help="judge each candidate on the episodes of this scenario (a library name, see `bench list`, or "
+        "a .toml path), drawn from --seed as bench robust draws them (default: the nominal test condition)",
+    )
+    tune.add_argument("--episodes", default=None, help="episodes of --scenario per candidate (default 20)")
+    tune.add_argument(
+        "--fraction",
+        default=None,
+        help="share of the judged episodes of --scenario that must meet the spec, in (0, 1] (default 0.9)",
+    )
+    tune.add_argument(
+        "--train-scenario",
+        default=None,
+        help="train the candidates under this scenario, as bench train --scenario (default: nominal plant)",
+    )
+    tune.add_argument(
         "--steps",
         type=int,
         default=None,
@@ -87,6 +104,10 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
         threads=args.threads,
         store=args.store,
         command=shlex.join(["bench", *argv]),
+        scenario=args.scenario,
+        episodes=args.episodes,
+        fraction=args.fraction,
+        train_scenario=args.train_scenario,
     )
     complete = result.trials[result.trials["state"] == "COMPLETE"]
     feasible = int(complete["feasible"].astype(bool).sum())
@@ -103,6 +124,12 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
         shown = ", ".join(f"{k} = {v:.4g}" for k, v in best["metrics"].items() if isinstance(v, float))
         print(f"best: trial {best['trial']} ({best['verdict']}): {weights}")
         print(f"      {shown}")
+        if best.get("scenario") is not None:
+            share = "none" if best["success"] is None else f"{best['success']:.0%}"
+            print(
+                f"      on {best['scenario']}: {share} of {best['episodes_judged']} judged episodes meet the "
+                f"spec (required: {best['fraction']:g}); beside the others: {best['robust_command']}"
+            )
         if best["label"]:
             where = best["store"] or "the default model store"
             print(f"      stored as {best['label']} in {where}; evaluate with: {best['run_command']}")

@@ -30,6 +30,7 @@ from controllers.td3.store import key_of
 if TYPE_CHECKING:
     import optuna
 
+    from bench.grid import Loop
     from controllers import Controller
     from controllers.td3.agent import AgentConfig
     from controllers.td3.population import PopulationAgent
@@ -40,12 +41,17 @@ _RATE_EVERY = 1.0
 
 @dataclass(frozen=True)
 class Evaluation:
-    """One candidate's result on the nominal test condition."""
+    """One candidate's result on the nominal test condition, or on a scenario's episodes."""
 
     metrics: dict[str, Any]
-    """The row of :func:`bench.metrics.evaluate` (``metrics.csv``'s columns)."""
+    """The row of :func:`bench.metrics.evaluate` (``metrics.csv``'s columns); under a scenario the
+    means over the judged episodes (:class:`bench.tune_scenario.Judged`)."""
     margins: dict[str, float]
-    """:meth:`bench.spec.Spec.margins` of that row."""
+    """:meth:`bench.spec.Spec.margins` of that row; under a scenario
+    :func:`bench.tune_scenario.scenario_margins`."""
+    scenario: dict[str, Any] | None = None
+    """Under a scenario: ``success`` (share of the judged episodes meeting the spec), ``judged``
+    (episodes judged) and ``verdicts`` (per episode 1, 0 or ``None``); ``None`` for a nominal tune."""
 
     @property
     def value(self) -> float:
@@ -59,12 +65,32 @@ class Evaluation:
         return violation(self.margins), self.value
 
 
-def evaluate_agent(plan: TunePlan, agent: PopulationAgent) -> Evaluation:
-    """Run a trained agent through the harness on the nominal plant at its test condition.
+def evaluate_agent(plan: TunePlan, agent: PopulationAgent, loops: Sequence[Loop] | None = None) -> Evaluation:
+    """Run a trained agent through the harness on the nominal plant at its test condition, or, in a
+    scenario tune, on the scenario's episodes ``loops`` (:func:`bench.tune_scenario.scenario_loops`,
+    drawn here if not given) through the robust runner, judged there.
 
     The controller is :class:`controllers.td3.controller.TD3Controller` on the trained model, as
-    ``bench run`` evaluates a stored one, without the round trip through the store.
+    ``bench run`` and ``bench robust`` evaluate a stored one, without the round trip through the store.
     """
+    controller = _controller(plan, agent)
+    if plan.scenario is not None:
+        from bench.tune_scenario import episode_rows, judge_episodes, scenario_loops
+
+        if loops is None:
+            loops = scenario_loops(plan.scenario, plan.plant, plan.horizon, plan.template.seed)
+        rows = episode_rows(controller, loops, plan.plant, plan.horizon, plan.min_step)
+        judged = judge_episodes(plan.spec, rows, plan.scenario.fraction, RESULT_METRICS)
+        found = {"success": judged.success, "judged": judged.judged, "verdicts": list(judged.verdicts)}
+        return Evaluation(judged.metrics, judged.margins, found)
+    traj = simulate(plan.plant, controller, plan.horizon)
+    angle = plan.plant.angle_outputs[0]
+    row = dataclasses.asdict(evaluate(traj, plan.plant.name, angle=angle, min_step=plan.min_step))
+    return Evaluation(row, plan.spec.margins(row))
+
+
+def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
+    """The trained agent as a controller designed on the nominal plant."""
     from controllers.td3.controller import TD3Controller
 
     config = agent.config
@@ -78,10 +104,7 @@ def evaluate_agent(plan: TunePlan, agent: PopulationAgent) -> Evaluation:
     }
     controller = TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
     # TD3Controller declares ``design`` a dict where the protocol says Mapping (an invariant attribute).
-    traj = simulate(plan.plant, typing.cast("Controller", controller), plan.horizon)
-    angle = plan.plant.angle_outputs[0]
-    row = dataclasses.asdict(evaluate(traj, plan.plant.name, angle=angle, min_step=plan.min_step))
-    return Evaluation(row, plan.spec.margins(row))
+    return typing.cast("Controller", controller)
 
 
 class _Bar:
@@ -204,7 +227,12 @@ def train_and_evaluate(
         agents = train_population(list(configs), on_steps=on_steps)
         training = time.perf_counter() - start
         torch.set_num_threads(plan.template.threads)
-        results = [evaluate_agent(plan, agent) for agent in agents]
+        loops = None
+        if plan.scenario is not None:  # drawn once: every candidate runs the same episodes
+            from bench.tune_scenario import scenario_loops
+
+            loops = scenario_loops(plan.scenario, plan.plant, plan.horizon, plan.template.seed)
+        results = [evaluate_agent(plan, agent, loops) for agent in agents]
     finally:
         torch.set_num_threads(threads)
     return BatchResult(agents, results, training)
@@ -272,6 +300,8 @@ def _record(trial: optuna.Trial, plan: TunePlan, agent: PopulationAgent, result:
     trial.set_user_attr("margins", result.margins)
     trial.set_user_attr("agent_hash", agent.config_hash)
     trial.set_user_attr("agent", agent.config.to_dict())
+    if result.scenario is not None:
+        trial.set_user_attr("scenario", result.scenario)
     set_constraints(trial, result.margins)
 
 
@@ -305,16 +335,27 @@ def _finite(value: Any) -> Any:
 def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
     """One row per trial of the study (enqueued ones left out): ``number``, ``state``, the weights,
     the metrics and ``notes``, ``margin_<constraint>`` per margin (``margin_settled`` first),
-    ``violation``, ``feasible`` (every margin <= 0), ``agent_hash`` and ``label`` (of a stored agent)."""
+    ``violation``, ``feasible`` (every margin <= 0), ``agent_hash`` and ``label`` (of a stored agent).
+
+    A scenario tune's metrics are the means over its judged episodes, its margins the F-quantiles and
+    ``margin_success`` (:mod:`bench.tune_scenario`); it adds ``success_fraction`` and
+    ``episodes_judged`` before the margins."""
     from optuna.trial import TrialState
 
+    from bench.tune_scenario import SUCCESS
+
     margin_names = [SETTLED, *(str(c) for c in plan.spec.constraints)]
+    scenario_columns = []
+    if plan.scenario is not None:
+        margin_names.append(SUCCESS)
+        scenario_columns = ["success_fraction", "episodes_judged"]
     columns = [
         "number",
         "state",
         *PARAMETERS,
         *RESULT_METRICS,
         "notes",
+        *scenario_columns,
         *(f"margin_{m}" for m in margin_names),
         "violation",
         "feasible",
@@ -331,6 +372,11 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
             {p: t.params.get(p, math.nan) for p in PARAMETERS if p not in plan.space.pinned}
         )
         row |= attrs.get("metrics", {})
+        if "scenario" in attrs:
+            row |= {
+                "success_fraction": attrs["scenario"]["success"],
+                "episodes_judged": attrs["scenario"]["judged"],
+            }
         margins = attrs.get("margins")
         if margins is not None:
             row |= {f"margin_{k}": v for k, v in margins.items()}
@@ -373,10 +419,11 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
     label = attrs.get("label")
     config = from_dict(attrs["agent"])
     feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
+    run_command = _run_command(plan, config, label)
     return _finite(
         {
             "met": met,
-            "verdict": "met" if met else "not met: no candidate meets the spec; this one violates it least",
+            "verdict": _verdict(plan, met),
             "spec": plan.spec.text,
             "objective": f"minimise {OBJECTIVE} among the feasible",
             "trial": best.number,
@@ -392,9 +439,42 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
             # The shipped store is wherever this project is installed: recorded as null, not as a path
             # of this machine; another store is recorded as it was given.
             "store": None if _default_store(plan) else str(plan.store.root),
-            "run_command": _run_command(plan, config, label),
+            "run_command": run_command,
         }
+        | _scenario_record(plan, attrs, run_command)
     )
+
+
+def _verdict(plan: TunePlan, met: bool) -> str:
+    where = ""
+    if plan.scenario is not None:
+        s = plan.scenario
+        where = f" on at least {s.fraction:.0%} of the judged episodes of {s.name} ({s.episodes} episodes)"
+    if met:
+        return f"met{where}"
+    return f"not met{where}: no candidate meets the spec; this one violates it least"
+
+
+def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str | None) -> dict[str, Any]:
+    """best.json's keys of a scenario tune: the scenario, episodes, fraction, the best candidate's
+    success, and the ``bench robust`` of its stored agent on the same episodes (none for a nominal tune)."""
+    from bench.tune_scenario import robust_command
+
+    if plan.scenario is None:
+        return {}
+    s = plan.scenario
+    found = attrs["scenario"]
+    command = None if run_command is None else robust_command(run_command, s, plan.template.seed, plan.spec)
+    return {
+        "scenario": s.name,
+        "scenario_arg": s.arg,
+        "episodes": s.episodes,
+        "episodes_seed": plan.template.seed,
+        "fraction": s.fraction,
+        "success": found["success"],
+        "episodes_judged": found["judged"],
+        "robust_command": command,
+    }
 
 
 IMPORTANCES_FILE, IMPORTANCES_REASON_FILE, BEST_RUN_DIR = "importances.csv", "importances.txt", "best-run"

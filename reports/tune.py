@@ -27,6 +27,30 @@ __all__ = ["history", "is_tune", "pareto_front", "render_tune"]
 _SHOWN_METRICS = ("Tr", "Ts", "O", "SSE", "CE_abs", "IAE", "sat_frac")
 """The metric columns of the trials table (trials.csv holds them all)."""
 _FORMATS = {m.column: m.fmt for m in METRICS}
+_SCENARIO_COLUMNS = ("success_fraction", "episodes_judged")
+"""The columns of a scenario tune's trials.csv shown in the table (after the metrics)."""
+_NOMINAL = "evaluated once on the nominal plant at the tune's test condition."
+
+
+def _evaluation(identity: dict[str, Any]) -> tuple[str, Item]:
+    """The sentence on how candidates were evaluated, and the summary's evaluation item."""
+    evaluation = identity.get("evaluation", {})
+    start = f"{_text(evaluation.get('horizon'))} samples"
+    scenario = evaluation.get("scenario")
+    if not isinstance(scenario, dict):
+        return _NOMINAL, Item("evaluation", f"{start} from x0 = {_text(evaluation.get('x0'))}")
+    seed = identity.get("agent", {}).get("seed")
+    said = (
+        f"{_text(evaluation.get('episodes'))} episodes of the scenario {_text(scenario.get('name'))} "
+        f"(drawn from seed {_text(seed)} as bench robust draws them, the same for every candidate), "
+        f"{start} each; the spec must hold on at least {_text(evaluation.get('fraction'))} of the "
+        "judged episodes"
+    )
+    sentence = (
+        f"evaluated on {said}. Its metrics are the means over the judged episodes, its margins the "
+        "quantiles of the episodes' margins at that fraction."
+    )
+    return sentence, Item("evaluation", said)
 
 
 @dataclass(frozen=True)
@@ -51,6 +75,8 @@ class TuneReport:
     """Everything the templates print."""
 
     title: str
+    evaluated: str
+    """How the candidates were evaluated: the nominal test condition, or a scenario's episodes."""
     summary: tuple[Item, ...]
     space: tuple[Item, ...]
     met: bool | None
@@ -78,13 +104,14 @@ def _trials_table(tune: Tune, numbers: tuple[int, ...] | None = None) -> Table:
     rows = tune.trials.sort_values("number", kind="stable")
     if numbers is not None:
         rows = rows.set_index("number", drop=False).loc[list(numbers)]
-    headers = ("trial", "state", *PARAMETERS, *_SHOWN_METRICS, "violation", "feasible", "label", "notes")
+    shown = (*_SHOWN_METRICS, *_SCENARIO_COLUMNS) if _SCENARIO_COLUMNS[0] in rows else _SHOWN_METRICS
+    headers = ("trial", "state", *PARAMETERS, *shown, "violation", "feasible", "label", "notes")
     numeric = tuple(h not in ("state", "feasible", "label", "notes") for h in headers)
     table = []
     for r in rows.to_dict("records"):
         cells = [Cell(str(int(r["number"])), str(int(r["number"]))), Cell(r["state"], "")]
         cells += [_number(r[p], ".4g") for p in PARAMETERS]
-        cells += [_number(r[m], _FORMATS[m]) for m in _SHOWN_METRICS]
+        cells += [_number(r[m], _FORMATS.get(m, ".4g")) for m in shown]
         cells.append(_number(r["violation"], ".3g"))
         done = r["state"] == "COMPLETE"
         cells.append(Cell(("yes" if r["feasible"] else "no") if done else "", ""))
@@ -104,11 +131,29 @@ def _space(identity: dict[str, Any]) -> tuple[Item, ...]:
     return tuple(items)
 
 
+def _scenario_verdict(best: dict[str, Any]) -> tuple[Item, ...]:
+    """The verdict's items of a scenario tune (best.json's scenario, success, robust command)."""
+    if best.get("scenario") is None:
+        return ()
+    success = best.get("success")
+    share = "none judged" if success is None else f"{float(success):.0%}"
+    return (
+        Item(
+            "scenario",
+            f"{_text(best['scenario'])}: {_text(best.get('episodes'))} episodes, seed "
+            f"{_text(best.get('episodes_seed'))}, required fraction {_text(best.get('fraction'))}",
+        ),
+        Item("success", f"{share} of {_text(best.get('episodes_judged'))} judged episodes meet the spec"),
+        Item("beside the others on the episodes", _text(best.get("robust_command") or "not stored")),
+    )
+
+
 def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:
     """Gather the printable content of ``tune``."""
     identity, best = tune.identity, tune.best
     agent = identity["agent"]
     completed = tune.completed()
+    evaluated, evaluation = _evaluation(identity)
     summary = (
         Item("plant", tune.plant),
         Item("specification", tune.spec),
@@ -119,11 +164,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
             "training per candidate",
             f"{_text(agent.get('total_steps'))} steps, seed {_text(agent.get('seed'))}",
         ),
-        Item(
-            "evaluation",
-            f"{_text(identity.get('evaluation', {}).get('horizon'))} samples from x0 = "
-            f"{_text(identity.get('evaluation', {}).get('x0'))}",
-        ),
+        evaluation,
         Item("storage", _text(tune.record.get("storage") or "study.db in this folder")),
     )
     verdict: tuple[Item, ...] = ()
@@ -143,11 +184,13 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
                 ),
             ),
             Item("agent", _text(best.get("label") or "not stored")),
+            *_scenario_verdict(best),
         )
         command = str(best.get("run_command") or "")
     front = pareto_front(tune)
     return TuneReport(
         title=title if title is not None else f"Tune report: {tune.plant}, {tune.spec}",
+        evaluated=evaluated,
         summary=summary,
         space=_space(identity),
         met=None if best is None else bool(best["met"]),
