@@ -22,6 +22,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from bench.config import parse_controllers, resolve
+from bench.executors import cancel, check_executor, ray_session
 from bench.runner import run
 from common import validate
 from common.limits import MAX_SEED, MAX_TRAIN_STEPS
@@ -35,7 +36,6 @@ from plants import ConfigError
 TRAINERS = TD3_TRAINERS
 API_COMMAND = "(called from Python: bench.sweep)"
 """What an agent's metadata records as its command where no command line is given."""
-EXECUTORS = ("local", "ray")
 WORKERS = 2
 """Training processes of the local executor (and CPUs of a Ray instance it starts): the cores here."""
 TABLES = {"I": "I", "II": "II", "III": "III", "1": "I", "2": "II", "3": "III"}
@@ -262,15 +262,7 @@ def _run_ray(
     address: str | None,
 ) -> None:
     # Ray tasks report when they finish (a queue across a cluster would need a Ray actor).
-    try:
-        import ray
-    except ImportError:
-        raise ConfigError("--executor ray needs Ray: pip install -c constraints.txt -e '.[ray]'") from None
-    started = not ray.is_initialized()
-    if started:
-        kwargs: dict[str, Any] = {"address": address} if address else {"num_cpus": WORKERS}
-        ray.init(include_dashboard=False, log_to_driver=False, **kwargs)
-    try:
+    with ray_session(address, WORKERS) as ray:
         remote = ray.remote(train_task)
         args = (plan.trainer, plan.steps, str(plan.store.root), None, plan.command)
         refs = {remote.remote(t, *args): len(t) for t in tasks}
@@ -282,20 +274,15 @@ def _run_ray(
                     steps_done(ray.get(ref))
                     agents_done(refs[ref])
         except BaseException:
-            for ref in pending:  # an interrupt stops the running tasks too, not only the queued ones
-                ray.cancel(ref, force=True)
+            cancel(ray, pending)  # an interrupt stops the running tasks too, not only the queued ones
             raise
-    finally:
-        if started:
-            ray.shutdown()
 
 
 def train_missing(
     plan: SweepPlan, *, executor: str = "local", address: str | None = None, progress: bool = False
 ) -> list[ModelKey]:
     """Train every missing agent; one progress bar with agents done / total and agent-steps/s."""
-    if executor not in EXECUTORS:
-        raise ConfigError(f"unknown executor {executor!r}; valid: {', '.join(EXECUTORS)}")
+    check_executor(executor)
     todo = missing(plan)
     if todo:
         plan.store.require_writable()  # before the training, not when the first agent is saved

@@ -37,7 +37,8 @@ the trials that were best when they were found, the label of their stored agent)
 (the best feasible candidate, lowest CE; where none is feasible, the one of least total violation,
 with ``"met": false``), both rewritten atomically after every batch. When the study holds its budget,
 :func:`finish` writes ``importances.csv`` (PED-ANOVA, or ``importances.txt`` saying why not),
-``best-run/`` (the best agent beside pid, place, lqr and mpc: best.json's ``bench run``) and the report
+``best-run/`` (the best agent beside pid, place, lqr and mpc: best.json's ``bench run``), for a scenario
+tune ``best-robust/`` (the same on the scenario's episodes: best.json's ``bench robust``) and the report
 (``report.md``, ``report.html``); rerunning a finished tune's command does only these. Each candidate
 that is the best so far when its batch ends is put in the model store at once (``tune-<spec>-<id>-t<trial>/
 population-seed<S>``), so an interrupted tune loses at most its running batch.
@@ -459,7 +460,8 @@ def write_outputs(plan: TunePlan, study: optuna.Study) -> tuple[pd.DataFrame, di
 
 def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) -> None:
     """The finishing steps of a tune whose study holds its budget: ``importances.csv`` (or
-    ``importances.txt``, why not), ``best-run/`` (best.json's ``bench run``) and the report
+    ``importances.txt``, why not), ``best-run/`` (best.json's ``bench run``), for a scenario tune
+    ``best-robust/`` (best.json's ``bench robust``), and the report
     (``report.md``, ``report.html``, ``figures/``: :func:`reports.render_tune`). Rerunning the command
     of a finished tune does only these."""
     import reports
@@ -467,4 +469,8 @@ def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) 
 
     write_importances(plan, study)
     write_best_run(plan, best)
+    if plan.scenario is not None:
+        from bench.tune_scenario import write_best_robust
+
+        write_best_robust(plan.out, best)
     reports.render_tune(plan.out)

@@ -134,6 +134,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
             where = best["store"] or "the default model store"
             print(f"      stored as {best['label']} in {where}; evaluate with: {best['run_command']}")
     done = (result.out / "report.md").is_file()  # written once the budget is complete
-    finished = ", importances, best-run/, report.md, report.html" if done else ""
+    robust = ", best-robust/" if (result.out / "best-robust").is_dir() else ""
+    finished = f", importances, best-run/{robust}, report.md, report.html" if done else ""
     print(f"wrote {result.out}/ ({TRIALS_FILE}, {BEST_FILE}{finished})")
     return 0

@@ -537,7 +537,8 @@ def write_importances(plan: TunePlan, study: optuna.Study) -> None:
 
 def run_arguments(command: str) -> dict[str, Any]:
     """The arguments of :func:`bench.config.resolve` of a ``bench run`` command as best.json writes it
-    (``--plant``, ``--controllers``, ``--steps``, ``--set``)."""
+    (``--plant``, ``--controllers``, ``--steps``, ``--set``), or of :func:`bench.robust.resolve_robust`
+    of its ``bench robust`` command (also ``--scenario``, ``--episodes``, ``--seed``, ``--spec``)."""
     import shlex
 
     words = shlex.split(command)[2:]

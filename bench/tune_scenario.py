@@ -46,6 +46,7 @@ import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -229,3 +230,29 @@ def robust_command(run_command: str, scenario: TuneScenario, seed: int, spec: Sp
     words = ["--scenario", scenario.arg, "--episodes", str(scenario.episodes), "--seed", str(seed)]
     words += ["--spec", spec.text]
     return f"bench robust {run_command.removeprefix('bench run ')} {shlex.join(words)}"
+
+
+BEST_ROBUST_DIR = "best-robust"
+"""A scenario tune's finishing ``bench robust`` folder (:func:`write_best_robust`)."""
+
+
+def write_best_robust(out: Path, best: Mapping[str, Any] | None) -> None:
+    """``best-robust/``: best.json's ``robust_command`` (the best agent beside pid, place, lqr and mpc
+    on the tune's scenario, episodes and seed), a robust folder written atomically (replacing the
+    previous one); nothing for a nominal tune or where no agent is stored."""
+    import shutil
+
+    from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
+    from bench.tune_loop import run_arguments
+    from common.atomic import replace_directory
+
+    if best is None or not best.get("robust_command"):
+        return
+    command = str(best["robust_command"])
+    args = run_arguments(command)
+    config = resolve_robust(args.pop("plant"), args.pop("controllers"), **args, workers=WORKERS)
+    staged = out / f"{BEST_ROBUST_DIR}.new"
+    if staged.exists():
+        shutil.rmtree(staged)
+    written = write_robust(simulate_robust(config), staged, command=command)
+    replace_directory(written, out / BEST_ROBUST_DIR)

@@ -90,6 +90,8 @@ class TuneReport:
     figures: dict[str, FigureFile]
     """By name (``history``, ``front``, ``importances``, ``best-output``, ``best-input``)."""
     best_metrics: tuple[MetricRow, ...]
+    robust: tuple[Item, ...]
+    """A scenario tune's ``best-robust/``: per controller its success on the episodes (none otherwise)."""
     metrics: tuple[Metric, ...]
     trials: Table
 
@@ -148,6 +150,29 @@ def _scenario_verdict(best: dict[str, Any]) -> tuple[Item, ...]:
     )
 
 
+def _robust_success(tune: Tune) -> tuple[Item, ...]:
+    """Per controller of ``best-robust/``, its success on the scenario's episodes (``summary.csv``'s
+    success row: the share of the judged episodes and its 95 % bootstrap interval)."""
+    if tune.best_robust is None:
+        return ()
+    robust = tune.best_robust
+    rows = robust.summary[robust.summary["metric"] == "success"]
+    items = []
+    for r in rows.to_dict("records"):
+        name = robust.shown.get(str(r["controller"]), str(r["controller"]))
+        if not r["n"] or math.isnan(float(r["mean"])):
+            items.append(Item(name, "no episode judged"))
+            continue
+        items.append(
+            Item(
+                name,
+                f"{float(r['mean']):.0%} of {int(r['n'])} judged episodes meet the spec "
+                f"(95 % interval {float(r['mean_low']):.0%} to {float(r['mean_high']):.0%})",
+            )
+        )
+    return tuple(items)
+
+
 def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:
     """Gather the printable content of ``tune``."""
     identity, best = tune.identity, tune.best
@@ -201,6 +226,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
         importances_reason=tune.importances_reason,
         figures={f.name: f for f in figures},
         best_metrics=metric_rows(tune.best_run.metrics) if tune.best_run is not None else (),
+        robust=_robust_success(tune),
         metrics=METRICS,
         trials=_trials_table(tune),
     )

@@ -3,7 +3,8 @@
 The folder holds ``tune.json`` (the tune's identity), ``trials.csv`` (one row per trial), and, once a
 candidate completed, ``best.json``; when the study holds its budget also ``importances.csv`` (or
 ``importances.txt``, why there is none) and ``best-run/`` (a run folder: the best agent beside pid,
-place, lqr and mpc). The reader checks what the report needs and recomputes nothing.
+place, lqr and mpc), and for a scenario tune ``best-robust/`` (a robust folder: the same on the tune's
+episodes). The reader checks what the report needs and recomputes nothing.
 """
 
 from __future__ import annotations
@@ -19,9 +20,12 @@ from common import stored
 from common.errors import StoredFileError
 from reports.errors import ReportError
 from reports.reading import Run, read_run
+from reports.robust_reading import Robust, read_robust
 
 TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
 IMPORTANCES_FILE, IMPORTANCES_REASON_FILE, BEST_RUN_DIR = "importances.csv", "importances.txt", "best-run"
+BEST_ROBUST_DIR = "best-robust"
+"""A scenario tune's ``bench robust`` of the best agent beside the others on the tune's episodes."""
 PARAMETERS = ("K", "lambda1", "lambda2", "w1", "w2")
 """The searched (or pinned) parameters, the first columns of ``trials.csv`` after the state."""
 TRIAL_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE", "sat_frac")
@@ -49,6 +53,8 @@ class Tune:
     """Why there are no importances (``importances.txt``, or that neither file exists)."""
     best_run: Run | None
     """``best-run/`` as a run, or ``None`` where the folder has none."""
+    best_robust: Robust | None = None
+    """``best-robust/`` (a scenario tune's), or ``None`` where the folder has none."""
 
     @property
     def identity(self) -> dict[str, Any]:
@@ -109,7 +115,8 @@ def read_tune(folder: str | Path) -> Tune:
             raise ReportError(f"{path / BEST_FILE}: trial {best['trial']} is not in {TRIALS_FILE}")
     importances, reason = _importances(path)
     best_run = read_run(path / BEST_RUN_DIR) if (path / BEST_RUN_DIR).is_dir() else None
-    return Tune(path, record, trials, best, importances, reason, best_run)
+    best_robust = read_robust(path / BEST_ROBUST_DIR) if (path / BEST_ROBUST_DIR).is_dir() else None
+    return Tune(path, record, trials, best, importances, reason, best_run, best_robust)
 
 
 def _json(file: Path, *, required: bool) -> dict[str, Any] | None:

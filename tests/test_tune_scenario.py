@@ -63,6 +63,12 @@ def test_a_scenario_tune_writes_its_columns_record_and_report(tuned):
     assert identity["scenario"]["name"] == "mismatch" and identity["episodes"] == 4
     report = (tmp / "out" / "report.md").read_text()
     assert "4 episodes of the scenario mismatch" in report and "success_fraction" in report
+    # best-robust/: best.json's bench robust, the best agent beside the others on the same episodes
+    robust = pd.read_csv(tmp / "out" / "best-robust" / "metrics.csv")
+    td3 = robust[(robust["controller"] == "td3") & (robust["scenario"] == "mismatch")]
+    assert len(td3) == 4 and td3["success"].mean() == row["success_fraction"]
+    assert set(robust["controller"]) == {"td3", "pid", "place", "lqr", "mpc"}
+    assert "on the scenario's episodes" in report
 
 
 def test_success_means_and_margins_are_those_of_bench_robust_of_the_stored_agent(tuned):
@@ -198,3 +204,21 @@ def test_bad_scenario_input_exits_2(tmp_path, capsys):
     assert main([*argv, "--scenario", "mismatch", "--fraction", "0"]) == 2
     assert "valid: combined" in capsys.readouterr().err
     assert not (tmp_path / "out").exists()
+
+
+def test_train_scenario_trains_the_candidates_under_it(tmp_path):
+    """``--train-scenario``: the candidates' configuration (and so the tune's identity) carries the
+    training scenario, as ``bench train --scenario`` records it; without it the nominal plant."""
+    from bench.scenario import load_scenario
+    from controllers.td3.agent import scenario_field
+
+    args = {"budget": 2, "out": tmp_path / "out", "store": tmp_path / "s", **TINY}
+    plan = resolve_tune("first_order", SPEC, train_scenario="mismatch", **(args | SCENARIO))
+    assert plan.template.scenario == scenario_field(load_scenario("mismatch"), "first_order")
+    assert (
+        plan.candidate({"K": 1, "lambda1": 0, "lambda2": 0, "w1": 1, "w2": 0}).scenario["name"] == "mismatch"
+    )
+    nominal = resolve_tune("first_order", SPEC, **(args | SCENARIO))
+    assert nominal.template.scenario is None
+    assert nominal.identity()["agent"] != plan.identity()["agent"]
+    assert nominal.identity()["evaluation"] == plan.identity()["evaluation"]

@@ -1,0 +1,172 @@
+"""``bench tune --executor ray``: a tiny real tune on one Ray worker gives the local tune's trials;
+with two batches in flight it resumes without rerunning finished trials and gives each candidate the
+bits of its batch trained here; a plant registered only in this file trains on the workers; a failed
+or interrupted batch leaves its candidates to be asked again. One Ray session of 2 CPUs for the
+module (its start-up is about 10 s here)."""
+
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+import bench.tune
+from bench.cli import main
+from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, tune
+from common.errors import ConfigError
+from controllers.td3.store import ModelStore, parse_label
+from plants import Plant, register_plant, unregister_plant
+
+ray = pytest.importorskip("ray")
+
+SPEC = "Tr<=2,O<=5,SSE<=20"
+TINY = {"steps_per_candidate": 1000, "overrides": ["learning_starts=500"]}
+"""As tests/test_tune.py: 500 random steps, then 500 gradient steps per candidate."""
+
+
+@pytest.fixture(scope="module")
+def ray_up():
+    """One local Ray instance for the module; the tunes use it as they find it (and leave it open)."""
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def _tune(tmp, name, budget, plant="first_order", finish=False, **kw):
+    """A tiny tune into ``tmp/name``, without its finishing steps (best-run/, the report: 8 s here,
+    done by the driver from the study, whichever executor ran the batches; tests/test_tune.py tests
+    them) unless ``finish``."""
+    args = {"spec": SPEC, "batch": 2, "out": tmp / name, "store": tmp / f"{name}-store", **TINY} | kw
+    with pytest.MonkeyPatch.context() as patch:
+        if not finish:
+            patch.setattr(bench.tune, "finish", lambda *a: None)
+        return tune(plant, budget=budget, **args)
+
+
+@pytest.fixture(scope="module")
+def both(ray_up, tmp_path_factory):
+    """The same tiny tune (one batch of 2) here and on Ray with one worker."""
+    tmp = tmp_path_factory.mktemp("tune_ray")
+    local = _tune(tmp, "local", 2)
+    remote = _tune(tmp, "ray", 2, executor="ray", workers=1)
+    return tmp, local, remote
+
+
+def test_one_worker_gives_the_trials_of_the_local_tune(both):
+    tmp, local, remote = both
+    assert local.new == remote.new == 2
+    here, there = (pd.read_csv(tmp / name / TRIALS_FILE) for name in ("local", "ray"))
+    # one batch at a time: each is asked from the same history, so the same candidates, trained to the
+    # same bits, told in the same order (the same labels)
+    pd.testing.assert_frame_equal(there, here, check_exact=True)
+    assert set(there["state"]) == {"COMPLETE"}
+    for name in (TUNE_FILE, BEST_FILE):
+        assert (tmp / "ray" / name).is_file()
+    best = json.loads((tmp / "ray" / BEST_FILE).read_text())
+    stored = ModelStore(tmp / "ray-store").verify(parse_label("first_order", best["label"]))
+    assert stored["agent_hash"] == best["agent_hash"]
+    # the executor is not part of the tune's identity
+    assert (tmp / "ray" / TUNE_FILE).read_text() == (tmp / "local" / TUNE_FILE).read_text()
+
+
+def test_two_batches_in_flight_resume_the_tune_and_give_each_candidate_its_local_bits(both):
+    from bench.tune import resolve_tune
+    from bench.tune_loop import train_and_evaluate
+    from controllers.td3.agent import from_dict
+
+    tmp, _, _ = both
+    before = pd.read_csv(tmp / "ray" / TRIALS_FILE)
+    assert _tune(tmp, "ray", 6, executor="ray", workers=2).new == 4
+    after = pd.read_csv(tmp / "ray" / TRIALS_FILE)
+    pd.testing.assert_frame_equal(after.iloc[:2], before)  # finished trials are not run again
+    assert after["number"].tolist() == list(range(6)) and set(after["state"]) == {"COMPLETE"}
+    # the batches (2, 3) and (4, 5), asked together, trained again here as one population each
+    plan = resolve_tune("first_order", SPEC, budget=6, batch=2, out=tmp / "ray", store=tmp / "x", **TINY)
+    trials = {t.number: t for t in _trials(tmp / "ray")}
+    for numbers in ((2, 3), (4, 5)):
+        configs = [from_dict(trials[n].user_attrs["agent"]) for n in numbers]
+        batch = train_and_evaluate(plan, configs)
+        for n, agent, result in zip(numbers, batch.agents, batch.results, strict=True):
+            assert agent.config_hash == trials[n].user_attrs["agent_hash"]
+            assert result.margins == trials[n].user_attrs["margins"]
+            recorded = trials[n].user_attrs["metrics"]
+            # the same bits: JSON keeps every float exactly (NaN and infinity as words)
+            assert json.dumps({k: result.metrics[k] for k in recorded}) == json.dumps(recorded)
+
+
+def _tank() -> Plant:
+    """A plant only this process knows (lambdas, registered here, no entry point)."""
+    return Plant(
+        name="ray_tank",
+        rhs=lambda x, u, p, ops: [-p["c"] * x[0] + u[0]],
+        output_map=lambda x, p, ops: [x[0]],
+        state_names=("h",),
+        input_names=("q",),
+        output_names=("h",),
+        u_low=(-1.0,),
+        u_high=(1.0,),
+        x0=(0.0,),
+        y_ref=(0.5,),
+        params={"c": 0.5},
+    )
+
+
+def test_a_plant_registered_only_here_is_trained_on_the_workers(ray_up, tmp_path):
+    register_plant("ray_tank", _tank)
+    try:
+        result = _tune(tmp_path, "tank", 2, plant="ray_tank", executor="ray", workers=1)
+    finally:
+        unregister_plant("ray_tank")
+    assert result.new == 2 and set(result.trials["state"]) == {"COMPLETE"}
+    assert result.trials["agent_hash"].nunique() == 2
+
+
+def _trials(out):
+    import optuna
+
+    from bench.tune_study import STUDY_NAME, storage_url
+
+    study = optuna.load_study(study_name=STUDY_NAME, storage=storage_url(None, out))
+    return study.trials
+
+
+def test_a_failed_batch_cancels_the_other_and_leaves_every_candidate_to_ask_again(ray_up, tmp_path):
+    # 11 agents x buffer_size 10 million exceed MAX_REPLAY: train_population refuses, on the worker
+    too_big = {"overrides": ["learning_starts=500", "buffer_size=10000000"]}
+    with pytest.raises(ConfigError, match="replay transitions in memory"):
+        _tune(tmp_path, "big", 22, batch=11, executor="ray", workers=2, **too_big)
+    trials = _trials(tmp_path / "big")
+    failed = [t for t in trials if t.state.name == "FAIL"]
+    waiting = [t for t in trials if t.state.name == "WAITING"]
+    assert len(failed) == 22 and len(trials) == 44
+    assert sorted(map(str, (t.params for t in failed))) == sorted(
+        map(str, (t.system_attrs.get("fixed_params") for t in waiting))
+    )
+
+
+def test_an_interrupt_cancels_the_batches_in_flight_and_asks_them_again(ray_up, tmp_path, monkeypatch):
+    def interrupted(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(ray, "wait", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        _tune(tmp_path, "stopped", 4, executor="ray", workers=2)
+    trials = _trials(tmp_path / "stopped")
+    assert [t.state.name for t in trials] == ["FAIL"] * 4 + ["WAITING"] * 4
+    assert [t.params for t in trials[:4]] == [t.system_attrs["fixed_params"] for t in trials[4:]]
+
+
+@pytest.mark.parametrize(
+    ("argv", "message"),
+    [
+        (["--executor", "slurm"], "valid: local, ray"),
+        (["--address", "ray://head:10001"], "with --executor ray"),
+        (["--executor", "ray", "--workers", "0"], "--workers must be an integer in"),
+    ],
+)
+def test_bad_executor_input_exits_2_before_anything_is_written(tmp_path, capsys, argv, message):
+    out = tmp_path / "out"
+    command = ["tune", "--plant", "first_order", "--spec", SPEC, "--out", str(out), "--no-progress", *argv]
+    assert main(command) == 2
+    assert message in capsys.readouterr().err and not out.exists()
