@@ -83,8 +83,8 @@ def tune_executor(
     Raises
     ------
     ConfigError
-        On an unknown executor, an address without ``ray``, workers outside ``[1, MAX_THREADS]``, or
-        ``ray`` where Ray is not installed (with the command that installs it).
+        On an unknown executor, an address or workers without ``ray``, workers outside
+        ``[1, MAX_THREADS]``, or ``ray`` where Ray is not installed (with the command that installs it).
     """
     import os
 
@@ -98,6 +98,8 @@ def tune_executor(
         address = validate.text(address, "--address")
     if workers is None:
         workers = max(1, (os.cpu_count() or 1) // threads)
+    elif kind != "ray":
+        raise ConfigError("--workers is the number of batches in flight on Ray: give it with --executor ray")
     workers = validate.integer(workers, "--workers", low=1, high=MAX_THREADS)
     if kind == "ray":
         import_ray()

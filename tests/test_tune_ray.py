@@ -7,6 +7,7 @@ module (its start-up is about 10 s here)."""
 from __future__ import annotations
 
 import json
+import sys
 
 import pandas as pd
 import pytest
@@ -163,9 +164,14 @@ def test_an_interrupt_cancels_the_batches_in_flight_and_asks_them_again(ray_up, 
         (["--executor", "slurm"], "valid: local, ray"),
         (["--address", "ray://head:10001"], "with --executor ray"),
         (["--executor", "ray", "--workers", "0"], "--workers must be an integer in"),
+        (["--workers", "2"], "with --executor ray"),
+        (["--executor", "ray", "no ray"], "needs Ray: pip install -c constraints.txt -e '.[ray]'"),
     ],
 )
-def test_bad_executor_input_exits_2_before_anything_is_written(tmp_path, capsys, argv, message):
+def test_bad_executor_input_exits_2_before_anything_is_written(tmp_path, capsys, monkeypatch, argv, message):
+    if argv[-1] == "no ray":
+        monkeypatch.setitem(sys.modules, "ray", None)  # what `import ray` finds where Ray is not installed
+        argv = argv[:-1]
     out = tmp_path / "out"
     command = ["tune", "--plant", "first_order", "--spec", SPEC, "--out", str(out), "--no-progress", *argv]
     assert main(command) == 2
