@@ -7,6 +7,8 @@ command and shut down after it, or of a running cluster named by its address.
 
 from __future__ import annotations
 
+import signal
+import threading
 from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -41,17 +43,43 @@ def ray_session(address: str | None, num_cpus: int) -> Iterator[ModuleType]:
     """Ray, connected for the block: to the cluster at ``address``, or to a local instance of
     ``num_cpus`` CPUs started here (no dashboard, workers' output not forwarded) and shut down when
     the block ends. A session already connected (e.g. by a caller's ``ray.init``) is used as it is
-    and left open."""
+    and left open.
+
+    The caller's SIGTERM handler stays in force (:mod:`common.signals`): ``ray.init`` replaces it (its
+    own exits at once, its core worker's aborts the process), so it is put back, and what it raises
+    is raised (Ray's ``wait`` and ``get`` turn an exception raised by a signal handler into a plain
+    ``KeyboardInterrupt``). So SIGTERM runs the caller's clean-up as Ctrl-C does, and ends as SIGTERM.
+    """
     ray = import_ray()
-    started = not ray.is_initialized()
-    if started:
-        where: dict[str, Any] = {"address": address} if address else {"num_cpus": num_cpus}
-        ray.init(include_dashboard=False, log_to_driver=False, **where)
+    if ray.is_initialized():
+        yield ray
+        return
+    where: dict[str, Any] = {"address": address} if address else {"num_cpus": num_cpus}
+    main = threading.current_thread() is threading.main_thread()
+    previous = signal.getsignal(signal.SIGTERM) if main else None
+    ray.init(include_dashboard=False, log_to_driver=False, **where)
+    raised: list[BaseException] = []
+
+    def relay(signum: int, frame: Any) -> None:
+        assert callable(previous)
+        try:
+            previous(signum, frame)
+        except BaseException as exc:
+            raised.append(exc)
+            raise
+
+    if previous is not None:
+        signal.signal(signal.SIGTERM, relay if callable(previous) else previous)
     try:
         yield ray
+    except KeyboardInterrupt as exc:
+        if raised and exc is not raised[-1]:
+            raise raised[-1] from None
+        raise
     finally:
-        if started:
-            ray.shutdown()
+        ray.shutdown()
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
 
 
 def cancel(ray: ModuleType, refs: Iterable[Any]) -> None:

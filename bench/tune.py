@@ -59,6 +59,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
+from bench.executors import TuneExecutor, tune_executor
 from bench.spec import Spec, parse_spec
 from bench.tune_scenario import TuneScenario, resolve_scenario
 from bench.tune_study import DB_FILE, PARAMETERS, SearchSpace, check_storage, refusal, storage_url
@@ -344,6 +345,9 @@ def tune(
     threads: int = 1,
     store: Path | str | None = None,
     command: str = API_COMMAND,
+    executor: str = "local",
+    address: str | None = None,
+    workers: int | None = None,
     scenario: str | None = None,
     episodes: object = None,
     fraction: object = None,
@@ -380,6 +384,10 @@ def tune(
         Model store of the best agents (default: $BENCH_MODEL_STORE, else the shipped store).
     command : str
         Recorded in the stored agents' provenance.
+    executor, address, workers
+        Where the batches run (:func:`bench.executors.tune_executor`): ``local`` (one after another
+        here) or ``ray`` (up to ``workers`` at once on the Ray cluster at ``address``, else a local Ray
+        instance of ``workers * threads`` CPUs; :mod:`bench.tune_ray`). Not part of the tune's identity.
     scenario : str, optional
         Judge every candidate on the episodes of this scenario (a library name or a ``.toml`` path,
         as ``bench robust --scenario``) instead of the nominal test condition; the episodes are drawn
@@ -396,6 +404,7 @@ def tune(
     ConfigError
         On bad input (:func:`resolve_tune`) or a storage holding a study of another tune.
     """
+    where = tune_executor(executor, address, workers, threads=threads)
     plan = resolve_tune(
         plant,
         spec,
@@ -413,11 +422,18 @@ def tune(
         fraction=fraction,
         train_scenario=train_scenario,
     )
-    return run_tune(plan, progress=progress, command=command)
+    return run_tune(plan, progress=progress, command=command, executor=where)
 
 
-def run_tune(plan: TunePlan, *, progress: bool = False, command: str = API_COMMAND) -> TuneResult:
-    """Run (or resume) the tune of ``plan`` until its study holds ``plan.budget`` completed trials."""
+def run_tune(
+    plan: TunePlan,
+    *,
+    progress: bool = False,
+    command: str = API_COMMAND,
+    executor: TuneExecutor | None = None,
+) -> TuneResult:
+    """Run (or resume) the tune of ``plan`` until its study holds ``plan.budget`` completed trials
+    (on ``executor``; default: here, one batch after another)."""
     from bench.tune_study import make_sampler, open_study, quiet_optuna, trial_count
 
     quiet_optuna()
@@ -438,7 +454,7 @@ def run_tune(plan: TunePlan, *, progress: bool = False, command: str = API_COMMA
             write_json(plan.out / TUNE_FILE, record)
         from bench.tune_loop import run_batches
 
-        work = run_batches(plan, study, progress=progress, command=command)
+        work = run_batches(plan, study, progress=progress, command=command, executor=executor)
         trials, best = write_outputs(plan, study)
         finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds

@@ -82,6 +82,21 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="pin a searched parameter (K=4, lambda1=0), episode.steps=N, a hyperparameter "
         "(learning_starts=500) or the plant (plant.wn=2); repeatable",
     )
+    tune.add_argument(
+        "--executor",
+        default="local",
+        help="where batches run: local (default: one after another here) or ray (Ray workers, one "
+        "population each, the study held by this process)",
+    )
+    tune.add_argument(
+        "--address", default=None, help="address of a running Ray cluster (with --executor ray)"
+    )
+    tune.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        help="batches in flight with --executor ray (default: this machine's CPUs / --threads)",
+    )
     tune.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return tune
 
@@ -108,6 +123,9 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
         episodes=args.episodes,
         fraction=args.fraction,
         train_scenario=args.train_scenario,
+        executor=args.executor,
+        address=args.address,
+        workers=args.workers,
     )
     complete = result.trials[result.trials["state"] == "COMPLETE"]
     feasible = int(complete["feasible"].astype(bool).sum())

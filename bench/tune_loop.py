@@ -30,6 +30,7 @@ from controllers.td3.store import key_of
 if TYPE_CHECKING:
     import optuna
 
+    from bench.executors import TuneExecutor
     from bench.grid import Loop
     from controllers import Controller
     from controllers.td3.agent import AgentConfig
@@ -175,12 +176,23 @@ class Work:
     """Environment steps trained, summed over the agents."""
     training_seconds: float
     """Wall time of the :func:`~controllers.td3.population.train_population` calls (building the
-    models, training, exporting them)."""
+    models, training, exporting them); with Ray, of the whole loop, whose batches overlap
+    (:func:`bench.tune_ray.run_ray_batches`)."""
 
 
-def run_batches(plan: TunePlan, study: optuna.Study, *, progress: bool, command: str) -> Work:
-    """Run batches until the study holds ``plan.budget`` completed trials."""
+def run_batches(
+    plan: TunePlan, study: optuna.Study, *, progress: bool, command: str, executor: TuneExecutor | None = None
+) -> Work:
+    """Run batches until the study holds ``plan.budget`` completed trials: one after another here, or
+    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune_ray.run_ray_batches`)."""
     bar = _Bar(plan, study, progress)
+    if executor is not None and executor.kind == "ray":
+        from bench.tune_ray import run_ray_batches
+
+        try:
+            return run_ray_batches(plan, study, bar, command, executor)
+        finally:
+            bar.bar.close()
     work = Work(0, 0, 0.0)
     try:
         while (done := len(_completed(study))) < plan.budget:

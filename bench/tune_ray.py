@@ -87,7 +87,8 @@ def run_ray_batches(
         shared = ray.put(plan), ray.put(make_plant(plan.plant.name))
         flying: dict[Any, list[optuna.Trial]] = {}
         told: set[int] = set()
-        work, bar.since, bar.steps = Work(0, 0, 0.0), time.perf_counter(), 0
+        start = time.perf_counter()
+        work, bar.since, bar.steps = Work(0, 0, 0.0), start, 0
         try:
             while True:
                 _fill(plan, study, executor.workers, flying, lambda c: remote.remote(shared[0], c, shared[1]))
@@ -99,10 +100,11 @@ def run_ray_batches(
                 bar.on_steps(len(trials) * plan.template.total_steps)
                 tell_batch(plan, study, trials, batch, bar, command, told)
                 del flying[ref]
+                # the batches overlap: the training time of the call is the loop's wall time
                 work = Work(
                     work.candidates + len(trials),
                     work.agent_steps + len(trials) * plan.template.total_steps,
-                    work.training_seconds + batch.training_seconds,
+                    time.perf_counter() - start,
                 )
         except BaseException:
             cancel(ray, flying)

@@ -176,3 +176,31 @@ def test_bad_executor_input_exits_2_before_anything_is_written(tmp_path, capsys,
     command = ["tune", "--plant", "first_order", "--spec", SPEC, "--out", str(out), "--no-progress", *argv]
     assert main(command) == 2
     assert message in capsys.readouterr().err and not out.exists()
+
+
+@pytest.mark.slow
+def test_sigterm_during_a_ray_tune_cancels_its_batches_and_exits_as_sigterm(tmp_path):
+    """A real ``bench tune --executor ray`` (its own Ray instance) sent SIGTERM while its batches train
+    (about 60 s here): it ends by SIGTERM, every asked candidate enqueued again, Ray shut down."""
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "bench.cli", "tune", "--plant", "first_order", "--spec", SPEC]
+    command += ["--budget", "4", "--batch", "2", "--steps", "50000", "--executor", "ray", "--workers", "2"]
+    command += ["--out", str(out), "--store", str(tmp_path / "store"), "--no-progress"]
+    process = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while time.monotonic() < deadline and process.poll() is None:
+        time.sleep(1)
+        if (out / "study.db").is_file() and sum(t.state.name == "RUNNING" for t in _trials(out)) == 4:
+            break  # both batches asked, so Ray is up and the tasks are sent
+    time.sleep(3)
+    process.send_signal(signal.SIGTERM)
+    _, err = process.communicate(timeout=60)
+    assert process.returncode == -signal.SIGTERM, err  # the console script ends by the signal it got
+    assert "interrupted (SIGTERM)" in err
+    trials = _trials(out)
+    assert [t.state.name for t in trials] == ["FAIL"] * 4 + ["WAITING"] * 4
+    assert [t.params for t in trials[:4]] == [t.system_attrs["fixed_params"] for t in trials[4:]]
