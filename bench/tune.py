@@ -464,7 +464,7 @@ def run_tune(
 
 def write_outputs(plan: TunePlan, study: optuna.Study) -> tuple[pd.DataFrame, dict[str, Any] | None]:
     """Write ``trials.csv`` and ``best.json`` (atomically) from the study."""
-    from bench.tune_loop import best_record, trials_table
+    from bench.tune_outputs import best_record, trials_table
 
     table = trials_table(plan, study)
     write_atomic(plan.out / TRIALS_FILE, table.to_csv(index=False))
@@ -481,7 +481,7 @@ def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) 
     (``report.md``, ``report.html``, ``figures/``: :func:`reports.render_tune`). Rerunning the command
     of a finished tune does only these."""
     import reports
-    from bench.tune_loop import write_best_run, write_importances
+    from bench.tune_outputs import write_best_run, write_importances
 
     write_importances(plan, study)
     write_best_run(plan, best)

@@ -1,7 +1,7 @@
 """The batches of ``bench tune``: ask B candidates, train them as one population, evaluate, tell.
 
-Also the tables a study gives (:func:`trials_table`, :func:`best_record`), read back from the trials'
-user attributes, where each completed trial keeps its weights, metrics, margins and configuration.
+Each told trial keeps its weights, metrics, margins and configuration in its user attributes, from
+which :mod:`bench.tune_outputs` writes the tables.
 """
 
 from __future__ import annotations
@@ -11,19 +11,17 @@ import math
 import sys
 import time
 import typing
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-import pandas as pd
 from tqdm import tqdm
 
 from bench.harness import simulate
 from bench.metrics import evaluate
-from bench.spec import SETTLED
 from bench.training import store_agent
 from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
-from bench.tune_study import PARAMETERS, abandon, set_constraints, violation
+from bench.tune_study import abandon, set_constraints, violation
 from common.signals import shielded
 from controllers.td3.store import key_of
 
@@ -333,258 +331,3 @@ def _store_new_best(
     key = key_of(agents[i].config, plan.design_name(trials[i].number))
     store_agent(plan.store, key, agents[i], command=command)
     trials[i].set_user_attr("label", key.label)
-
-
-def _finite(value: Any) -> Any:
-    """JSON has no infinity or NaN: ``None`` in their place."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {k: _finite(v) for k, v in value.items()}
-    return value
-
-
-def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
-    """One row per trial of the study (enqueued ones left out): ``number``, ``state``, the weights,
-    the metrics and ``notes``, ``margin_<constraint>`` per margin (``margin_settled`` first),
-    ``violation``, ``feasible`` (every margin <= 0), ``agent_hash`` and ``label`` (of a stored agent).
-
-    A scenario tune's metrics are the means over its judged episodes, its margins the F-quantiles and
-    ``margin_success`` (:mod:`bench.tune_scenario`); it adds ``success_fraction`` and
-    ``episodes_judged`` before the margins."""
-    from optuna.trial import TrialState
-
-    from bench.tune_scenario import SUCCESS
-
-    margin_names = [SETTLED, *(str(c) for c in plan.spec.constraints)]
-    scenario_columns = []
-    if plan.scenario is not None:
-        margin_names.append(SUCCESS)
-        scenario_columns = ["success_fraction", "episodes_judged"]
-    columns = [
-        "number",
-        "state",
-        *PARAMETERS,
-        *RESULT_METRICS,
-        "notes",
-        *scenario_columns,
-        *(f"margin_{m}" for m in margin_names),
-        "violation",
-        "feasible",
-        "agent_hash",
-        "label",
-    ]
-    rows = []
-    for t in study.get_trials(deepcopy=False):
-        if t.state == TrialState.WAITING:
-            continue
-        attrs = t.user_attrs
-        row: dict[str, Any] = {"number": t.number, "state": t.state.name}
-        row |= attrs.get("weights") or plan.space.weights(
-            {p: t.params.get(p, math.nan) for p in PARAMETERS if p not in plan.space.pinned}
-        )
-        row |= attrs.get("metrics", {})
-        if "scenario" in attrs:
-            row |= {
-                "success_fraction": attrs["scenario"]["success"],
-                "episodes_judged": attrs["scenario"]["judged"],
-            }
-        margins = attrs.get("margins")
-        if margins is not None:
-            row |= {f"margin_{k}": v for k, v in margins.items()}
-            row |= {"violation": violation(margins), "feasible": violation(margins) == 0}
-        row |= {"agent_hash": attrs.get("agent_hash", ""), "label": attrs.get("label", "")}
-        rows.append(row)
-    return pd.DataFrame(rows, columns=columns)
-
-
-def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:
-    """The ``bench run`` that evaluates the stored agent of ``label`` at the tune's test condition."""
-    from controllers.td3.agent import run_command
-    from controllers.td3.store import parse_label
-
-    if label is None:
-        return None
-    command = f"{run_command(config, parse_label(config.plant_name, label))} --steps {plan.horizon}"
-    if not _default_store(plan):
-        command += f" --set td3.store={plan.store.root}"
-    return command
-
-
-def _default_store(plan: TunePlan) -> bool:
-    """Whether the tune stores its agents in the default store (``$BENCH_MODEL_STORE`` or the shipped one)."""
-    from controllers.td3.store import default_root
-
-    return plan.store.root.resolve() == default_root().resolve()
-
-
-def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
-    """``best.json``: the best completed candidate (see :mod:`bench.tune`), or ``None`` if none."""
-    from controllers.td3.agent import from_dict
-
-    done = _completed(study)
-    if not done:
-        return None
-    best = min(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t)))
-    attrs = best.user_attrs
-    met = violation(attrs["margins"]) == 0
-    label = attrs.get("label")
-    config = from_dict(attrs["agent"])
-    feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
-    run_command = _run_command(plan, config, label)
-    return _finite(
-        {
-            "met": met,
-            "verdict": _verdict(plan, met),
-            "spec": plan.spec.text,
-            "objective": f"minimise {OBJECTIVE} among the feasible",
-            "trial": best.number,
-            "candidates": len(done),
-            "feasible": feasible,
-            "weights": attrs["weights"],
-            "metrics": attrs["metrics"],
-            "margins": attrs["margins"],
-            "violation": violation(attrs["margins"]),
-            "agent_hash": attrs["agent_hash"],
-            "agent": attrs["agent"],
-            "label": label,
-            # The shipped store is wherever this project is installed: recorded as null, not as a path
-            # of this machine; another store is recorded as it was given.
-            "store": None if _default_store(plan) else str(plan.store.root),
-            "run_command": run_command,
-        }
-        | _scenario_record(plan, attrs, run_command)
-    )
-
-
-def _verdict(plan: TunePlan, met: bool) -> str:
-    where = ""
-    if plan.scenario is not None:
-        s = plan.scenario
-        where = f" on at least {s.fraction:.0%} of the judged episodes of {s.name} ({s.episodes} episodes)"
-    if met:
-        return f"met{where}"
-    return f"not met{where}: no candidate meets the spec; this one violates it least"
-
-
-def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str | None) -> dict[str, Any]:
-    """best.json's keys of a scenario tune: the scenario, episodes, fraction, the best candidate's
-    success, and the ``bench robust`` of its stored agent on the same episodes (none for a nominal tune)."""
-    from bench.tune_scenario import robust_command
-
-    if plan.scenario is None:
-        return {}
-    s = plan.scenario
-    found = attrs["scenario"]
-    command = None if run_command is None else robust_command(run_command, s, plan.template.seed, plan.spec)
-    return {
-        "scenario": s.name,
-        "scenario_arg": s.arg,
-        "episodes": s.episodes,
-        "episodes_seed": plan.template.seed,
-        "fraction": s.fraction,
-        "success": found["success"],
-        "episodes_judged": found["judged"],
-        "robust_command": command,
-    }
-
-
-IMPORTANCES_FILE, IMPORTANCES_REASON_FILE, BEST_RUN_DIR = "importances.csv", "importances.txt", "best-run"
-"""The finishing outputs (:func:`write_importances`, :func:`write_best_run`)."""
-_RANK_TARGET_QUANTILE = 0.1
-"""PED-ANOVA's top quantile: the importances say what it takes to be among the best 10 %."""
-
-
-def write_importances(plan: TunePlan, study: optuna.Study) -> None:
-    """``importances.csv`` (``parameter``, ``importance``, summing to 1), or ``importances.txt`` saying
-    why there is none (fewer than 2 completed trials, fewer than 2 searched parameters, or the
-    evaluator failed); the other file is removed.
-
-    The evaluator is :class:`optuna.importance.PedAnovaImportanceEvaluator` (Optuna 5's default,
-    which needs nothing beyond Optuna; fANOVA needs scikit-learn). Its target is each completed trial's
-    place in the tune's order (less total violation, then less ``CE_abs``), so that an infeasible
-    candidate of low effort does not count as a good one.
-    """
-    import warnings
-
-    import optuna
-
-    from common.atomic import write_atomic
-
-    done = _completed(study)
-    reason = ""
-    table = None
-    if len(done) < 2:
-        reason = f"{len(done)} completed trial(s): importances need at least 2"
-    elif len(plan.space.free) < 2:
-        reason = "one searched parameter: its importance is 1 by definition"
-    else:
-        order = sorted(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t), t.number))
-        place = {t.number: float(i) for i, t in enumerate(order)}
-        evaluator = optuna.importance.PedAnovaImportanceEvaluator(target_quantile=_RANK_TARGET_QUANTILE)
-        try:
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                found = optuna.importance.get_param_importances(
-                    study, evaluator=evaluator, target=lambda t: place[t.number]
-                )
-        except Exception as exc:  # any failure of the evaluator is reported, not raised
-            reason = f"the importance evaluator failed: {type(exc).__name__}: {exc}"
-        else:
-            table = pd.DataFrame({"parameter": list(found), "importance": list(found.values())})
-    keep, drop = (
-        (IMPORTANCES_FILE, IMPORTANCES_REASON_FILE)
-        if table is not None
-        else (
-            IMPORTANCES_REASON_FILE,
-            IMPORTANCES_FILE,
-        )
-    )
-    if table is not None:
-        write_atomic(plan.out / keep, table.to_csv(index=False))
-    else:
-        write_atomic(plan.out / keep, reason + "\n")
-    (plan.out / drop).unlink(missing_ok=True)
-
-
-def run_arguments(command: str) -> dict[str, Any]:
-    """The arguments of :func:`bench.config.resolve` of a ``bench run`` command as best.json writes it
-    (``--plant``, ``--controllers``, ``--steps``, ``--set``), or of :func:`bench.robust.resolve_robust`
-    of its ``bench robust`` command (also ``--scenario``, ``--episodes``, ``--seed``, ``--spec``)."""
-    import shlex
-
-    words = shlex.split(command)[2:]
-    found: dict[str, Any] = {"overrides": []}
-    for option, value in zip(words[::2], words[1::2], strict=True):
-        if option == "--set":
-            found["overrides"].append(value)
-        elif option == "--steps":
-            found["steps"] = int(value)
-        else:
-            found[option.removeprefix("--")] = value
-    return found
-
-
-def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
-    """``best-run/``: best.json's ``bench run`` (the best agent beside pid, place, lqr and mpc at its K
-    and the tune's test condition), a run folder written atomically (replacing the previous one)."""
-    from bench.config import resolve
-    from bench.runner import run
-    from common.atomic import replace_directory
-
-    target = plan.out / BEST_RUN_DIR
-    if best is None or not best.get("run_command"):
-        return
-    command = str(best["run_command"])
-    args = run_arguments(command)
-    config = resolve(args.pop("plant"), args.pop("controllers"), **args)
-    if not target.exists():
-        run(config, target, command=command)
-        return
-    staged = plan.out / f"{BEST_RUN_DIR}.new"
-    if staged.exists():
-        import shutil
-
-        shutil.rmtree(staged)
-    run(config, staged, command=command)
-    replace_directory(staged, target)

@@ -243,7 +243,7 @@ def write_best_robust(out: Path, best: Mapping[str, Any] | None) -> None:
     import shutil
 
     from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
-    from bench.tune_loop import run_arguments
+    from bench.tune_outputs import run_arguments
     from common.atomic import replace_directory
 
     if best is None or not best.get("robust_command"):
