@@ -11,6 +11,7 @@ without ``pyplot``.
 from __future__ import annotations
 
 import re
+import textwrap
 import warnings
 from dataclasses import dataclass
 
@@ -34,6 +35,9 @@ GRID_STATISTICS: tuple[tuple[str, str, str], ...] = (
     ("Ts", "median", "median Ts [s]"),
 )
 """The robustness-grid panels: ``summary.csv`` metric, its statistic column, the axis label."""
+TICK_WIDTH = 13
+"""Characters per line of a box plot's controller label: a longer name (``td3 (trained: combined)``)
+is wrapped onto lines of at most this width, so that neighbouring labels do not overlap."""
 _INTERVALS = {"mean": ("mean_low", "mean_high"), "median": ("median_low", "median_high")}
 
 
@@ -176,7 +180,7 @@ def draw_robust_figures(robust: Robust) -> tuple[FigureFile, ...]:
 
 def draw_metric(samples: Samples) -> bytes:
     """A box plot with every value as a dot, one column per controller; NaN counts in the labels."""
-    fig = _figure((6.4, 3.0))
+    fig = _figure((max(6.4, 0.8 + 0.9 * len(samples.controllers)), 3.0))
     ax = fig.add_subplot()
     ax.set_title(samples.metric.column)
     ax.set_ylabel(samples.metric.header)
@@ -190,10 +194,10 @@ def draw_metric(samples: Samples) -> bytes:
         offsets = np.linspace(-0.18, 0.18, len(values)) if len(values) > 1 else np.zeros(len(values))
         ax.plot(positions[i] + offsets, values, "o", color=f"C{i % 10}", markersize=3, alpha=0.6)
     labels = [
-        f"{name}\n({n} undefined)" if n else name
+        f"{textwrap.fill(name, TICK_WIDTH)}\n({n} undefined)" if n else textwrap.fill(name, TICK_WIDTH)
         for name, n in zip(samples.shown or samples.controllers, samples.undefined, strict=True)
     ]
-    ax.set_xticks(positions, labels)
+    ax.set_xticks(positions, labels, fontsize="small" if max(map(len, labels)) > TICK_WIDTH else None)
     ax.set_xlim(0.4, len(positions) + 0.6)
     ax.set_ylim(view.low / view.unit, view.high / view.unit)
     ax.set_ylabel(view.label(ax.get_ylabel()))
