@@ -1,0 +1,67 @@
+"""The scenario-trained agents shipped in ``models/``: found by label, verified, trained under
+``combined`` (and otherwise the nominal agent's configuration), and evaluated by ``bench robust``
+beside the nominal-trained agent of the same preset, trainer and seed."""
+
+from __future__ import annotations
+
+import json
+import tomllib
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from controllers.td3.agent import from_dict
+from controllers.td3.store import DEFAULT_STORE, ModelStore, parse_label
+
+SHIPPED = (("first_order", "table1-1"), ("second_order", "table2-2"), ("pendulum", "table3-3"))
+"""Plant and default preset of every shipped ``combined``-trained population (seeds 0-4)."""
+SCENARIO_FILE = Path(__file__).parents[1] / "bench" / "scenarios" / "combined.toml"
+
+
+@pytest.mark.parametrize(("plant", "preset"), SHIPPED)
+def test_a_shipped_combined_trained_agent_verifies_and_records_its_scenario(plant: str, preset: str) -> None:
+    store = ModelStore(DEFAULT_STORE)
+    toml = tomllib.loads(SCENARIO_FILE.read_text(encoding="utf-8"))
+    for seed in range(5):
+        meta = store.verify(parse_label(plant, f"{preset}+combined/population-seed{seed}"))
+        config = from_dict(meta["agent"])
+        assert config.hash() == meta["agent_hash"]  # verify checked the model's SHA-256 too
+        assert meta["provenance"]["command"].startswith(
+            f"bench train --plant {plant} --preset {preset} --scenario combined --trainer population"
+        )
+        scenario = meta["agent"]["scenario"]
+        # What the library file says, read here with tomllib rather than through the scenario loader.
+        assert scenario["name"] == toml["name"] == "combined"
+        assert scenario["load"]["size"] == [toml["load"]["size"]] and scenario["load"]["time"] == 5.0
+        assert scenario["noise"]["std"] == [toml["noise"]["std"]] and scenario["initial"]["spread"] == [0.5]
+        assert scenario["truth"]["*"]["spread"] == toml["truth"]["*"]["spread"] == 0.3
+        # The nominal agent of the same preset, trainer and seed differs only in the scenario.
+        nominal = store.verify(parse_label(plant, f"{preset}/population-seed{seed}"))["agent"]
+        assert nominal["scenario"] is None
+        assert {k: v for k, v in meta["agent"].items() if k != "scenario"} == {
+            k: v for k, v in nominal.items() if k != "scenario"
+        }
+
+
+def test_bench_robust_evaluates_the_shipped_combined_trained_agent_by_label(tmp_path: Path) -> None:
+    from bench.cli import main
+
+    nominal, trained = "td3@table1-1/population-seed0", "td3@table1-1+combined/population-seed0"
+    out = tmp_path / "robust"
+    args = ["robust", "--plant", "first_order", "--scenario", "combined", "--episodes", "2", "--steps", "200"]
+    args += ["--controllers", f"{nominal},{trained}", "--workers", "1", "--out", str(out), "--no-progress"]
+    assert main(args) == 0
+    designs = json.loads((out / "config.json").read_text(encoding="utf-8"))["designs"]
+    meta = ModelStore(DEFAULT_STORE).verify(parse_label("first_order", "table1-1+combined/population-seed0"))
+    assert designs[trained]["label"] == "table1-1+combined/population-seed0"
+    assert designs[trained]["agent_hash"] == meta["agent_hash"]
+    assert (
+        designs[trained]["training_scenario"] == "combined" and designs[nominal]["training_scenario"] is None
+    )
+    metrics = pd.read_csv(out / "metrics.csv")
+    rows = metrics[metrics["scenario"] == "combined"].set_index(["controller", "episode"])["IAE"]
+    assert len(rows) == 4
+    assert list(rows[trained]) != list(rows[nominal])  # two policies on the same episodes
+    report = (out / "report.md").read_text(encoding="utf-8")
+    assert "| td3 (trained: combined) |" in report and "| td3 (trained: nominal) |" in report
