@@ -134,6 +134,13 @@ class _Bar:
             self.rate = self.steps / max(now - self.since, 1e-9)
             self._show()
 
+    def batch_done(self, n: int) -> None:
+        """A batch of ``n`` agent-steps finished elsewhere (a Ray worker): the rate is that of the
+        finished batches since :attr:`since`, shown at once."""
+        self.steps += n
+        self.rate = self.steps / max(time.perf_counter() - self.since, 1e-9)
+        self._show()
+
     def told(self, evaluation: Evaluation) -> None:
         """One more trial done."""
         if violation(evaluation.margins) == 0:

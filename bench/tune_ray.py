@@ -97,7 +97,7 @@ def run_ray_batches(
                 [ref], _ = ray.wait(list(flying), num_returns=1)
                 batch = _result(ray, ref)  # a failed task raises here
                 trials = flying[ref]
-                bar.on_steps(len(trials) * plan.template.total_steps)
+                bar.batch_done(len(trials) * plan.template.total_steps)
                 tell_batch(plan, study, trials, batch, bar, command, told)
                 del flying[ref]
                 # the batches overlap: the training time of the call is the loop's wall time
