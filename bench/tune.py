@@ -291,6 +291,9 @@ def resolve_tune(
         raise ConfigError("every parameter is pinned with --set: nothing to search (bench train trains it)")
     nominal = apply_plant_overrides(make_plant(plant), changes.plant)
     template = _template(nominal, changes, steps_per_candidate, seed, threads)
+    from controllers.td3.population import check_replay
+
+    check_replay(batch, template.hyper.buffer_size)  # before the folder and the study exist
     if train_scenario is not None:
         template = _trained_under(template, nominal, train_scenario)
     judged_on = resolve_scenario(scenario, episodes, fraction, nominal, template.episode.episode_steps, seed)

@@ -164,6 +164,8 @@ def test_another_spec_on_the_same_storage_is_refused(tuned, tmp_path):
         ({"overrides": ["K=1", "lambda1=0", "lambda2=0", "w1=1", "w2=0.001"]}, "nothing to search"),
         ({"overrides": ["gamma2=1"]}, "unknown tune setting 'gamma2'"),
         ({"steps_per_candidate": 100, "overrides": []}, "learns nothing"),
+        # 11 x 10 million transitions: more than common.limits.MAX_REPLAY in one population
+        ({"batch": 11, "overrides": ["learning_starts=500", "buffer_size=10000000"]}, "replay transitions"),
     ],
 )
 def test_bad_input_is_refused_before_anything_is_written(tmp_path, change, message):

@@ -6,6 +6,7 @@ module (its start-up is about 10 s here)."""
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import sys
 
@@ -15,7 +16,6 @@ import pytest
 import bench.tune
 from bench.cli import main
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, tune
-from common.errors import ConfigError
 from controllers.td3.store import ModelStore, parse_label
 from plants import Plant, register_plant, unregister_plant
 
@@ -132,12 +132,27 @@ def _trials(out):
     return study.trials
 
 
+def _failing_tank() -> Plant:
+    """A plant whose batched simulation raises (stepping a population's states; the driver's set-up,
+    which steps one state, works), so every batch fails where it trains, on a worker."""
+    import numpy as np
+
+    def rhs(x, u, p, ops):
+        if np.ndim(x[0]) > 0:
+            raise RuntimeError("the tank's pump failed")
+        return [-p["c"] * x[0] + u[0]]
+
+    return dataclasses.replace(_tank(), name="failing_tank", rhs=rhs)
+
+
 def test_a_failed_batch_cancels_the_other_and_leaves_every_candidate_to_ask_again(ray_up, tmp_path):
-    # 11 agents x buffer_size 10 million exceed MAX_REPLAY: train_population refuses, on the worker
-    too_big = {"overrides": ["learning_starts=500", "buffer_size=10000000"]}
-    with pytest.raises(ConfigError, match="replay transitions in memory"):
-        _tune(tmp_path, "big", 22, batch=11, executor="ray", workers=2, **too_big)
-    trials = _trials(tmp_path / "big")
+    register_plant("failing_tank", _failing_tank)
+    try:
+        with pytest.raises(RuntimeError, match="pump failed"):
+            _tune(tmp_path, "broken", 22, plant="failing_tank", batch=11, executor="ray", workers=2)
+    finally:
+        unregister_plant("failing_tank")
+    trials = _trials(tmp_path / "broken")
     failed = [t for t in trials if t.state.name == "FAIL"]
     waiting = [t for t in trials if t.state.name == "WAITING"]
     assert len(failed) == 22 and len(trials) == 44

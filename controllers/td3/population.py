@@ -356,6 +356,23 @@ def _records(
     return out
 
 
+def check_replay(size: int, buffer: int) -> None:
+    """Refuse a group of ``size`` agents whose replay buffers of ``buffer_size`` transitions each would
+    hold more than :data:`common.limits.MAX_REPLAY` transitions in memory (one tensor for the group).
+
+    Raises
+    ------
+    ConfigError
+        Saying how many transitions, the bound, and what to lower.
+    """
+    if size * buffer > MAX_REPLAY:
+        raise ConfigError(
+            f"{size} agents trained together with buffer_size {buffer} would hold "
+            f"{size * buffer:,} replay transitions in memory, more than {MAX_REPLAY:,}: "
+            "train fewer agents at once or lower buffer_size"
+        )
+
+
 def train_population(
     specs: Sequence[AgentSpec],
     hyper: TD3Hyperparameters | None = None,
@@ -400,13 +417,7 @@ def train_population(
     threads = validate.integer(threads, "threads", low=1, high=MAX_THREADS)
     groups = _groups([_member(i, spec, hyper, total_steps, threads) for i, spec in enumerate(specs)])
     for members in groups:
-        size, buffer = len(members), members[0].config.hyper.buffer_size
-        if size * buffer > MAX_REPLAY:
-            raise ConfigError(
-                f"{size} agents trained together with buffer_size {buffer} would hold "
-                f"{size * buffer:,} replay transitions in memory, more than {MAX_REPLAY:,}: "
-                "train fewer agents at once or lower buffer_size"
-            )
+        check_replay(len(members), members[0].config.hyper.buffer_size)
     by_index: dict[int, PopulationAgent] = {}
     previous_threads = torch.get_num_threads()
     try:
