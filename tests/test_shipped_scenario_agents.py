@@ -49,7 +49,7 @@ def test_bench_robust_evaluates_the_shipped_combined_trained_agent_by_label(tmp_
 
     nominal, trained = "td3@table1-1/population-seed0", "td3@table1-1+combined/population-seed0"
     out = tmp_path / "robust"
-    args = ["robust", "--plant", "first_order", "--scenario", "combined", "--episodes", "2", "--steps", "200"]
+    args = ["robust", "--plant", "first_order", "--scenario", "combined", "--episodes", "10"]
     args += ["--controllers", f"{nominal},{trained}", "--workers", "1", "--out", str(out), "--no-progress"]
     assert main(args) == 0
     designs = json.loads((out / "config.json").read_text(encoding="utf-8"))["designs"]
@@ -60,8 +60,12 @@ def test_bench_robust_evaluates_the_shipped_combined_trained_agent_by_label(tmp_
         designs[trained]["training_scenario"] == "combined" and designs[nominal]["training_scenario"] is None
     )
     metrics = pd.read_csv(out / "metrics.csv")
-    rows = metrics[metrics["scenario"] == "combined"].set_index(["controller", "episode"])["IAE"]
-    assert len(rows) == 4
-    assert list(rows[trained]) != list(rows[nominal])  # two policies on the same episodes
+    success = metrics.groupby(["scenario", "controller"])["success"].mean()
+    # Measured at 100 episodes for seeds 0-4 (README): under combined the nominal-trained agent fails
+    # every episode (SSE 26 %: the load step) and the combined-trained one meets SSE <= 2 % in every
+    # one, and the other way round on the nominal re-runs, where the combined-trained agent's offset
+    # for the load it learned is left uncancelled (SSE 7.5 %). Margins of 100 points; 10 episodes here.
+    assert success["combined", trained] >= 0.9 and success["combined", nominal] <= 0.1
+    assert success["nominal", trained] <= 0.1 and success["nominal", nominal] >= 0.9
     report = (out / "report.md").read_text(encoding="utf-8")
     assert "| td3 (trained: combined) |" in report and "| td3 (trained: nominal) |" in report
