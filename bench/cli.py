@@ -24,6 +24,8 @@ if TYPE_CHECKING:
 
 EXIT_BAD_INPUT = 2
 EXIT_FAILED = 1
+EXIT_PIPE = 128 + 13
+"""Standard output was closed before everything was written: 128 + SIGPIPE (13 on Linux and macOS)."""
 
 
 def _path(text: str) -> Path:
@@ -587,7 +589,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Exit status: 0 done, 1 failed (or ``bench check`` found a regression), 2 bad input (a value,
     name, path or damaged file; the message says what is valid), 128 + N after signal N (130 for
-    Ctrl-C, 143 for SIGTERM; what was being written is removed, what was finished stays), from which
+    Ctrl-C, 143 for SIGTERM; what was being written is removed, what was finished stays), 141 when
+    standard output was closed early (``bench list | head -1``; nothing printed), from which
     :func:`console` ends the process by that signal.
     """
     from common.signals import exit_status, install_terminate_handler, signal_name
@@ -595,11 +598,32 @@ def main(argv: Sequence[str] | None = None) -> int:
     install_terminate_handler()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
-        args = _parser().parse_args(argv)
-        return _dispatch(args, argv)
+        try:
+            args = _parser().parse_args(argv)
+            return _dispatch(args, argv)
+        finally:
+            sys.stdout.flush()  # a reader that left early shows here, where it is handled, not at exit
     except KeyboardInterrupt as exc:
         print(f"bench: interrupted ({signal_name(exc)}); unfinished output was removed", file=sys.stderr)
         return exit_status(exc)
+    except BrokenPipeError:
+        return _reader_gone()
+
+
+def _reader_gone() -> int:
+    """Standard output was closed early (``bench list | head -1``): end quietly, as SIGPIPE would.
+
+    The recipe of the Python documentation (``signal``, "Note on SIGPIPE"): the rest of the output
+    goes to ``os.devnull``, so that the interpreter's final flush does not fail again. The status is
+    the shell's for death by SIGPIPE, 141, which :func:`console` turns into that death: what
+    ``yes | head -1`` and git do. Not 0, because the output was not all delivered (a script under
+    ``set -o pipefail`` must not take a cut listing for a complete one); nothing is printed, because
+    the reader chose to stop and nothing went wrong.
+    """
+    devnull = os.open(os.devnull, os.O_WRONLY)
+    os.dup2(devnull, sys.stdout.fileno())
+    os.close(devnull)
+    return EXIT_PIPE
 
 
 def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
@@ -607,6 +631,8 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
     try:
         return int(_COMMANDS[args.command](args, argv))
+    except BrokenPipeError:
+        raise  # the reader of standard output left: not an error (main)
     except ConfigError as exc:
         print(f"bench: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
@@ -629,6 +655,8 @@ def console() -> None:
     default action, as the shell convention asks of an interrupted program (the shell shows 130
     after Ctrl-C, 143 after SIGTERM; Python itself ends so after an unhandled ``KeyboardInterrupt``).
     A signal that arrives once the command has finished is ignored: the work is complete and stored.
+    Likewise after standard output was closed early (status 141): the process ends by SIGPIPE, as
+    ``yes | head -1`` does.
     """
     from common.signals import INTERRUPT_SIGNALS, exit_status
 
@@ -640,7 +668,7 @@ def console() -> None:
     finally:
         for signum in INTERRUPT_SIGNALS:
             signal.signal(signum, signal.SIG_IGN)
-    if status - 128 in INTERRUPT_SIGNALS:
+    if status - 128 in (*INTERRUPT_SIGNALS, EXIT_PIPE - 128):
         sys.stdout.flush()
         sys.stderr.flush()
         signal.signal(status - 128, signal.SIG_DFL)

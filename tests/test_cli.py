@@ -5,6 +5,8 @@ from __future__ import annotations
 import csv
 import io
 import json
+import os
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -165,6 +167,25 @@ def test_console_script_reports_argparse_errors_with_status_2():
         timeout=60,
     )
     assert proc.returncode == 2 and "--controllers" in proc.stderr
+
+
+def test_a_closed_standard_output_ends_quietly_by_sigpipe():
+    # A reader that left before anything was written (the read end is closed before the child starts,
+    # so every write fails, deterministically): like `bench list | head -1` when head has gone.
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        proc = subprocess.run(
+            [sys.executable, "-m", "bench.cli", "list"],
+            stdout=write_end,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
+    finally:
+        os.close(write_end)
+    assert proc.stderr == ""  # no "bench: error: Broken pipe", no "Exception ignored ..." at exit
+    assert proc.returncode == -signal.SIGPIPE  # ended by the signal: the shell shows 141
 
 
 def test_run_replays_an_episode_of_a_scenario(tmp_path):
