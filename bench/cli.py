@@ -45,7 +45,9 @@ def _parser() -> argparse.ArgumentParser:
         description="Compare a learned response-shaping controller with classical ones on the same plants.",
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
-    sub.add_parser("list", help="list plants and controllers")
+    from bench import list_cli
+
+    list_cli.add_parser(sub)
     run = sub.add_parser("run", help="run controllers on a plant and report the metrics")
     run.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     run.add_argument(
@@ -253,33 +255,6 @@ def _robust_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> 
         "--out", type=_path, default=None, help="folder to create (default: runs/<time>-robust-<plant>)"
     )
     robust.add_argument("--no-progress", action="store_true", help="hide the progress bar")
-
-
-def _list() -> int:
-    from bench.config import FALLBACK_STEPS, PLANT_STEPS, default_k
-    from bench.scenario import describe_scenarios
-    from controllers import CONTROLLERS
-    from controllers.td3.presets import DEFAULT_PRESETS, presets
-    from plants import list_plants, make_plant
-
-    print("plants:")
-    for name in list_plants():
-        plant, steps = make_plant(name), PLANT_STEPS.get(name, FALLBACK_STEPS)
-        preset = DEFAULT_PRESETS.get(name, "none")
-        print(f"  {name:<14} {plant.description}  [K={default_k(name):g}, steps={steps}, preset={preset}]")
-    print("controllers:")
-    for entry in CONTROLLERS.values():
-        kind = "model-based" if entry.model_based else "model-free"
-        print(f"  {entry.name:<14} {entry.description} ({kind})")
-    print("presets (the paper's Tables I-III: K, lambda1, lambda2, w1, w2 -> published Tr [s], SSE [%]):")
-    for p in presets().values():
-        weights = f"({p.K:g}, {p.lambda1:g}, {p.lambda2:g}, {p.w1:g}, {p.w2:g})"
-        tr, sse = p.published.get("Tr"), p.published.get("SSE")
-        print(f"  {p.name:<10} {p.plant:<13} {weights:<26} Tr={tr:g}  SSE={sse:g}")
-    print("scenarios (bench run --scenario, bench robust --scenario; or a .toml path):")
-    for name, description in describe_scenarios().items():
-        print(f"  {name:<16} {description}")
-    return 0
 
 
 def format_table(metrics: pd.DataFrame) -> str:
@@ -547,6 +522,12 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _list(args: argparse.Namespace) -> int:
+    from bench.list_cli import run_cli
+
+    return run_cli(args)
+
+
 def _tune(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.tune_cli import run_cli
 
@@ -554,7 +535,7 @@ def _tune(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 _COMMANDS = {
-    "list": lambda args, argv: _list(),
+    "list": lambda args, argv: _list(args),
     "run": _run,
     "robust": _robust,
     "train": _train,

@@ -172,3 +172,72 @@ def test_a_td3_agent_that_names_nothing_exits_2(tmp_path, capsys, agent, message
     args = ["run", "--plant", "first_order", "--controllers", "td3", "--set", f"td3.agent={agent}"]
     assert main([*args, "--out", str(tmp_path / "run"), "--no-progress"]) == 2
     assert message in capsys.readouterr().err and not (tmp_path / "run").exists()
+
+
+def _listed(out: str) -> dict[str, list[dict[str, str]]]:
+    """The rows of ``bench list agents`` per plant, cells by column name (labels hold no spaces)."""
+    tables: dict[str, list[dict[str, str]]] = {}
+    plant, header = "", []
+    for line in out.splitlines():
+        if not line.startswith(" ") and ": " in line and " agents of " in line:
+            plant, header = line.split(":")[0], []
+            tables[plant] = []
+        elif line.startswith("  label "):
+            header = line.split()
+        elif header and line.startswith("  ") and not line.startswith("  damaged"):
+            tables[plant].append(dict(zip(header, line.split(), strict=True)))
+    return tables
+
+
+def test_list_agents_shows_each_stored_agent_from_its_metadata_and_leaves_out_a_damaged_one(tmp_path, capsys):
+    store = tmp_path / "store"
+    train = ["train", "--plant", "first_order", "--set", "K=2", "--set", "reward.w1=0.5", *TINY]
+    assert main([*train, "--trainer", "population", "--store", str(store), "--no-progress"]) == 0
+    capsys.readouterr()
+    (trained,) = store.glob("first_order/*/*")
+    shipped = ModelStore(DEFAULT_STORE).directory(ModelKey("first_order", "table1-1", 0, "sb3"))
+    broken = ModelStore(store).directory(ModelKey("first_order", "table1-1", 0, "sb3"))
+    shutil.copytree(shipped, broken)
+    with (broken / "model.zip").open("ab") as damaged:  # its SHA-256 no longer matches
+        damaged.write(b"\0")
+    assert main(["list", "agents", "--store", str(store)]) == 0
+    out = capsys.readouterr().out
+    rows = _listed(out)["first_order"]
+    meta = json.loads((trained / "metadata.json").read_text())
+    label = f"{trained.parent.name}/{trained.name}"
+    assert rows == [
+        {
+            "label": label,
+            "K": "2",
+            "lambda1": f"{meta['agent']['reward']['lambda1']:.4g}",
+            "lambda2": f"{meta['agent']['reward']['lambda2']:.4g}",
+            "w1": "0.5",
+            "w2": f"{meta['agent']['reward']['w2']:.4g}",
+            "trainer": "population",
+            "seed": "0",
+            "steps": "600",
+            "scenario": "nominal",
+            "hash": meta["agent_hash"][:12],
+        }
+    ]
+    assert label.startswith("k2-") and label.endswith("/population-seed0-steps600")
+    assert "damaged, left out: table1-1/sb3-seed0: model file" in out and "corrupted" in out
+    assert main(["list", "--store", str(store)]) == 2  # --store chooses agents: only with `agents`
+
+
+def test_list_agents_of_the_shipped_store_counts_every_entry_folder(capsys):
+    assert main(["list", "agents"]) == 0
+    tables = _listed(capsys.readouterr().out)
+    folders = {
+        plant.name: sorted(
+            f"{entry.parent.name}/{entry.name}"
+            for entry in plant.glob("*/*")
+            if entry.is_dir() and not entry.name.startswith(".") and not entry.parent.name.startswith(".")
+        )
+        for plant in DEFAULT_STORE.iterdir()
+        if plant.is_dir() and not plant.name.startswith((".", "_"))
+    }
+    assert {"first_order", "second_order", "pendulum"} <= set(folders)
+    assert {plant: sorted(r["label"] for r in rows) for plant, rows in tables.items()} == folders
+    assert len(folders["pendulum"]) >= 30  # the paper's Table III, 6 designs x 5 seeds at least
+    assert main(["list", "agents", "--plant", "nope"]) == 2

@@ -301,15 +301,28 @@ class ModelStore:
                     except ModelStoreError:
                         continue
 
-    def entries(self, plant: str) -> list[tuple[ModelKey, dict[str, Any]]]:
-        """Every verified entry of ``plant`` with its metadata (damaged ones are left out)."""
-        found = []
+    def plants(self) -> list[str]:
+        """The names of the plant folders in the store (registered plants or not), sorted."""
+        if not self.root.is_dir():
+            return []
+        return sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+
+    def inventory(
+        self, plant: str
+    ) -> tuple[list[tuple[ModelKey, dict[str, Any]]], list[tuple[ModelKey, ModelStoreError]]]:
+        """Every entry of ``plant`` read through :meth:`metadata`: the verified ones with their metadata,
+        and the damaged ones with the reason each is refused (both in label order)."""
+        verified, damaged = [], []
         for key in self.keys(plant):
             try:
-                found.append((key, self.metadata(key)))
-            except ModelStoreError:
-                continue
-        return found
+                verified.append((key, self.metadata(key)))
+            except ModelStoreError as exc:
+                damaged.append((key, exc))
+        return verified, damaged
+
+    def entries(self, plant: str) -> list[tuple[ModelKey, dict[str, Any]]]:
+        """Every verified entry of ``plant`` with its metadata (damaged ones are left out)."""
+        return self.inventory(plant)[0]
 
     def save(self, key: ModelKey, model: Any, metadata: dict[str, Any], curve: pd.DataFrame) -> Path:
         """Store ``model`` (anything with SB3's ``save(path)``) as the entry of ``key``; returns where.

@@ -1,0 +1,41 @@
+"""What the ``bench`` subcommand modules share: the path type of their options, the progress rule,
+the recorded command line and the line that says where results went.
+
+Light to import (no pandas, torch or Gymnasium): ``bench --help`` builds every parser.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shlex
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+
+def path(text: str) -> Path:
+    """An argparse ``type`` for paths, through the one validator (argparse then exits 2)."""
+    from common import validate
+    from common.errors import ConfigError
+
+    try:
+        return validate.path(text, "it")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def command_line(argv: Sequence[str]) -> str:
+    """The command as the user typed it (recorded in what it writes)."""
+    return shlex.join(["bench", *argv])
+
+
+def progress(args: argparse.Namespace) -> bool:
+    """Whether to show progress bars: not with ``--no-progress``, and only on a terminal."""
+    return not args.no_progress and sys.stderr.isatty()
+
+
+def wrote(asked: Path, published: Path, files: str) -> None:
+    """Say where the results went, and why if that is not where they were asked for."""
+    if published != asked:
+        print(f"note: {asked} was created by another command meanwhile; these results went to {published}")
+    print(f"wrote {published}/ ({files})")
