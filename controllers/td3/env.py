@@ -12,6 +12,11 @@ policy is trained on exactly the system it is tested on.
 (states of shape (B, n_x), one K and one set of weights per agent); :class:`ErrorObserver` and
 :func:`reward` are their one-agent forms, so the population trainer
 (:mod:`controllers.td3.population`) and this environment compute identical observations and rewards.
+
+This module holds the episode rules (:class:`EnvSettings`, :func:`initial_state_box`, training under a
+scenario: :class:`TrainingDraws`) and the Gymnasium environment (:class:`ResponseShapingEnv`); the
+reward is :mod:`controllers.td3.reward`'s and the observation :mod:`controllers.td3.observation`'s
+(their names are importable from here too).
 """
 
 from __future__ import annotations
@@ -26,38 +31,32 @@ from gymnasium import spaces
 
 from common import validate
 from common.limits import MAX_STEPS
-from controllers.base import Feedforward
-from plants import ConfigError, Plant, make_plant, wrap_angle
+from controllers.td3.observation import BatchErrorObserver, ErrorObserver, observation_space, scale_action
+from controllers.td3.reward import RewardWeights, StackedRewardWeights, batch_reward, reward
+from plants import ConfigError, Plant, make_plant
 from scenarios.episodes import Episode
+
+__all__ = [
+    "ENV_ID",
+    "BatchErrorObserver",
+    "EnvSettings",
+    "ErrorObserver",
+    "ResponseShapingEnv",
+    "RewardWeights",
+    "StackedRewardWeights",
+    "TrainingDraws",
+    "batch_reward",
+    "initial_state_box",
+    "observation_space",
+    "register_env",
+    "reward",
+    "scale_action",
+]
 
 ENV_ID = "ResponseShaping-v0"
 """Gymnasium id under which :func:`register_env` registers :class:`ResponseShapingEnv`."""
 
 _ENTRY_POINT = "controllers.td3.env:ResponseShapingEnv"
-
-
-def _number(name: str, value: Any, *, positive: bool) -> float:
-    return validate.number(value, f"reward weight {name}", low=0, low_open=positive)
-
-
-@dataclass(frozen=True)
-class RewardWeights:
-    """Parameters of eq. (5), ``r = -(w1 |m| + lambda1 |e|^2 + lambda2 |e'|^2 + w2 |u|^2)``, m = e' + K e."""
-
-    K: float = 1.0
-    """Desired error-decay rate of ``e' + K e = 0`` in 1/s; finite and > 0."""
-    lambda1: float = 0.0
-    """Weight of the squared tracking error ``|e|^2``; finite and >= 0."""
-    lambda2: float = 0.0
-    """Weight of the squared error rate ``|e'|^2``; finite and >= 0."""
-    w1: float = 1.0
-    """Weight of the error-dynamics residual ``|m|`` (eq. 4's performance index); finite and >= 0."""
-    w2: float = 0.001
-    """Weight of the control effort ``|u|^2`` (applied input, plant units); finite and >= 0."""
-
-    def __post_init__(self) -> None:
-        for name in ("K", "lambda1", "lambda2", "w1", "w2"):
-            object.__setattr__(self, name, _number(name, getattr(self, name), positive=name == "K"))
 
 
 def _bounds(values: Sequence[float] | None, what: str) -> tuple[float, ...] | None:
@@ -136,328 +135,6 @@ def initial_state_box(plant: Plant, settings: EnvSettings) -> tuple[np.ndarray, 
             f"initial-state box of {plant.name!r} is empty: low={low.tolist()}, high={high.tolist()}"
         )
     return low, high
-
-
-def _features_size(plant: Plant) -> int:
-    return plant.n_x + sum(plant.angle_states)  # angle states take two entries, cos and sin
-
-
-def observation_space(plant: Plant) -> spaces.Box:
-    """The unbounded float32 Box of :class:`ErrorObserver`'s observations for ``plant``.
-
-    Unbounded because ``m`` contains a finite-difference derivative with no a-priori limit.
-    """
-    return spaces.Box(
-        -np.inf, np.inf, shape=(2 * _features_size(plant) + 2 * plant.n_y + 1,), dtype=np.float32
-    )
-
-
-def scale_action(plant: Plant, action: np.ndarray) -> np.ndarray:
-    """Map a normalised action in ``[-1, 1]`` affinely onto ``[u_low, u_high]``.
-
-    Parameters
-    ----------
-    plant : Plant
-    action : ndarray, shape (..., n_u)
-        Normalised action; values outside ``[-1, 1]`` are mapped outside the bounds (not clipped:
-        saturation is :meth:`plants.Plant.saturate`'s job).
-
-    Returns
-    -------
-    ndarray, shape (..., n_u)
-        Commanded input in plant units.
-    """
-    low, high = plant.bounds
-    return low + (np.asarray(action, dtype=float) + 1.0) * (0.5 * (high - low))
-
-
-def reward(weights: RewardWeights, e: np.ndarray, e_dot: np.ndarray, m: np.ndarray, u: np.ndarray) -> float:
-    """Eq. (5): ``-(w1 |m| + lambda1 |e|^2 + lambda2 |e'|^2 + w2 |u|^2)`` with L2 norms.
-
-    Parameters
-    ----------
-    weights : RewardWeights
-    e, e_dot, m : ndarray, shape (n_y,)
-        Tracking error, its rate (1/s) and ``e' + K e``.
-    u : ndarray, shape (n_u,)
-        Applied input in plant units.
-
-    Returns
-    -------
-    float
-        The reward (<= 0).
-    """
-    w = weights
-    return float(_eq5(w.w1, w.lambda1, w.lambda2, w.w2, e, e_dot, m, u))
-
-
-@dataclass(frozen=True)
-class StackedRewardWeights:
-    """The :class:`RewardWeights` of a batch of B agents, one array of shape (B,) per parameter."""
-
-    K: np.ndarray
-    """Desired error-decay rates (1/s)."""
-    lambda1: np.ndarray
-    """Weights of ``|e|^2``."""
-    lambda2: np.ndarray
-    """Weights of ``|e'|^2``."""
-    w1: np.ndarray
-    """Weights of ``|m|``."""
-    w2: np.ndarray
-    """Weights of ``|u|^2``."""
-
-    @classmethod
-    def stack(cls, weights: Sequence[RewardWeights]) -> StackedRewardWeights:
-        """Stack validated weights, one per agent, in order."""
-        if not weights or not all(isinstance(w, RewardWeights) for w in weights):
-            raise ConfigError("need a non-empty sequence of RewardWeights to stack")
-        names = ("K", "lambda1", "lambda2", "w1", "w2")
-        return cls(**{n: np.array([getattr(w, n) for w in weights]) for n in names})
-
-
-def batch_reward(
-    weights: StackedRewardWeights, e: np.ndarray, e_dot: np.ndarray, m: np.ndarray, u: np.ndarray
-) -> np.ndarray:
-    """Eq. (5) for a batch of agents, each with its own weights: the batched form of :func:`reward`.
-
-    Parameters
-    ----------
-    weights : StackedRewardWeights
-        Weights of B agents, arrays of shape (B,).
-    e, e_dot, m : ndarray, shape (B, n_y)
-    u : ndarray, shape (B, n_u)
-        Applied inputs in plant units.
-
-    Returns
-    -------
-    ndarray, shape (B,)
-        The rewards (<= 0); row ``b`` equals ``reward`` of agent ``b``'s weights on row ``b``.
-    """
-    w = weights
-    return np.asarray(_eq5(w.w1, w.lambda1, w.lambda2, w.w2, e, e_dot, m, u))
-
-
-def _eq5(w1: Any, lambda1: Any, lambda2: Any, w2: Any, e: Any, e_dot: Any, m: Any, u: Any) -> Any:
-    # The one definition of eq. (5); weights broadcast against the leading (batch) axes of the vectors.
-    def sq(v: Any) -> Any:
-        v = np.asarray(v, dtype=float)
-        return np.sum(v * v, axis=-1)
-
-    return -(w1 * np.sqrt(sq(m)) + lambda1 * sq(e) + lambda2 * sq(e_dot) + w2 * sq(u))
-
-
-class BatchErrorObserver:
-    """The observation of :class:`ErrorObserver` for a batch of B agents on one plant, each with its K.
-
-    The batch axis leads: states (B, n_x), observations (B, observation_size). The reference (n_y,)
-    is shared by the batch, or given per agent (B, n_y). Every quantity is computed element by
-    element exactly as a single :class:`ErrorObserver` computes it (which delegates here with
-    B = 1), so row ``b`` is bit-identical to the observation of agent ``b`` alone.
-
-    Parameters
-    ----------
-    plant : Plant
-        Must have as many inputs as outputs (the steady state is found with
-        :func:`plants.equilibrium`).
-    K : array_like, shape (B,)
-        Desired error-decay rate of each agent in 1/s, finite and > 0.
-
-    Attributes
-    ----------
-    e, e_dot, m : ndarray, shape (B, n_y)
-        Error, error rate (1/s) and ``e' + K e`` of the latest observation.
-    observation_size : int
-        Length of each observation vector.
-    """
-
-    def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray) -> None:
-        self.plant = plant
-        ks = [_number("K", k, positive=True) for k in np.asarray(K, dtype=object).reshape(-1)]
-        if not ks:
-            raise ConfigError("BatchErrorObserver needs at least one K")
-        self.K = np.array(ks)
-        # Computing the steady state builds and runs a CasADi root finder, so it is cached per reference.
-        self._steady = Feedforward(plant)
-        self._angle_outputs = np.asarray(plant.angle_outputs)
-        self._wrap = bool(self._angle_outputs.any())
-        n_f, n_y = _features_size(plant), plant.n_y
-        self._n_f = n_f
-        self._m_slice = slice(2 * n_f, 2 * n_f + n_y)
-        self.observation_size = 2 * n_f + 2 * n_y + 1
-        # Where each state lands in phi(x): raw states once, angle states as a cos, sin pair.
-        angles = np.asarray(plant.angle_states)
-        dst = np.cumsum(np.where(angles, 2, 1)) - np.where(angles, 2, 1)
-        self._raw_src, self._raw_dst = np.flatnonzero(~angles), dst[~angles]
-        self._ang_src, self._cos_dst = np.flatnonzero(angles), dst[angles]
-        self._template = np.zeros((len(ks), self.observation_size), dtype=np.float32)
-        self._template[:, -1] = self.K
-        self._template_r: np.ndarray | None = None
-        self._e_prev: np.ndarray | None = None
-        self.e = self.e_dot = self.m = np.zeros((len(ks), n_y))
-
-    @property
-    def batch_size(self) -> int:
-        """Number of agents B."""
-        return len(self.K)
-
-    def target(self, r: np.ndarray) -> np.ndarray:
-        """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
-        return self._steady.steady_state(self._reference(r, rows=False))[0].copy()
-
-    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """First observations at ``x`` (B, n_x) for ``r`` (n_y,) or (B, n_y), with ``e' = 0``; see
-        :meth:`observe`."""
-        r = self._reference(r)
-        self._e_prev = self.plant.error(r, self.plant.output(self._states(x)))
-        return self.observe(x, r, out)
-
-    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Observations at ``x`` (B, n_x) for ``r`` (n_y,); updates ``e_{k-1}``.
-
-        Parameters
-        ----------
-        x : ndarray, shape (B, n_x)
-        r : ndarray, shape (n_y,) or (B, n_y)
-            The reference of the batch, or one per agent.
-        out : ndarray, shape (B, observation_size), optional
-            Where to write the observations (any float dtype and strides, e.g. a view into a replay
-            row); a new float32 array if omitted.
-
-        Returns
-        -------
-        ndarray, shape (B, observation_size)
-            ``out``, or the new float32 array.
-
-        Raises
-        ------
-        RuntimeError
-            Before the first :meth:`reset`.
-        """
-        if self._e_prev is None:
-            raise RuntimeError("ErrorObserver.observe() called before reset()")
-        x, r = self._states(x), self._reference(r)
-        e = self.plant.error(r, self.plant.output(x))
-        de = e - self._e_prev
-        if self._wrap:
-            de = np.where(self._angle_outputs, wrap_angle(de), de)
-        self.e, self.e_dot = e, de / self.plant.dt
-        self.m = self.e_dot + self.K[:, None] * e
-        self._e_prev = e
-        template = self._template_for(r)
-        if out is None:
-            out = template.copy()
-        else:
-            out[...] = template
-        self._write_features(out, x)
-        out[:, self._m_slice] = self.m
-        return out
-
-    def _states(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.batch_size, self.plant.n_x):
-            raise ValueError(f"states must have shape ({self.batch_size}, {self.plant.n_x}), got {x.shape}")
-        return x
-
-    def _reference(self, r: np.ndarray, rows: bool = True) -> np.ndarray:
-        r = np.asarray(r, dtype=float)
-        shapes = [(self.plant.n_y,), (self.batch_size, self.plant.n_y)] if rows else [(self.plant.n_y,)]
-        if r.shape not in shapes:
-            raise ValueError(f"reference must have shape {' or '.join(map(str, shapes))}, got {r.shape}")
-        return r
-
-    def _template_for(self, r: np.ndarray) -> np.ndarray:
-        # Everything but phi(x) and m depends on r only; rebuild it when the reference changes.
-        if self._template_r is None or not np.array_equal(r, self._template_r):
-            if r.ndim == 1:
-                targets = self.target(r)[None, :]
-            else:  # one reference per agent (training under a scenario with a reference box)
-                targets = np.stack([self.target(row) for row in r])
-            self._write_features(self._template, targets, offset=self._n_f)
-            self._template_r = r.copy()
-        return self._template
-
-    def _write_features(self, out: np.ndarray, x: np.ndarray, offset: int = 0) -> None:
-        out[:, offset + self._raw_dst] = x[:, self._raw_src]
-        th = x[:, self._ang_src]
-        out[:, offset + self._cos_dst] = np.cos(th)
-        out[:, offset + self._cos_dst + 1] = np.sin(th)
-
-
-class ErrorObserver:
-    """Builds the paper's observation from ``(x, r)`` and keeps ``e_{k-1}`` for the finite difference.
-
-    The observation (eq. 3 generalised) is ``[phi(x), phi(x_tg), m, m_tg, K]`` of size
-    :attr:`observation_size`, where ``phi`` replaces each angle state ``th`` in place by
-    ``[cos th, sin th]`` and passes other states through; ``x_tg`` is the steady state whose output is
-    ``r``, ``m = e' + K e`` and ``m_tg = 0`` (n_y zeros). This gives eq. (7) on ``first_order``
-    (``[x, x_tg, m, 0, K]``), eq. (8) on ``second_order`` and eq. (12) on ``pendulum``.
-
-    ``e = r - y`` is wrapped to the shortest signed angle on angle outputs (:meth:`plants.Plant.error`)
-    and ``e' = (e_k - e_{k-1}) / dt``, with the difference wrapped too on angle outputs so that an
-    error crossing +-pi does not produce a spurious spike. :meth:`reset` sets ``e_{k-1} := e_0``: the
-    first observation has ``e' = 0`` (there is no earlier sample to difference against, and a zero
-    rate is what a plant at rest before the episode would show).
-
-    The computation is :class:`BatchErrorObserver`'s with a batch of one, so the population trainer
-    and this single-agent view share one definition.
-
-    Parameters
-    ----------
-    plant : Plant
-        Must have as many inputs as outputs (the steady state is found with
-        :func:`plants.equilibrium`).
-    K : float
-        Desired error-decay rate in 1/s, finite and > 0.
-
-    Attributes
-    ----------
-    e, e_dot, m : ndarray, shape (n_y,)
-        Error, error rate (1/s) and ``e' + K e`` of the latest observation.
-    observation_size : int
-        Length of the observation vector.
-    """
-
-    def __init__(self, plant: Plant, K: float) -> None:
-        self.plant = plant
-        self.K = _number("K", K, positive=True)
-        self._batch = BatchErrorObserver(plant, [self.K])
-        self.observation_size = self._batch.observation_size
-
-    @property
-    def e(self) -> np.ndarray:
-        """Tracking error of the latest observation, shape (n_y,)."""
-        return self._batch.e[0]
-
-    @property
-    def e_dot(self) -> np.ndarray:
-        """Error rate (1/s) of the latest observation, shape (n_y,)."""
-        return self._batch.e_dot[0]
-
-    @property
-    def m(self) -> np.ndarray:
-        """``e' + K e`` of the latest observation, shape (n_y,)."""
-        return self._batch.m[0]
-
-    def target(self, r: np.ndarray) -> np.ndarray:
-        """The target state ``x_tg`` (n_x,): the steady state with output ``r`` (n_y,)."""
-        return self._batch.target(r)
-
-    def reset(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """First observation (float32, (observation_size,)) at ``x`` (n_x,) for ``r`` (n_y,); ``e' = 0``."""
-        return self._batch.reset(self._state(x), r)[0]
-
-    def observe(self, x: np.ndarray, r: np.ndarray) -> np.ndarray:
-        """Observation (float32, (observation_size,), a new array) at ``x`` (n_x,) for ``r`` (n_y,).
-
-        Updates ``e_{k-1}``; raises ``RuntimeError`` before the first :meth:`reset`.
-        """
-        return self._batch.observe(self._state(x), r)[0]
-
-    def _state(self, x: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        if x.shape != (self.plant.n_x,):
-            raise ValueError(f"state must have shape ({self.plant.n_x},), got {x.shape}")
-        return x[None, :]
 
 
 class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):

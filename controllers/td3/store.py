@@ -37,20 +37,23 @@ Location
 :func:`default_root`: ``$BENCH_MODEL_STORE`` if set, else the shipped store, the package
 ``response_shaping_bench_models`` (the project's ``models/``: in a checkout or an editable install the
 source folder itself, in a non-editable install the copy installed as package data).
+
+Modules
+-------
+Keys and labels are :mod:`controllers.td3.store_keys`'s; what an entry holds, its checks and the
+writing of its files :mod:`controllers.td3.store_records`'s; this module finds, publishes and reads
+entries (:class:`ModelStore`). Every public name of the three is importable from here.
 """
 
 from __future__ import annotations
 
 import importlib.util
-import json
 import os
 import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
-
-import pandas as pd
 
 from common import stored
 from common.atomic import (
@@ -60,24 +63,54 @@ from common.atomic import (
     replace_directory,
     require_fresh,
     temporary_path,
-    write_atomic,
     write_json,
 )
 from common.errors import PathError, StoredFileError
 from common.signals import shielded
 from controllers.settings import TD3_TRAINERS
-from controllers.td3.agent import AgentConfig, close, default_length, from_dict, from_legacy
-from controllers.td3.identity import (
-    config_hash,
-    differences,
-    listed,
-    plant_overrides,
-    show,
+from controllers.td3.agent import AgentConfig, from_legacy
+from controllers.td3.identity import config_hash, differences, listed, show
+from controllers.td3.store_keys import ModelKey, ModelStoreError, find, key_of, model_key, parse_label
+from controllers.td3.store_records import (
+    CURVE_COLUMNS,
+    CURVE_FILE,
+    FORMAT,
+    METADATA_FILE,
+    MODEL_FILE,
+    check_metadata,
+    check_plant,
+    check_reward,
+    stage,
 )
-from plants import ConfigError
 
 if TYPE_CHECKING:
+    import pandas as pd
+
     from plants import Plant
+
+__all__ = [
+    "CURVE_COLUMNS",
+    "CURVE_FILE",
+    "DEFAULTS_FILE",
+    "DEFAULT_STORE",
+    "FORMAT",
+    "METADATA_FILE",
+    "MODEL_FILE",
+    "PACKAGE",
+    "STORE_ENV",
+    "ModelKey",
+    "ModelStore",
+    "ModelStoreError",
+    "check_plant",
+    "check_reward",
+    "default_root",
+    "find",
+    "key_of",
+    "migrate",
+    "model_key",
+    "parse_label",
+    "shipped_root",
+]
 
 STORE_ENV = "BENCH_MODEL_STORE"
 """Environment variable naming the model store (``--store`` and ``td3.store`` take precedence)."""
@@ -102,147 +135,9 @@ def default_root() -> Path:
 
 DEFAULT_STORE = shipped_root()
 """The store shipped with the project (the agents of the paper's presets)."""
-MODEL_FILE, METADATA_FILE, CURVE_FILE = "model.zip", "metadata.json", "curve.csv"
-CURVE_COLUMNS = ("episode", "steps", "return")
 DEFAULTS_FILE = "defaults.json"
 """At the store's root: ``{preset: {"trainer": ..., "why": ...}}``, the trainer whose policy
 ``td3.trainer=auto`` evaluates for a preset where the store holds both (optional)."""
-FORMAT = 2
-"""Version of the metadata layout (1: before agent configurations; :func:`migrate` converts)."""
-
-
-class ModelStoreError(ConfigError):
-    """A stored model is missing, corrupted or does not match what was asked for."""
-
-
-@dataclass(frozen=True)
-class ModelKey:
-    """Where an agent lives: its plant and label ``<name>/<trainer>-seed<seed>[-steps<N>]``."""
-
-    plant: str
-    name: str
-    """The design's name: a preset (``table1-1``), a ``--label``, or ``k<K>-<hash>``."""
-    seed: int = 0
-    trainer: str = "sb3"
-    """Which trainer made it (``sb3``, the reference, or ``population``)."""
-    steps: int | None = None
-    """Training steps where they differ from the design's default length; ``None``: the default
-    (make keys with :func:`model_key`, which maps the default length to ``None``)."""
-
-    @property
-    def folder(self) -> str:
-        """The entry's folder name: ``<trainer>-seed<seed>[-steps<N>]``."""
-        name = f"{self.trainer}-seed{self.seed}"
-        return name if self.steps is None else f"{name}-steps{self.steps}"
-
-    @property
-    def label(self) -> str:
-        """``<name>/<folder>``, e.g. ``table1-1/population-seed0``."""
-        return f"{self.name}/{self.folder}"
-
-    def total_steps(self) -> int:
-        """The training steps of this agent."""
-        return self.steps if self.steps is not None else default_length(self.name)
-
-    def train_command(self) -> str:
-        """The command that makes this model (for a preset's name; else where to find how)."""
-        from controllers.td3.presets import presets
-
-        if self.name not in presets():
-            return (
-                f"bench train --plant {self.plant} --label {self.name} --seed {self.seed} --trainer "
-                f"{self.trainer} with the --set options of its configuration (metadata.json, 'agent')"
-            )
-        command = f"bench train --plant {self.plant} --preset {self.name} --seed {self.seed}"
-        if self.steps is not None:
-            command += f" --steps {self.steps}"
-        return command if self.trainer == "sb3" else f"{command} --trainer {self.trainer}"
-
-    def identity(self) -> dict[str, Any]:
-        """The fields metadata must carry for this key (``preset``: the name where it is a preset's)."""
-        from controllers.td3.presets import presets
-
-        return {
-            "plant": self.plant,
-            "label": self.label,
-            "preset": self.name if self.name in presets() else None,
-            "seed": self.seed,
-            "trainer": self.trainer,
-            "steps": self.total_steps(),
-        }
-
-
-def model_key(
-    plant: str, name: str, seed: int = 0, trainer: str = "sb3", steps: int | None = None
-) -> ModelKey:
-    """The key of an agent trained for ``steps`` (``None`` or the design's default: the default one).
-
-    Raises
-    ------
-    ConfigError
-        For a preset's name with a preset of another plant.
-    """
-    from controllers.td3.presets import get_preset, presets
-
-    if name in presets():
-        get_preset(name, plant)
-    full = default_length(name)
-    return ModelKey(plant, name, seed, trainer, None if steps in (None, full) else steps)
-
-
-def key_of(config: AgentConfig, name: str) -> ModelKey:
-    """The key of the agent of ``config`` under design name ``name``."""
-    return model_key(config.plant_name, name, config.seed, config.trainer, config.total_steps)
-
-
-def parse_label(plant: str, label: str) -> ModelKey:
-    """``table1-1/population-seed0`` (or ``name/sb3-seed3-steps2000``) as a key of ``plant``.
-
-    Raises
-    ------
-    ModelStoreError
-        If ``label`` is not ``<name>/<trainer>-seed<S>[-steps<N>]``.
-    """
-    name, _, folder = label.partition("/")
-    parts = folder.split("-")
-    try:
-        trainer, seed_part, *rest = parts
-        if trainer not in TD3_TRAINERS or not seed_part.startswith("seed") or len(rest) > 1:
-            raise ValueError
-        seed = int(seed_part.removeprefix("seed"))
-        steps = int(rest[0].removeprefix("steps")) if rest and rest[0].startswith("steps") else None
-        if rest and steps is None:
-            raise ValueError
-    except ValueError:
-        raise ModelStoreError(
-            f"td3.agent={label!r} is not a label <name>/<trainer>-seed<S>[-steps<N>] (trainer "
-            f"{' or '.join(TD3_TRAINERS)}, e.g. table1-1/population-seed0) nor a hash"
-        ) from None
-    return ModelKey(plant, name, seed, trainer, steps)
-
-
-def check_plant(where: Path, agent: dict[str, Any], plant: Plant) -> None:
-    """Refuse an agent not trained on ``plant`` (name, parameters, dt, input bounds, update rule)."""
-    from controllers.td3.agent import plant_identity
-
-    found = differences(agent["plant"], plant_identity(plant))
-    if found:
-        said = [f"{k} = {show(a)} (the run: {show(b)})" for k, a, b in found]
-        hint = plant_overrides(found)
-        raise ModelStoreError(
-            f"model in {where} was trained on a different plant: {listed(said)}; evaluate it on the plant "
-            f"it was trained on{f' ({hint})' if hint else ''}, or train one for this plant into another "
-            "store (bench train ... --store DIR)"
-        )
-
-
-def check_reward(where: Path, agent: dict[str, Any], expected: dict[str, float], what: str) -> None:
-    """Refuse an agent whose K or reward weights are not ``expected`` (``what`` names the source)."""
-    reward = agent["reward"]
-    found = [(k, reward.get(k), v) for k, v in expected.items() if not close(float(reward.get(k, "nan")), v)]
-    if found:
-        said = [f"{k} = {show(a)} ({what}: {show(b)})" for k, a, b in found]
-        raise ModelStoreError(f"model in {where} was trained with other settings than {what}: {listed(said)}")
 
 
 @dataclass(frozen=True)
@@ -341,7 +236,7 @@ class ModelStore:
         clean_stale(target.parent)
         staging = temporary_path(target)
         try:
-            meta = _stage(key, target, staging, model, metadata, curve)
+            meta = stage(key, target, staging, model, metadata, curve)
             with directory_lock(target.parent):
                 self._publish(key, staging, meta)
         finally:
@@ -421,7 +316,7 @@ class ModelStore:
             meta: dict[str, Any] = stored.read_json(where / METADATA_FILE, what="model metadata")
         except StoredFileError as exc:
             raise self._damaged(key, f"its metadata cannot be used ({exc})") from None
-        _check_metadata(key, where, meta)
+        check_metadata(key, where, meta)
         try:
             digest = stored.sha256(where / MODEL_FILE)
         except StoredFileError as exc:
@@ -465,140 +360,6 @@ class ModelStore:
         except StoredFileError as exc:
             raise self._damaged(key, f"its training curve cannot be used ({exc})") from None
         return frame.astype({"episode": int, "steps": int})
-
-
-def _recorded(agent: dict[str, Any], key: ModelKey) -> dict[str, Any]:
-    return {
-        "plant": agent["plant"]["name"],
-        "label": key.label,
-        "preset": key.identity()["preset"],
-        "seed": agent["seed"],
-        "trainer": agent["trainer"],
-        "steps": agent["total_steps"],
-    }
-
-
-def _check_metadata(key: ModelKey, where: Path, meta: dict[str, Any]) -> None:
-    """Refuse metadata of another format or agent, or whose configuration was altered."""
-    if meta.get("format") != FORMAT:
-        raise ModelStoreError(
-            f"{where / METADATA_FILE}: metadata format {json.dumps(meta.get('format'))}, this version "
-            f"reads format {FORMAT}"
-            + (
-                "; migrate the store with: python -m controllers.td3.migrate STORE"
-                if meta.get("format") == 1
-                else ""
-            )
-            + f"; or retrain with: {key.train_command()}"
-        )
-    asked = key.identity()
-    found = {k: meta.get(k) for k in asked}
-    if found != asked:
-        raise ModelStoreError(f"model in {where} is mismatched: its metadata says {found}, expected {asked}")
-    altered = ModelStoreError(
-        f"metadata of the model in {where} was altered or damaged: its recorded configuration does "
-        f"not hash to its recorded agent_hash; retrain with: {key.train_command()}"
-    )
-    agent = meta.get("agent")
-    if not isinstance(agent, dict) or config_hash(agent) != meta.get("agent_hash"):
-        raise altered
-    try:
-        canonical = from_dict(agent).to_dict()
-    except ConfigError as exc:
-        raise ModelStoreError(
-            f"metadata of the model in {where} holds an invalid configuration: {exc}"
-        ) from None
-    if canonical != agent:
-        raise altered
-    if "config" in meta:
-        _check_legacy(where, meta, key)
-    recorded = _recorded(agent, key)
-    if recorded != asked:
-        raise ModelStoreError(
-            f"model in {where} is mismatched: its configuration says {recorded}, expected {asked}"
-        )
-
-
-def _check_legacy(where: Path, meta: dict[str, Any], key: ModelKey) -> None:
-    """A migrated entry: its format-1 configuration still hashes to its format-1 hash and converts to
-    the recorded configuration."""
-    config = meta["config"]
-    if not isinstance(config, dict) or config_hash(config) != meta.get("config_hash"):
-        raise ModelStoreError(
-            f"metadata of the model in {where} was altered or damaged: its recorded (format 1) configuration "
-            f"does not hash to its recorded config_hash; retrain with: {key.train_command()}"
-        )
-    try:
-        converted = from_legacy(config).to_dict()
-    except ConfigError as exc:
-        raise ModelStoreError(f"metadata of the model in {where}: {exc}") from None
-    if converted != meta["agent"]:
-        said = [f"{k} ({show(a)} against {show(b)})" for k, a, b in differences(converted, meta["agent"])]
-        raise ModelStoreError(
-            f"metadata of the model in {where} was altered: its format-1 configuration and its agent "
-            f"configuration differ in {listed(said)}"
-        )
-
-
-def _stage(
-    key: ModelKey, target: Path, staging: Path, model: Any, metadata: dict[str, Any], curve: pd.DataFrame
-) -> dict[str, Any]:
-    """Write the entry into ``staging``; returns its metadata."""
-    agent = metadata.get("agent")
-    if not isinstance(agent, dict):
-        raise ValueError("the metadata of a stored agent must hold its configuration as 'agent'")
-    digest = config_hash(agent)
-    if metadata.get("agent_hash", digest) != digest:
-        raise ValueError("metadata['agent_hash'] is not the hash of metadata['agent']")
-    try:
-        staging.mkdir()
-        model.save(staging / MODEL_FILE)
-    except OSError as exc:
-        raise PathError.from_os(exc, target, "store model in") from None
-    meta = {
-        **metadata,
-        "agent_hash": digest,
-        "format": FORMAT,
-        **{k: v for k, v in key.identity().items() if k != "steps"},
-        "model_file": MODEL_FILE,
-        "model_sha256": stored.sha256(staging / MODEL_FILE),
-        "model_bytes": (staging / MODEL_FILE).stat().st_size,
-    }
-    asked, recorded = key.identity(), _recorded(agent, key)
-    if recorded != asked or meta.get("steps") != asked["steps"]:
-        raise ModelStoreError(
-            f"refusing to store under {target}: the agent's configuration says {recorded} "
-            f"(steps {meta.get('steps')}), but the key is {asked}"
-        )
-    write_json(staging / METADATA_FILE, meta)
-    write_atomic(staging / CURVE_FILE, curve.to_csv(index=False))
-    return meta
-
-
-def find(store: ModelStore, plant: str, digest: str) -> ModelKey:
-    """The key of the verified agent of ``plant`` whose ``agent_hash`` (or, for a migrated one, whose
-    format-1 ``config_hash``) starts with ``digest`` (8 to 64 hex digits).
-
-    Raises
-    ------
-    ModelStoreError
-        If none or several agents match.
-    """
-    digest = digest.lower()
-    matches = [
-        key
-        for key, meta in store.entries(plant)
-        if str(meta.get("agent_hash", "")).startswith(digest)
-        or str(meta.get("config_hash", "")).startswith(digest)
-    ]
-    if len(matches) != 1:
-        what = "no stored agent" if not matches else f"{len(matches)} stored agents"
-        shown = f" ({listed([k.label for k in matches])})" if matches else ""
-        raise ModelStoreError(
-            f"{what} of plant {plant!r} in {store.root} has a hash starting with {digest}{shown}; give "
-            f"more digits, or a label <name>/<trainer>-seed<S> (the folders under {store.root / plant})"
-        )
-    return matches[0]
 
 
 def migrate(root: Path) -> list[Path]:
