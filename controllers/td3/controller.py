@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
@@ -158,7 +158,7 @@ class TD3Controller:
         agent = metadata["agent"]
         reward = dict(agent["reward"])
         K = float(reward.pop("K"))
-        self.design = {
+        self.design: Mapping[str, Any] = {  # the Controller protocol's type (an invariant attribute)
             "label": label,
             "agent_hash": metadata["agent_hash"],
             "preset": metadata.get("preset"),
