@@ -187,7 +187,7 @@ def train_task(
         total = 0
         for key in keys:
             request = resolve_training(key.plant, key.name, seed=key.seed, steps=steps, store=store.root)
-            _, meta = train_and_store(request, command=command, progress=False)
+            meta = train_and_store(request, command=command, progress=False).metadata
             total += int(meta["steps"])  # type: ignore[call-overload]
             if report is not None:
                 report(int(meta["steps"]))  # type: ignore[call-overload]

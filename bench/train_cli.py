@@ -181,7 +181,7 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         stored = train_population_and_store(requests, command=command, progress=progress)
     else:
         stored = [train_and_store(r, command=command, progress=progress) for r in requests]
-    for request, (where, meta) in zip(requests, stored, strict=True):
+    for request, (where, meta, kept) in zip(requests, stored, strict=True):
         config = request.config
         print(
             f"seed {config.seed}: trained {meta['steps']} steps, {meta['episodes']} episodes in "
@@ -189,7 +189,10 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             f"{config.threads} thread(s)); mean return of the last 10 episodes: "
             f"{meta['final_return_mean10']}"
         )
-        print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
+        if kept:
+            print(f"kept {where}/ (identical agent already stored; this training was discarded)")
+        else:
+            print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
         label = f"agent {request.key.label} (hash {config.hash()[:12]})"
         print(f"{label}; run it with: {run_command(config, request.key)}")
         if config.scenario is not None:

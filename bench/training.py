@@ -56,6 +56,18 @@ class TrainRequest:
     store: ModelStore
 
 
+class StoredAgent(typing.NamedTuple):
+    """A trained agent's place in the store (:func:`store_agent`)."""
+
+    where: Path
+    """Its entry folder."""
+    metadata: dict[str, object]
+    """The metadata of this training (configuration and hash, throughput, provenance)."""
+    kept: bool
+    """``True`` where a verified agent of the same configuration hash was already stored there: that
+    one was kept and this training discarded (the two are the same agent)."""
+
+
 @dataclass
 class _Changes:
     """The ``--set`` options of a training, sorted by what they change."""
@@ -182,11 +194,10 @@ def resolve_training(
     return TrainRequest(config, key, target)
 
 
-def store_agent(
-    store: ModelStore, key: ModelKey, agent: TrainedAgent, *, command: str
-) -> tuple[Path, dict[str, object]]:
+def store_agent(store: ModelStore, key: ModelKey, agent: TrainedAgent, *, command: str) -> StoredAgent:
     """Store a trained agent with its metadata (configuration and hash, label, seed, threads,
-    versions, training time and throughput) and training curve; returns where and the metadata."""
+    versions, training time and throughput) and training curve; returns where, the metadata, and
+    whether an identical stored agent was kept instead."""
     config = agent.config
     metadata: dict[str, object] = {
         "agent": config.to_dict(),
@@ -204,10 +215,11 @@ def store_agent(
         # The population trainer's random streams are seeded by its whole group, so the group is part
         # of what made the agent: kept beside the hash, which depends on the agent's settings only.
         metadata["group"] = [list(member) for member in group]
-    return store.save(key, agent.model, metadata, agent.curve), metadata
+    where, published = store.put(key, agent.model, metadata, agent.curve)
+    return StoredAgent(where, metadata, kept=not published)
 
 
-def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> tuple[Path, dict[str, object]]:
+def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> StoredAgent:
     """Train with the reference (SB3) trainer, then store the agent (see :func:`store_agent`)."""
     from controllers.td3.train import train_agent
 
@@ -219,7 +231,7 @@ def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> t
 
 def train_population_and_store(
     requests: Sequence[TrainRequest], *, command: str, progress: bool
-) -> list[tuple[Path, dict[str, object]]]:
+) -> list[StoredAgent]:
     """Train the agents of ``requests`` together with the population trainer, then store each
     (one ``bench train`` invocation with several seeds: they are trained as one population)."""
     from controllers.td3.population import train_population

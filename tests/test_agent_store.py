@@ -189,11 +189,33 @@ def _listed(out: str) -> dict[str, list[dict[str, str]]]:
     return tables
 
 
-def test_list_agents_shows_each_stored_agent_from_its_metadata_and_leaves_out_a_damaged_one(tmp_path, capsys):
+TINY_TRAIN = ["train", "--plant", "first_order", "--set", "K=2", "--set", "reward.w1=0.5", *TINY]
+TINY_TRAIN += ["--trainer", "population", "--no-progress"]
+"""One tiny agent of a design no preset has."""
+
+
+@pytest.fixture(scope="module")
+def tiny_store(tmp_path_factory):
+    """A store holding the one agent of :data:`TINY_TRAIN`."""
+    store = tmp_path_factory.mktemp("tiny") / "store"
+    assert main([*TINY_TRAIN, "--store", str(store)]) == 0
+    return store
+
+
+def test_training_an_agent_already_stored_keeps_it_and_says_so(tiny_store, capsys):
+    (trained,) = tiny_store.glob("first_order/*/*")
+    first = (trained / "metadata.json").read_bytes()
+    assert main([*TINY_TRAIN, "--store", str(tiny_store)]) == 0
+    out = capsys.readouterr().out
+    assert f"\nkept {trained}/ (identical agent already stored" in out and "\nstored " not in out
+    assert (trained / "metadata.json").read_bytes() == first
+
+
+def test_list_agents_shows_each_stored_agent_from_its_metadata_and_leaves_out_a_damaged_one(
+    tiny_store, tmp_path, capsys
+):
     store = tmp_path / "store"
-    train = ["train", "--plant", "first_order", "--set", "K=2", "--set", "reward.w1=0.5", *TINY]
-    assert main([*train, "--trainer", "population", "--store", str(store), "--no-progress"]) == 0
-    capsys.readouterr()
+    shutil.copytree(tiny_store, store)
     (trained,) = store.glob("first_order/*/*")
     shipped = ModelStore(DEFAULT_STORE).directory(ModelKey("first_order", "table1-1", 0, "sb3"))
     broken = ModelStore(store).directory(ModelKey("first_order", "table1-1", 0, "sb3"))

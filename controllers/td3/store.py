@@ -220,7 +220,16 @@ class ModelStore:
         return self.inventory(plant)[0]
 
     def save(self, key: ModelKey, model: Any, metadata: dict[str, Any], curve: pd.DataFrame) -> Path:
-        """Store ``model`` (anything with SB3's ``save(path)``) as the entry of ``key``; returns where.
+        """Store ``model`` as the entry of ``key``; returns where (:meth:`put`, which also says whether
+        an identical stored agent was kept)."""
+        return self.put(key, model, metadata, curve)[0]
+
+    def put(
+        self, key: ModelKey, model: Any, metadata: dict[str, Any], curve: pd.DataFrame
+    ) -> tuple[Path, bool]:
+        """Store ``model`` (anything with SB3's ``save(path)``) as the entry of ``key``; returns where,
+        and ``True`` if this entry was published, ``False`` if a verified agent of the same
+        configuration hash was already stored there and kept instead.
 
         ``metadata`` must hold the agent's configuration as ``agent`` (its hash is recorded).
         Publication follows the rules of the module docstring.
@@ -238,14 +247,15 @@ class ModelStore:
         try:
             meta = stage(key, target, staging, model, metadata, curve)
             with directory_lock(target.parent):
-                self._publish(key, staging, meta)
+                published = self._publish(key, staging, meta)
         finally:
             with shielded():
                 shutil.rmtree(staging, ignore_errors=True)
-        return target
+        return target, published
 
-    def _publish(self, key: ModelKey, staging: Path, meta: dict[str, Any]) -> None:
-        """Put the staged entry at ``key`` (hold the design folder's lock)."""
+    def _publish(self, key: ModelKey, staging: Path, meta: dict[str, Any]) -> bool:
+        """Put the staged entry at ``key`` (hold the design folder's lock); ``False`` if the stored
+        one is kept."""
         target = self.directory(key)
         if not os.path.lexists(target):
             with shielded():
@@ -255,7 +265,9 @@ class ModelStore:
                     raise PathError.from_os(exc, target, "store model in") from None
         elif not self.holds(key, meta["agent"]):  # what is there is damaged: nothing worth keeping
             replace_directory(staging, target)
-        # else the same training is stored: keep it (module docstring)
+        else:  # the same training is stored: keep it (module docstring)
+            return False
+        return True
 
     def holds(self, key: ModelKey, config: AgentConfig | dict[str, Any]) -> bool:
         """Whether a verified agent of ``config`` is stored at ``key``; ``False`` if none or a damaged one.
