@@ -102,8 +102,7 @@ def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
         "steps": agent.steps,
     }
     controller = TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
-    # TD3Controller declares ``design`` a dict where the protocol says Mapping (an invariant attribute).
-    return typing.cast("Controller", controller)
+    return controller
 
 
 class _Bar:
