@@ -69,8 +69,8 @@ class StoredAgent(typing.NamedTuple):
 
 
 @dataclass
-class _Changes:
-    """The ``--set`` options of a training, sorted by what they change."""
+class TrainingChanges:
+    """The ``--set`` options of a training (or of a tune's candidates), sorted by what they change."""
 
     plant: dict[str, Any] = dataclasses.field(default_factory=dict)
     reward: dict[str, float] = dataclasses.field(default_factory=dict)
@@ -78,19 +78,34 @@ class _Changes:
     hyper: TD3Hyperparameters = dataclasses.field(default_factory=TD3Hyperparameters)
 
 
-def _parse_changes(overrides: Sequence[str]) -> _Changes:
-    changes = _Changes()
+def parse_changes(
+    overrides: Sequence[str], *, what: str = "training", episode_keys: Sequence[str] = EPISODE_KEYS
+) -> TrainingChanges:
+    """Sort ``--set KEY=VALUE`` options: ``plant.<field or parameter>``, ``K`` and the reward weights
+    (``reward.lambda1`` or ``lambda1``: finite, >= 0, K > 0), ``episode.<one of episode_keys>`` and the
+    TD3 hyperparameters. The one parser of ``bench train`` and ``bench tune`` (``what`` names the
+    command in the error; a tune takes ``episode.steps`` only).
+
+    Raises
+    ------
+    ConfigError
+        On an unknown key (listing the valid ones) or a bad value.
+    """
+    changes = TrainingChanges()
     hints = typing.get_type_hints(TD3Hyperparameters)
     for assignment in overrides:
         key, value = split_assignment(assignment)
         head, _, tail = key.partition(".")
+        weight = tail if head == "reward" else key
         if head == "plant" and tail:
             changes.plant[tail] = parse_plant_override(tail, value, key)
-        elif key == "K" or (head == "reward" and tail in REWARD_KEYS):
-            changes.reward[tail or key] = validate.number(value, key)
-        elif head == "episode" and tail in ("steps", "random_init"):
-            changes.episode[tail] = parse_value(value, int if tail == "steps" else bool, key)
-        elif head == "episode" and tail in EPISODE_KEYS:
+        elif weight in REWARD_KEYS and (head == "reward" or not tail):
+            changes.reward[weight] = validate.number(value, key, low=0, low_open=weight == "K")
+        elif head == "episode" and tail in episode_keys and tail == "steps":
+            changes.episode[tail] = validate.integer(value, key, low=2)
+        elif head == "episode" and tail in episode_keys and tail == "random_init":
+            changes.episode[tail] = parse_value(value, bool, key)
+        elif head == "episode" and tail in episode_keys:
             changes.episode[tail] = validate.numbers(value, key)
         elif key in hints:
             changes.hyper = dataclasses.replace(changes.hyper, **{key: parse_value(value, hints[key], key)})
@@ -98,11 +113,11 @@ def _parse_changes(overrides: Sequence[str]) -> _Changes:
             valid = [
                 "K",
                 *(f"reward.{k}" for k in REWARD_KEYS),
-                *(f"episode.{k}" for k in EPISODE_KEYS),
+                *(f"episode.{k}" for k in episode_keys),
                 "plant.<field or parameter>",
                 *hints,
             ]
-            raise ConfigError(f"unknown training setting {key!r}; valid: {', '.join(valid)}")
+            raise ConfigError(f"unknown {what} setting {key!r}; valid: {', '.join(valid)}")
     return changes
 
 
@@ -126,7 +141,7 @@ def _episode(plant: Plant, base: AgentConfig, changes: dict[str, Any]) -> Any:
 def build_config(
     plant: Plant,
     preset: str | None,
-    changes: _Changes,
+    changes: TrainingChanges,
     *,
     seed: int,
     steps: int | None,
@@ -181,7 +196,7 @@ def resolve_training(
     threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
     if steps is not None:
         steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
-    changes = _parse_changes(overrides)
+    changes = parse_changes(overrides)
     resolved = apply_plant_overrides(base, changes.plant)
     config = build_config(resolved, preset, changes, seed=seed, steps=steps, threads=threads, trainer=trainer)
     if scenario is not None:

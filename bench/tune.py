@@ -50,7 +50,6 @@ import dataclasses
 import math
 import shutil
 import time
-import typing
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -58,18 +57,19 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from bench.config import apply_plant_overrides, parse_plant_override, parse_value, split_assignment
+from bench.config import apply_plant_overrides
 from bench.executors import TuneExecutor, tune_executor
 from bench.spec import Spec, parse_spec
+from bench.training import TrainingChanges, parse_changes
 from bench.tune_scenario import TuneScenario, resolve_scenario
-from bench.tune_study import DB_FILE, PARAMETERS, SearchSpace, check_storage, refusal, storage_url
+from bench.tune_study import DB_FILE, SearchSpace, check_storage, refusal, storage_url
 from common import stored, validate
 from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.agent import DEFAULT_TOTAL_STEPS, AgentConfig, default_config, default_episode_steps
 from controllers.td3.presets import default_preset
-from controllers.td3.settings import TD3Hyperparameters, require_learning
+from controllers.td3.settings import require_learning
 from controllers.td3.store import ModelStore
 from plants import Plant, make_plant
 
@@ -85,7 +85,6 @@ TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
 RESULT_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE", "sat_frac")
 """The metric columns of ``trials.csv`` (those a spec may bound, :data:`bench.spec.METRICS`)."""
 API_COMMAND = "(called from Python: bench.tune)"
-_REWARD_ALIASES = {f"reward.{name}": name for name in PARAMETERS}
 
 
 @dataclass(frozen=True)
@@ -159,41 +158,18 @@ def spec_slug(spec: Spec) -> str:
     return "-".join(parts)
 
 
-@dataclass
-class _Changes:
-    pinned: dict[str, float] = dataclasses.field(default_factory=dict)
-    plant: dict[str, Any] = dataclasses.field(default_factory=dict)
-    episode_steps: int | None = None
-    hyper: TD3Hyperparameters = dataclasses.field(default_factory=TD3Hyperparameters)
+def _parse_overrides(overrides: Sequence[str]) -> TrainingChanges:
+    """``--set``: :func:`bench.training.parse_changes`, a pinned reward parameter in ``reward``."""
+    return parse_changes(overrides, what="tune", episode_keys=("steps",))
 
 
-def _parse_overrides(overrides: Sequence[str]) -> _Changes:
-    changes = _Changes()
-    hints = typing.get_type_hints(TD3Hyperparameters)
-    for assignment in overrides:
-        key, value = split_assignment(assignment)
-        name = _REWARD_ALIASES.get(key, key)
-        head, _, tail = key.partition(".")
-        if name in PARAMETERS:
-            positive = name == "K"
-            changes.pinned[name] = validate.number(value, key, low=0, low_open=positive)
-        elif head == "plant" and tail:
-            changes.plant[tail] = parse_plant_override(tail, value, key)
-        elif key == "episode.steps":
-            changes.episode_steps = validate.integer(value, key, low=2)
-        elif key in hints:
-            changes.hyper = dataclasses.replace(changes.hyper, **{key: parse_value(value, hints[key], key)})
-        else:
-            valid = [*PARAMETERS, "episode.steps", "plant.<field or parameter>", *hints]
-            raise ConfigError(f"unknown tune setting {key!r}; valid: {', '.join(valid)}")
-    return changes
-
-
-def _template(plant: Plant, changes: _Changes, steps: int | None, seed: int, threads: int) -> AgentConfig:
+def _template(
+    plant: Plant, changes: TrainingChanges, steps: int | None, seed: int, threads: int
+) -> AgentConfig:
     """The candidates' common configuration: the paper's training conditions for the plant where it
     has a preset (episode length, random starts, budget), the documented defaults otherwise."""
     preset = default_preset(plant.name)
-    K = changes.pinned.get("K", 1.0)
+    K = changes.reward.get("K", 1.0)
     if preset is not None:
         episode, random_init, budget = preset.episode_steps, preset.random_init, preset.total_steps
     else:
@@ -203,7 +179,7 @@ def _template(plant: Plant, changes: _Changes, steps: int | None, seed: int, thr
     return default_config(
         plant,
         K,
-        episode_steps=episode if changes.episode_steps is None else changes.episode_steps,
+        episode_steps=changes.episode.get("steps", episode),
         random_init=random_init,
         hyper=changes.hyper,
         total_steps=total,
@@ -286,7 +262,7 @@ def resolve_tune(
     if steps_per_candidate is not None:
         steps_per_candidate = validate.integer(steps_per_candidate, "--steps", low=1, high=MAX_TRAIN_STEPS)
     changes = _parse_overrides(overrides)
-    space = SearchSpace(changes.pinned)
+    space = SearchSpace(changes.reward)
     if not space.free:
         raise ConfigError("every parameter is pinned with --set: nothing to search (bench train trains it)")
     nominal = apply_plant_overrides(make_plant(plant), changes.plant)

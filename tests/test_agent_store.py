@@ -144,8 +144,8 @@ def test_the_store_environment_variable_is_honoured(tmp_path, monkeypatch, capsy
 @pytest.mark.parametrize(
     ("extra", "message"),
     [
-        (["--set", "K=-1"], "reward weight K must be a finite number > 0"),
-        (["--set", "reward.w1=nan"], "reward.w1 must be a finite number, got 'nan'"),
+        (["--set", "K=-1"], "K must be a finite number > 0, got '-1'"),
+        (["--set", "reward.w1=nan"], "reward.w1 must be a finite number >= 0, got 'nan'"),
         (["--set", "reward.bogus=1"], "unknown training setting 'reward.bogus'; valid: K, reward.K"),
         (["--set", "episode.init_low=-1"], "need episode.random_init=true"),
         (["--label", "a/b"], "--label must be 1 to 64 letters"),
