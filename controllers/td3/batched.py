@@ -133,9 +133,12 @@ def forward(layers: Sequence[tuple[Tensor, Tensor]], x: Tensor, ws: Workspace) -
             _linear_out(ws.z[k - 1], w, z)
         else:
             torch.bmm(ws.z[k - 1], w, out=z)
-        z.add_(b)
         if k < last:
-            z.relu_()
+            # relu(z + b) in one pass; the same bits as ``z.add_(b).relu_()``, several times faster
+            # with b broadcast along the samples (the kernel behind torch.jit's add-relu fusion).
+            torch.ops.aten._add_relu_.Tensor(z, b)
+        else:
+            z.add_(b)
     return ws.z[-1]
 
 
