@@ -311,3 +311,23 @@ def test_a_damaged_defaults_file_exits_2(tmp_path, capsys):
     (tmp_path / "defaults.json").write_text("[]")
     assert _run_td3(tmp_path, tmp_path / "out") == 2
     assert "defaults.json: expected an object at the top" in capsys.readouterr().err
+
+
+def test_the_train_command_of_a_scenario_trained_design_is_the_one_that_made_the_shipped_agent():
+    """``<preset>+<scenario>``: the suggested command is the preset's with ``--scenario``, the options
+    recorded in the shipped agent's provenance (its seeds were trained together, one of them is this)."""
+    import json
+    import shlex
+
+    from controllers.td3.store import DEFAULT_STORE, model_key
+
+    def options(command: str) -> dict[str, str]:
+        words = [w for w in shlex.split(command) if w != "--no-progress"][2:]
+        return dict(zip(words[::2], words[1::2], strict=True))
+
+    key = model_key("first_order", "table1-1+combined", 3, "population")
+    entry = DEFAULT_STORE / "first_order" / "table1-1+combined" / "population-seed3" / "metadata.json"
+    recorded = options(json.loads(entry.read_text())["provenance"]["command"])
+    suggested = options(key.train_command())
+    assert suggested.pop("--seed") in recorded.pop("--seed").split(",")
+    assert suggested == recorded

@@ -57,12 +57,15 @@ class ModelKey:
         """The command that makes this model (for a preset's name; else where to find how)."""
         from controllers.td3.presets import presets
 
-        if self.name not in presets():
+        preset, _, scenario = self.name.partition("+")  # a design trained under a scenario: <name>+<scenario>
+        if preset not in presets():
             return (
                 f"bench train --plant {self.plant} --label {self.name} --seed {self.seed} --trainer "
                 f"{self.trainer} with the --set options of its configuration (metadata.json, 'agent')"
             )
-        command = f"bench train --plant {self.plant} --preset {self.name} --seed {self.seed}"
+        command = f"bench train --plant {self.plant} --preset {preset} --seed {self.seed}"
+        if scenario:
+            command += f" --scenario {scenario}"
         if self.steps is not None:
             command += f" --steps {self.steps}"
         return command if self.trainer == "sb3" else f"{command} --trainer {self.trainer}"
