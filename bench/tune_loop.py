@@ -101,8 +101,7 @@ def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
         "model_sha256": None,
         "steps": agent.steps,
     }
-    controller = TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
-    return controller
+    return TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
 
 
 class _Bar:

@@ -7,7 +7,8 @@ weights, metrics, margins and configuration; and the finishing outputs (:func:`w
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
@@ -258,21 +259,30 @@ def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
     and the tune's test condition), a run folder written atomically (replacing the previous one)."""
     from bench.config import resolve
     from bench.runner import run
-    from common.atomic import replace_directory
 
-    target = plan.out / BEST_RUN_DIR
     if best is None or not best.get("run_command"):
         return
     command = str(best["run_command"])
     args = run_arguments(command)
     config = resolve(args.pop("plant"), args.pop("controllers"), **args)
-    if not target.exists():
-        run(config, target, command=command)
-        return
-    staged = plan.out / f"{BEST_RUN_DIR}.new"
-    if staged.exists():
-        import shutil
 
+    def written(staged: Path) -> Path:
+        out = run(config, staged, command=command).out
+        assert out is not None  # run writes a folder where it is given one
+        return out
+
+    replace_folder(plan.out / BEST_RUN_DIR, written)
+
+
+def replace_folder(target: Path, write: Callable[[Path], Path]) -> None:
+    """Write a result folder with ``write(staged)`` (which returns where it published it) beside
+    ``target``, then put it at ``target`` in place of the previous one: a reader finds the old folder
+    or the new one, whole. A staging folder left by an interrupted call is removed first."""
+    import shutil
+
+    from common.atomic import replace_directory
+
+    staged = target.with_name(f"{target.name}.new")
+    if staged.exists():
         shutil.rmtree(staged)
-    run(config, staged, command=command)
-    replace_directory(staged, target)
+    replace_directory(write(staged), target)

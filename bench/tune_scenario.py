@@ -240,19 +240,14 @@ def write_best_robust(out: Path, best: Mapping[str, Any] | None) -> None:
     """``best-robust/``: best.json's ``robust_command`` (the best agent beside pid, place, lqr and mpc
     on the tune's scenario, episodes and seed), a robust folder written atomically (replacing the
     previous one); nothing for a nominal tune or where no agent is stored."""
-    import shutil
-
     from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
-    from bench.tune_outputs import run_arguments
-    from common.atomic import replace_directory
+    from bench.tune_outputs import replace_folder, run_arguments
 
     if best is None or not best.get("robust_command"):
         return
     command = str(best["robust_command"])
     args = run_arguments(command)
     config = resolve_robust(args.pop("plant"), args.pop("controllers"), **args, workers=WORKERS)
-    staged = out / f"{BEST_ROBUST_DIR}.new"
-    if staged.exists():
-        shutil.rmtree(staged)
-    written = write_robust(simulate_robust(config), staged, command=command)
-    replace_directory(written, out / BEST_ROBUST_DIR)
+    replace_folder(
+        out / BEST_ROBUST_DIR, lambda staged: write_robust(simulate_robust(config), staged, command=command)
+    )
