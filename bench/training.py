@@ -78,6 +78,15 @@ class TrainingChanges:
     hyper: TD3Hyperparameters = dataclasses.field(default_factory=TD3Hyperparameters)
 
 
+_EPISODE_VALUES: dict[str, typing.Callable[[str, str], Any]] = {
+    "steps": lambda value, key: validate.integer(value, key, low=2),
+    "random_init": lambda value, key: parse_value(value, bool, key),
+    "init_low": validate.numbers,
+    "init_high": validate.numbers,
+}
+"""How each ``episode.<key>`` of :data:`EPISODE_KEYS` is read."""
+
+
 def parse_changes(
     overrides: Sequence[str], *, what: str = "training", episode_keys: Sequence[str] = EPISODE_KEYS
 ) -> TrainingChanges:
@@ -101,12 +110,8 @@ def parse_changes(
             changes.plant[tail] = parse_plant_override(tail, value, key)
         elif weight in REWARD_KEYS and (head == "reward" or not tail):
             changes.reward[weight] = validate.number(value, key, low=0, low_open=weight == "K")
-        elif head == "episode" and tail in episode_keys and tail == "steps":
-            changes.episode[tail] = validate.integer(value, key, low=2)
-        elif head == "episode" and tail in episode_keys and tail == "random_init":
-            changes.episode[tail] = parse_value(value, bool, key)
         elif head == "episode" and tail in episode_keys:
-            changes.episode[tail] = validate.numbers(value, key)
+            changes.episode[tail] = _EPISODE_VALUES[tail](value, key)
         elif key in hints:
             changes.hyper = dataclasses.replace(changes.hyper, **{key: parse_value(value, hints[key], key)})
         else:
