@@ -26,7 +26,10 @@ def test_batched_numpy_matches_single_samples(name):
     x, u = _random_points(plant, np.random.default_rng(0))
     batched = plant.step(x, u)
     single = np.array([plant.step(xi, ui) for xi, ui in zip(x, u, strict=True)])
-    np.testing.assert_array_equal(batched, single)
+    # Arithmetic is correctly rounded whatever the array's shape, but numpy may evaluate sin and cos
+    # of a batch with SIMD kernels (accurate to a few ulps, not correctly rounded) and of one sample
+    # with another loop: equal within a few float64 ulps of the state, not bit for bit.
+    np.testing.assert_allclose(batched, single, rtol=8 * np.finfo(np.float64).eps, atol=1e-15)
     assert plant.f(x[None], u[None]).shape == (1, len(x), plant.n_x)
 
 

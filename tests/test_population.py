@@ -145,12 +145,27 @@ def test_exported_agent_round_trips_through_the_store_and_predicts_the_batched_a
     store.save(key, model, {"agent": config.to_dict(), "steps": 1100}, _empty_curve())
     loaded, meta = store.load(key)
     assert meta["trainer"] == TRAINER
-    obs = torch.randn(3, 5, learner.layout.n_obs)
+    obs = torch.randn(3, 5, learner.layout.n_obs, generator=torch.Generator().manual_seed(3))
     for row in range(5):
         batched = learner.act(obs[:, row]).copy()
         predicted, _ = loaded.predict(obs[agent, row].numpy(), deterministic=True)
         # predict() maps [-1, 1] onto the action bounds, (a + 1) - 1 in float32: apply the same map.
-        np.testing.assert_array_equal(predicted, loaded.policy.unscale_action(batched[agent]))
+        # Two float paths: the batched actor multiplies with bmm over the stacked agents, SB3 with one
+        # addmm, and the kernels sum the hidden layers' products in different orders on different
+        # CPUs (one float32 ulp apart on an AMD EPYC, equal on others). Equal within ACTOR_ULPS ulps of
+        # the largest action, not bit for bit.
+        expected = loaded.policy.unscale_action(batched[agent])
+        np.testing.assert_allclose(predicted, expected, rtol=0, atol=ACTOR_ULPS * _ulp(plant.u_high))
+
+
+ACTOR_ULPS = 16
+"""How far two float32 evaluations of one actor by different matrix kernels may lie apart, in ulps of
+the action bound: the output of a tanh layer reached through two hidden layers of HYPER.hidden units,
+each summed in another order (measured: one ulp)."""
+
+
+def _ulp(bound) -> float:
+    return float(np.spacing(np.float32(np.max(np.abs(bound)))))
 
 
 def _empty_curve() -> pd.DataFrame:
