@@ -32,7 +32,7 @@ from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
-from controllers.td3.identity import PLANT_IDENTITY, config_hash
+from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
 from controllers.td3.presets import Preset, get_preset, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
 from plants import Plant, make_plant
@@ -244,10 +244,7 @@ class AgentConfig:
 
     def design_hash(self) -> str:
         """The hash of the design: the configuration without seed, trainer, length and threads."""
-        data = self.to_dict()
-        for name in ("seed", "trainer", "total_steps", "threads"):
-            data.pop(name)
-        return config_hash(data)
+        return config_hash(design_of(self.to_dict()))
 
     def build_plant(self) -> Plant:
         """The training plant: the registered plant with this identity, start and reference.
@@ -452,10 +449,17 @@ def design_name(config: AgentConfig, *, label: str | None = None, preset: str | 
     Raises
     ------
     ConfigError
-        If ``label`` is not a valid name, or the scenario's name makes an invalid one (give a label).
+        If ``label`` is not a valid name (or a preset's name for another design), or the scenario's
+        name makes an invalid one (give a label).
     """
     if label is not None:
-        return check_name(label, preset=preset)
+        name = check_name(label, preset=preset)
+        if name in presets() and config.preset_name() != name:
+            raise ConfigError(
+                f"--label {name!r} is the paper preset's name, but this configuration's reward or episode "
+                "rule is not the preset's (a --set changed it); give another label"
+            )
+        return name
     if preset is not None and config.preset_name() == preset:
         name = preset
     else:  # the nominal design's name: the two agents of one design read as a pair

@@ -15,6 +15,9 @@ PLANT_IDENTITY = ("name", "params", "dt", "u_low", "u_high", "update")
 """Fields of ``Plant.describe()`` a run's plant must share with the training plant. The initial
 state and the reference (``x0``, ``y_ref``) are not among them: they are the episode condition a run
 tests the agent under, not what the agent learned to control."""
+TRAINING_FIELDS = ("seed", "trainer", "total_steps", "threads")
+"""Fields of a configuration that vary between the agents of one design (its seeds, trainers,
+lengths and thread counts); the rest is the design (:func:`design_of`)."""
 SHOWN = 8
 """Differences listed in a message (the rest are counted)."""
 _ABSENT = "(absent)"
@@ -24,6 +27,12 @@ def config_hash(config: dict[str, Any]) -> str:
     """SHA-256 of the canonical JSON of a training configuration (sorted keys, no whitespace)."""
     text = json.dumps(config, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
+
+
+def design_of(config: dict[str, Any]) -> dict[str, Any]:
+    """The design of a configuration (:meth:`~controllers.td3.agent.AgentConfig.to_dict`'s form):
+    everything but :data:`TRAINING_FIELDS`. The agents under one design name share it."""
+    return {k: v for k, v in config.items() if k not in TRAINING_FIELDS}
 
 
 def show(value: Any) -> str:
