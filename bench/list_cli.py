@@ -53,7 +53,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--store",
         type=cli_common.path,
         default=None,
-        help="with agents: the model store (default: $BENCH_MODEL_STORE, else the shipped one)",
+        help="with agents: the model store (default: $BENCH_MODEL_STORE, else the user store, then the "
+        "shipped one)",
     )
     return listing
 
@@ -155,14 +156,14 @@ def _agents(plant: str | None, root: Path | None) -> int:
         known = sorted({*stored, *list_plants()})
         raise ConfigError(f"unknown plant {plant!r}; valid: {', '.join(known)}")
     chosen = [plant] if plant is not None else stored
-    print(f"agents in {store.root}:")
+    print(f"agents in {store.describe()}:")
     listed = 0
     for name in chosen:
         table, damaged = agent_table(store, name)
         listed += len(table)
         if table.empty and not damaged and plant is None:
             continue
-        designs = table["label"].str.partition("/")[0].nunique()
+        designs = len({label.partition("/")[0] for label in table["label"]})
         print(f"{name}: {len(table)} agents of {designs} designs")
         if not table.empty:
             print("\n".join(f"  {line}" for line in format_agents(table)))

@@ -64,7 +64,7 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         "--store",
         type=cli_common.path,
         default=None,
-        help="model store directory (default: $BENCH_MODEL_STORE, else models/)",
+        help="model store directory (default: $BENCH_MODEL_STORE, else the user store)",
     )
     train.add_argument(
         "--set",
@@ -102,7 +102,7 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
         "--store",
         type=cli_common.path,
         default=None,
-        help="model store (default: $BENCH_MODEL_STORE, else models/)",
+        help="model store (default: $BENCH_MODEL_STORE, else the user store)",
     )
     sweep.add_argument(
         "--out", type=cli_common.path, default=None, help="output directory (default: runs/<time>-sweep)"
@@ -125,7 +125,7 @@ def _reproduce_parser(sub: argparse._SubParsersAction) -> None:
         "--store",
         type=cli_common.path,
         default=None,
-        help="model store (default: $BENCH_MODEL_STORE, else models/)",
+        help="model store (default: $BENCH_MODEL_STORE, else the user store)",
     )
     reproduce.add_argument(
         "--steps",
@@ -201,6 +201,12 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
             if args.store is not None:
                 robust += ["--set", f"td3@{request.key.label}.store={args.store}"]
             print(f"beside the nominal agent, on its scenario: {shlex.join(robust)}")
+    store = requests[0].store
+    if len(store.layers) > 1:  # where no store was named: say where the agents went, and why there
+        print(
+            f"agents go to the user store {store.root} where no --store is given; the shipped store "
+            f"{store.layers[1]} is read after it, never written"
+        )
     return 0
 
 

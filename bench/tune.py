@@ -360,7 +360,7 @@ def tune(
     threads : int
         Torch threads (recorded in every configuration: the count changes the bits).
     store : path, optional
-        Model store of the best agents (default: $BENCH_MODEL_STORE, else the shipped store).
+        Model store of the best agents (default: ``$BENCH_MODEL_STORE``, else the user store).
     command : str
         Recorded in the stored agents' provenance.
     executor, address, workers

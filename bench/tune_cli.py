@@ -71,7 +71,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "--store",
         type=Path,
         default=None,
-        help="model store of the best agents (default: $BENCH_MODEL_STORE, else models/)",
+        help="model store of the best agents (default: $BENCH_MODEL_STORE, else the user store)",
     )
     tune.add_argument(
         "--set",
@@ -104,6 +104,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """Run ``bench tune`` for parsed ``args`` (``argv``: the command line, recorded); returns 0."""
     from bench.tune import BEST_FILE, TRIALS_FILE, tune
+    from controllers.td3.store import ModelStore
 
     result = tune(
         args.plant,
@@ -149,7 +150,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
                 f"spec (required: {best['fraction']:g}); beside the others: {best['robust_command']}"
             )
         if best["label"]:
-            where = best["store"] or "the default model store"
+            where = best["store"] or f"the default model store ({ModelStore().describe()})"
             print(f"      stored as {best['label']} in {where}; evaluate with: {best['run_command']}")
     done = (result.out / "report.md").is_file()  # written once the budget is complete
     robust = ", best-robust/" if (result.out / "best-robust").is_dir() else ""

@@ -101,10 +101,11 @@ def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str 
 
 
 def _default_store(plan: TunePlan) -> bool:
-    """Whether the tune stores its agents in the default store (``$BENCH_MODEL_STORE`` or the shipped one)."""
-    from controllers.td3.store import default_root
+    """Whether the default store finds the tune's agents: they are stored in it (``$BENCH_MODEL_STORE``,
+    else the user store) or in the shipped store, which the user store reads through to."""
+    from controllers.td3.store import default_root, read_through
 
-    return plan.store.root.resolve() == default_root().resolve()
+    return plan.store.root.resolve() in {layer.resolve() for layer in read_through(default_root())}
 
 
 def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:

@@ -169,8 +169,8 @@ class TD3Settings:
     the one the store's ``defaults.json`` names for the preset, else SB3's where the store holds one
     for this preset and seed, else the population one (:meth:`ModelStore.preferred_trainer`)."""
     store: str | None = None
-    """Model store directory; ``None``: ``$BENCH_MODEL_STORE``, else the store shipped with the
-    project (``models/``)."""
+    """Model store directory, read alone; ``None``: ``$BENCH_MODEL_STORE``, else the user store read
+    through to the store shipped with the project (:mod:`controllers.td3.store_roots`)."""
     steps: int | None = None
     """Training steps of the stored policy; ``None``: the design's default (a preset's full
     length). An agent trained with ``--steps N`` is stored apart from the default-length one

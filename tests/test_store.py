@@ -133,6 +133,24 @@ def test_a_save_of_another_configuration_is_refused_and_says_what_differs(tmp_pa
     assert (where / "model.zip").read_bytes() == b"first"
 
 
+def test_a_save_of_another_design_under_a_design_name_is_refused_unless_its_entries_are_damaged(tmp_path):
+    store = ModelStore(tmp_path)
+    where = store.save(KEY, _Model(b"first"), _metadata(), CURVE)
+    other = ModelKey("first_order", "table1-1", 1, "sb3", 1100)
+    meta = _metadata(a=5.0)
+    meta["agent"]["seed"] = 1  # type: ignore[index]
+    meta["agent_hash"] = config_hash(meta["agent"])  # type: ignore[arg-type]
+    with pytest.raises(ModelStoreError) as caught:
+        store.save(other, _Model(b"other"), meta, CURVE)
+    message = str(caught.value)
+    assert (
+        f"({where.parent} holds {KEY.label})" in message and "plant.params.a (stored: 2, new: 5)" in message
+    )
+    assert not store.directory(other).exists()
+    (where / "model.zip").write_bytes(b"firs")  # a damaged entry binds nothing
+    assert store.save(other, _Model(b"other"), meta, CURVE) == store.directory(other)
+
+
 def test_a_save_under_a_key_of_another_length_is_refused(tmp_path):
     # What overwrote the shipped agents: a 1100-step agent saved under the full-length key.
     store = ModelStore(tmp_path)

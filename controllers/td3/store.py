@@ -32,22 +32,28 @@ stored one is **kept** (both are the same agent; an entry being read never chang
 a verified entry of another hash: refused with :class:`ModelStoreError`, naming what differs; a
 damaged entry: replaced (:func:`common.atomic.replace_directory`).
 
+A design folder holds one design (:func:`~controllers.td3.identity.design_of`: the configuration
+but its seed, trainer, length and threads): an agent of another design under a name already bound
+to one is refused, naming what differs (:meth:`ModelStore.check_design`), in every store the store
+reads; a damaged entry binds nothing.
+
 Location
 --------
-:func:`default_root`: ``$BENCH_MODEL_STORE`` if set, else the shipped store, the package
-``response_shaping_bench_models`` (the project's ``models/``: in a checkout or an editable install the
-source folder itself, in a non-editable install the copy installed as package data).
+:mod:`controllers.td3.store_roots`: by default (:func:`default_root`) new agents go to the user store
+(``$BENCH_USER_STORE``, else the platform's user data folder), which reads through to the shipped
+store (the package ``response_shaping_bench_models``, the project's ``models/``), read-only;
+``$BENCH_MODEL_STORE`` or a store named explicitly is read alone (:func:`read_through`).
 
 Modules
 -------
 Keys and labels are :mod:`controllers.td3.store_keys`'s; what an entry holds, its checks and the
-writing of its files :mod:`controllers.td3.store_records`'s; this module finds, publishes and reads
-entries (:class:`ModelStore`). Every public name of the three is importable from here.
+writing of its files :mod:`controllers.td3.store_records`'s; where stores are
+:mod:`controllers.td3.store_roots`'s; this module finds, publishes and reads entries
+(:class:`ModelStore`). Every public name of the four is importable from here.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import shutil
 from collections.abc import Iterator
@@ -69,7 +75,7 @@ from common.errors import PathError, StoredFileError
 from common.signals import shielded
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.agent import AgentConfig, from_legacy
-from controllers.td3.identity import config_hash, differences, listed, show
+from controllers.td3.identity import config_hash, design_of, differences, listed, show
 from controllers.td3.store_keys import ModelKey, ModelStoreError, find, key_of, model_key, parse_label
 from controllers.td3.store_records import (
     CURVE_COLUMNS,
@@ -80,7 +86,17 @@ from controllers.td3.store_records import (
     check_metadata,
     check_plant,
     check_reward,
+    design_conflict,
     stage,
+)
+from controllers.td3.store_roots import (
+    PACKAGE,
+    STORE_ENV,
+    USER_STORE_ENV,
+    default_root,
+    read_through,
+    shipped_root,
+    user_root,
 )
 
 if TYPE_CHECKING:
@@ -98,6 +114,7 @@ __all__ = [
     "MODEL_FILE",
     "PACKAGE",
     "STORE_ENV",
+    "USER_STORE_ENV",
     "ModelKey",
     "ModelStore",
     "ModelStoreError",
@@ -109,32 +126,14 @@ __all__ = [
     "migrate",
     "model_key",
     "parse_label",
+    "read_through",
     "shipped_root",
+    "user_root",
 ]
 
-STORE_ENV = "BENCH_MODEL_STORE"
-"""Environment variable naming the model store (``--store`` and ``td3.store`` take precedence)."""
-PACKAGE = "response_shaping_bench_models"
-"""The package that holds the shipped store (the project's ``models/`` folder)."""
-
-
-def shipped_root() -> Path:
-    """The shipped store: where :data:`PACKAGE` is installed (the source folder in a checkout or an
-    editable install), or the checkout's ``models/`` where the package is not installed."""
-    spec = importlib.util.find_spec(PACKAGE)
-    if spec is not None and spec.submodule_search_locations:
-        return Path(next(iter(spec.submodule_search_locations))).resolve()
-    return Path(__file__).resolve().parents[2] / "models"
-
-
-def default_root() -> Path:
-    """``$BENCH_MODEL_STORE`` if set (and not empty), else :func:`shipped_root`."""
-    chosen = os.environ.get(STORE_ENV, "")
-    return Path(chosen) if chosen else shipped_root()
-
-
 DEFAULT_STORE = shipped_root()
-"""The store shipped with the project (the agents of the paper's presets)."""
+"""The store shipped with the project (the agents of the paper's presets); read-only unless named
+(``--store``, ``$BENCH_MODEL_STORE``) by those who maintain it."""
 DEFAULTS_FILE = "defaults.json"
 """At the store's root: ``{preset: {"trainer": ..., "why": ...}}``, the trainer whose policy
 ``td3.trainer=auto`` evaluates for a preset where the store holds both (optional)."""
@@ -142,15 +141,25 @@ DEFAULTS_FILE = "defaults.json"
 
 @dataclass(frozen=True)
 class ModelStore:
-    """A directory of trained agents (:func:`default_root` if none is named)."""
+    """A directory of trained agents (:func:`default_root` if none is named): new entries are written
+    to :attr:`root`; entries are read from :attr:`layers`, the first that holds one wins."""
 
     root: Path = field(default_factory=default_root)
+    layers: tuple[Path, ...] = field(init=False, repr=False, compare=False)
+    """The stores read, in order (:func:`read_through`): ``root``, then, for the user store, the
+    shipped store (read-only)."""
 
     def __post_init__(self) -> None:
         root = Path(self.root)
         if root.exists() and not root.is_dir():
             raise PathError(f"model store {root} is not a directory; give a folder (or a new name)")
         object.__setattr__(self, "root", root)
+        object.__setattr__(self, "layers", read_through(root))
+
+    def describe(self) -> str:
+        """The stores read, for messages: ``ROOT`` or ``ROOT (then the shipped store S, read-only)``."""
+        rest = "".join(f" (then the shipped store {layer}, read-only)" for layer in self.layers[1:])
+        return f"{self.root}{rest}"
 
     def require_writable(self) -> None:
         """Create the store's folder if needed and check that entries can be written into it, so that
@@ -161,8 +170,10 @@ class ModelStore:
         """The trainer ``td3.trainer=auto`` takes for this agent: the one :data:`DEFAULTS_FILE` names
         for the design if its model is stored, else ``sb3`` (the reference) if stored, else
         ``population``."""
-        defaults_file = self.root / DEFAULTS_FILE
-        if defaults_file.exists():
+        for layer in self.layers:
+            defaults_file = layer / DEFAULTS_FILE
+            if not defaults_file.exists():
+                continue
             defaults = stored.read_json(defaults_file, what="store defaults (JSON object)")
             named = defaults.get(name, {})
             if not isinstance(named, dict):
@@ -178,29 +189,22 @@ class ModelStore:
         return "sb3" if self.directory(ModelKey(plant, name, seed, "sb3", steps)).exists() else "population"
 
     def directory(self, key: ModelKey) -> Path:
-        """Where the model of ``key`` lives (whether or not it exists)."""
-        return self.root / key.plant / key.name / key.folder
+        """Where the model of ``key`` is read: in the first of :attr:`layers` that has its folder, else
+        where it would be written (in :attr:`root`, whether or not it exists)."""
+        for layer in self.layers:
+            if os.path.lexists(where := _entry(layer, key)):
+                return where
+        return _entry(self.root, key)
 
     def keys(self, plant: str) -> Iterator[ModelKey]:
-        """The keys of every entry folder of ``plant`` (verified or not), in label order."""
-        base = self.root / plant
-        if not base.is_dir():
-            return
-        for design in sorted(base.iterdir()):
-            if not design.is_dir() or design.name.startswith((".", "_")):
-                continue
-            for entry in sorted(design.iterdir()):
-                if entry.is_dir() and not entry.name.startswith("."):
-                    try:
-                        yield parse_label(plant, f"{design.name}/{entry.name}")
-                    except ModelStoreError:
-                        continue
+        """The keys of every entry folder of ``plant`` (verified or not) in :attr:`layers`, in label
+        order; an entry of the root hides the same label of the shipped store."""
+        found = {key.label: key for layer in reversed(self.layers) for key in _keys_in(layer, plant)}
+        yield from (found[label] for label in sorted(found))
 
     def plants(self) -> list[str]:
-        """The names of the plant folders in the store (registered plants or not), sorted."""
-        if not self.root.is_dir():
-            return []
-        return sorted(p.name for p in self.root.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+        """The names of the plant folders in the stores read (registered plants or not), sorted."""
+        return sorted({name for layer in self.layers for name in _plants_in(layer)})
 
     def inventory(
         self, plant: str
@@ -240,7 +244,10 @@ class ModelStore:
             If the configuration is not that of ``key`` (another plant, seed, trainer or number of
             steps), or a verified entry of another configuration is stored at ``key``.
         """
-        target = self.directory(key)
+        target = _entry(self.root, key)
+        agent = metadata.get("agent")
+        if isinstance(agent, dict) and self.directory(key) != target and self.holds(key, agent):
+            return self.directory(key), False  # the shipped store holds this very agent
         make_directories(target.parent)
         clean_stale(target.parent)
         staging = temporary_path(target)
@@ -251,22 +258,22 @@ class ModelStore:
         finally:
             with shielded():
                 shutil.rmtree(staging, ignore_errors=True)
-        return target, published
+        return self.directory(key), published
 
     def _publish(self, key: ModelKey, staging: Path, meta: dict[str, Any]) -> bool:
-        """Put the staged entry at ``key`` (hold the design folder's lock); ``False`` if the stored
-        one is kept."""
-        target = self.directory(key)
+        """Put the staged entry at ``key`` in the root (hold the design folder's lock); ``False`` if
+        the stored one is kept."""
+        if self.holds(key, meta["agent"]):  # the same training is stored: keep it (module docstring)
+            return False
+        target = _entry(self.root, key)
         if not os.path.lexists(target):
             with shielded():
                 try:
                     os.rename(staging, target)
                 except OSError as exc:
                     raise PathError.from_os(exc, target, "store model in") from None
-        elif not self.holds(key, meta["agent"]):  # what is there is damaged: nothing worth keeping
+        else:  # what is there is damaged: nothing worth keeping
             replace_directory(staging, target)
-        else:  # the same training is stored: keep it (module docstring)
-            return False
         return True
 
     def holds(self, key: ModelKey, config: AgentConfig | dict[str, Any]) -> bool:
@@ -275,13 +282,15 @@ class ModelStore:
         Raises
         ------
         ModelStoreError
-            If a verified agent of another configuration is stored there (the message lists the
-            differences): training ``config`` for ``key`` could never be stored.
+            If a verified agent of another configuration is stored there, or ``key``'s design folder
+            holds another design (:meth:`check_design`; the message lists the differences): training
+            ``config`` for ``key`` could never be stored.
         """
         data = config.to_dict() if isinstance(config, AgentConfig) else config
         try:
             existing = self.verify(key)
         except ModelStoreError:
+            self.check_design(key, data)
             return False
         if existing["agent_hash"] == config_hash(data):
             return True
@@ -295,6 +304,28 @@ class ModelStore:
             f"this one in another store (--store DIR), under another --label, or remove {target} first"
         )
 
+    def check_design(self, key: ModelKey, config: AgentConfig | dict[str, Any]) -> None:
+        """Refuse ``config`` under ``key``'s design name where a verified entry of that name, in any
+        of :attr:`layers`, is of another design (:func:`~controllers.td3.identity.design_of`): a
+        design name names one design, whose agents differ only in seed, trainer, length and threads.
+
+        Raises
+        ------
+        ModelStoreError
+            Naming the design folder, the entry and what differs.
+        """
+        data = config.to_dict() if isinstance(config, AgentConfig) else config
+        design = design_of(data)
+        for other in self.keys(key.plant):
+            if other.name != key.name or other == key:
+                continue
+            try:
+                stored_design = design_of(self.metadata(other)["agent"])
+            except ModelStoreError:  # a damaged entry binds nothing
+                continue
+            if stored_design != design:
+                raise design_conflict(self.directory(other), other, stored_design, design)
+
     def _damaged(self, key: ModelKey, what: str) -> ModelStoreError:
         return ModelStoreError(
             f"model in {self.directory(key)} is damaged: {what}; retrain with: {key.train_command()}"
@@ -303,11 +334,11 @@ class ModelStore:
     def _missing(self, key: ModelKey) -> ModelStoreError:
         shipped = shipped_root()
         note = ""
-        if self.root.resolve() != shipped and (shipped / key.plant / key.name / key.folder).exists():
+        if shipped not in self.layers and _entry(shipped, key).exists():
             note = f" (the shipped store {shipped} holds it: --set td3.store={shipped})"
         return ModelStoreError(
-            f"no trained TD3 policy {key.label} for plant {key.plant!r} in {self.root}{note}; make one "
-            f"with: {key.train_command()}"
+            f"no trained TD3 policy {key.label} for plant {key.plant!r} in {self.describe()}{note}; make "
+            f"one with: {key.train_command()}"
         )
 
     def metadata(self, key: ModelKey) -> dict[str, Any]:
@@ -387,12 +418,9 @@ def migrate(root: Path) -> list[Path]:
         If a format-1 entry does not verify (its configuration does not hash to its hash).
     """
     changed = []
-    for plant in sorted(
-        p.name for p in Path(root).iterdir() if p.is_dir() and not p.name.startswith((".", "_"))
-    ):
-        store = ModelStore(Path(root))
-        for key in store.keys(plant):
-            where = store.directory(key)
+    for plant in _plants_in(Path(root)):
+        for key in _keys_in(Path(root), plant):
+            where = _entry(Path(root), key)
             with directory_lock(where.parent):
                 meta = stored.read_json(where / METADATA_FILE, what="model metadata")
                 if meta.get("format") != 1:
@@ -417,3 +445,31 @@ def migrate(root: Path) -> list[Path]:
                 write_json(where / METADATA_FILE, meta)
                 changed.append(where)
     return changed
+
+
+def _entry(root: Path, key: ModelKey) -> Path:
+    """The folder of ``key`` in the store at ``root``."""
+    return root / key.plant / key.name / key.folder
+
+
+def _plants_in(root: Path) -> list[str]:
+    """The plant folders of the store at ``root``, sorted."""
+    if not root.is_dir():
+        return []
+    return sorted(p.name for p in root.iterdir() if p.is_dir() and not p.name.startswith((".", "_")))
+
+
+def _keys_in(root: Path, plant: str) -> Iterator[ModelKey]:
+    """The keys of every entry folder of ``plant`` in the store at ``root`` (verified or not)."""
+    base = root / plant
+    if not base.is_dir():
+        return
+    for design in sorted(base.iterdir()):
+        if not design.is_dir() or design.name.startswith((".", "_")):
+            continue
+        for entry in sorted(design.iterdir()):
+            if entry.is_dir() and not entry.name.startswith("."):
+                try:
+                    yield parse_label(plant, f"{design.name}/{entry.name}")
+                except ModelStoreError:
+                    continue

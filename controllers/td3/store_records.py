@@ -56,6 +56,30 @@ def check_reward(where: Path, agent: dict[str, Any], expected: dict[str, float],
         raise ModelStoreError(f"model in {where} was trained with other settings than {what}: {listed(said)}")
 
 
+def _scenario_shown(scenario: Any) -> str:
+    return "none (the nominal plant)" if scenario is None else str(scenario.get("name", "unnamed"))
+
+
+def design_conflict(
+    where: Path, other: ModelKey, stored: dict[str, Any], new: dict[str, Any]
+) -> ModelStoreError:
+    """The refusal of a design ``new`` under the design name of the entry ``other`` (stored at
+    ``where``), whose design is ``stored``: what differs (a training scenario against none as one
+    item, two scenarios field by field, so that their whole records are compared)."""
+    said = []
+    if (stored.get("scenario") is None) != (new.get("scenario") is None):
+        shown = _scenario_shown(stored.get("scenario")), _scenario_shown(new.get("scenario"))
+        said.append(f"scenario (stored: {shown[0]}, new: {shown[1]})")
+        stored, new = ({k: v for k, v in d.items() if k != "scenario"} for d in (stored, new))
+    said += [f"{k} (stored: {show(a)}, new: {show(b)})" for k, a, b in differences(stored, new)]
+    return ModelStoreError(
+        f"the design name {other.name!r} of plant {other.plant} is taken by another design ({where.parent} "
+        f"holds {other.label}), this one differs in {listed(said)}; a design name names one design "
+        "(its agents differ only in seed, trainer, length and threads): give another --label, or "
+        "another store (--store DIR)"
+    )
+
+
 def recorded_identity(agent: dict[str, Any], key: ModelKey) -> dict[str, Any]:
     """The identity fields (:meth:`~controllers.td3.store_keys.ModelKey.identity`) that the
     configuration ``agent`` stored at ``key`` implies."""
