@@ -196,6 +196,8 @@ class TD3Controller:
 
 HASH = re.compile(r"[0-9a-fA-F]{8,64}")
 """What ``td3.agent`` takes as a hash (else a label or a design name)."""
+SHORT_HASH = re.compile(r"[0-9a-fA-F]{1,7}")
+"""Too few hex digits for a hash: taken as a design name only where one of that name is stored."""
 
 
 def _named(store: ModelStore, plant: Plant, settings: TD3Settings) -> ModelKey:
@@ -205,6 +207,12 @@ def _named(store: ModelStore, plant: Plant, settings: TD3Settings) -> ModelKey:
         return parse_label(plant.name, chosen)
     if HASH.fullmatch(chosen):
         return find(store, plant.name, chosen)
+    if SHORT_HASH.fullmatch(chosen) and not any(k.name == chosen for k in store.keys(plant.name)):
+        raise ModelStoreError(
+            f"td3.agent={chosen!r} names no stored design of plant {plant.name!r} in {store.describe()}, "
+            f"and a hash prefix needs at least 8 hex digits (got {len(chosen)}): give 8 to 64 digits of "
+            "the agent's hash, a label <name>/<trainer>-seed<S>, or a design name (bench list agents)"
+        )
     return _with_trainer(store, model_key(plant.name, chosen, settings.seed, "sb3", settings.steps), settings)
 
 
@@ -245,14 +253,45 @@ def _by_k(store: ModelStore, plant: Plant, K: float, settings: TD3Settings) -> M
             f"{len(names)} stored designs fit plant {plant.name} at K = {K:g} (seed {settings.seed}): "
             f"{listed(names)}; pick one with --set td3.agent=NAME (or a label <name>/<trainer>-seed<S>)"
         )
+    near = [
+        _unlike(key, meta, identity, settings)
+        for key, meta in entries
+        if close(meta["agent"]["reward"]["K"], K)
+    ]
+    if near:
+        raise ModelStoreError(
+            f"no stored TD3 agent of plant {plant.name} at K = {K:g} is the one this run asks for (seed "
+            f"{settings.seed}, trainer {settings.trainer}, steps "
+            f"{'the default' if settings.steps is None else settings.steps}) in {store.describe()}; "
+            f"stored at K = {K:g}: {listed(near)}. Pick one with --set td3.agent=LABEL, or train one "
+            f"with: {train_command(plant, K, settings)}"
+        )
     stored = sorted({f"{key.name} (K = {meta['agent']['reward']['K']:g})" for key, meta in entries})
     exist = f"stored for {plant.name}: {listed(stored)}" if stored else f"none is stored for {plant.name}"
     raise ModelStoreError(
         f"no stored TD3 agent of plant {plant.name} (as this run sets it) is trained for K = {K:g} (seed "
-        f"{settings.seed}) in {store.root}; {exist}. Comparing controllers designed for another "
+        f"{settings.seed}) in {store.describe()}; {exist}. Comparing controllers designed for another "
         f"specification would mislead: train one with: {train_command(plant, K, settings)} (or run at a "
         "stored agent's K with --set K=..., or pick one with --set td3.agent=LABEL)"
     )
+
+
+def _unlike(key: ModelKey, meta: dict[str, Any], plant: dict[str, Any], settings: TD3Settings) -> str:
+    """How the stored agent of ``key`` differs from what the run asks (``plant``: the run's plant
+    identity): ``LABEL (differs in steps: 600, pick with --set td3.steps=600; ...)``."""
+    agent = meta["agent"]
+    said = []
+    if agent["plant"] != plant:
+        found = [k for k, _, _ in differences(agent["plant"], plant)]
+        said.append(f"plant {', '.join(found)} (see the --set plant.* of its training)")
+    if key.seed != settings.seed:
+        said.append(f"seed {key.seed}, pick with --set td3.seed={key.seed}")
+    if settings.trainer not in ("auto", key.trainer):
+        said.append(f"trainer {key.trainer}, pick with --set td3.trainer={key.trainer}")
+    asked = None if settings.steps in (None, default_length(key.name)) else settings.steps
+    if key.steps != asked:
+        said.append(f"steps {key.total_steps()}, pick with --set td3.steps={key.total_steps()}")
+    return f"{key.label} (differs in {'; '.join(said)}; or --set td3.agent={key.label})"
 
 
 def select(
