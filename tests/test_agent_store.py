@@ -1,6 +1,6 @@
 """Agents in the store and on the command line: the shipped agents by label and by hash, their
-migration, a run whose K no agent has, a plant defined here trained and run as td3, and the store's
-environment variable."""
+migration, a run whose K no agent has, a plant defined here trained and run as td3, the store's
+environment variable, the user store new agents go to, and one design per design name."""
 
 from __future__ import annotations
 
@@ -15,10 +15,12 @@ from controllers.td3.agent import from_legacy, from_preset
 from controllers.td3.store import (
     DEFAULT_STORE,
     STORE_ENV,
+    USER_STORE_ENV,
     ModelKey,
     ModelStore,
     default_root,
     migrate,
+    user_root,
 )
 from plants import Plant, make_plant, register_plant, unregister_plant
 
@@ -138,7 +140,29 @@ def test_the_store_environment_variable_is_honoured(tmp_path, monkeypatch, capsy
     run = ["run", "--plant", "first_order", "--controllers", "td3", "--set", "K=3", "--set", "td3.steps=600"]
     assert main([*run, "--out", str(tmp_path / "run"), "--no-progress"]) == 0
     monkeypatch.delenv(STORE_ENV)
-    assert default_root() == DEFAULT_STORE
+    assert default_root() == user_root() and ModelStore().layers == (user_root(), DEFAULT_STORE)
+
+
+def test_without_a_store_new_agents_go_to_the_user_store_read_before_the_shipped_one(
+    tmp_path, monkeypatch, capsys
+):
+    user = tmp_path / "user"
+    monkeypatch.setenv(USER_STORE_ENV, str(user))
+    shipped = sorted(DEFAULT_STORE.glob("*/*/*"))
+    assert main(["train", "--plant", "first_order", "--set", "K=3", *TINY, "--no-progress"]) == 0
+    out = capsys.readouterr().out
+    (entry,) = user.glob("first_order/*/*")
+    assert f"stored {entry}/" in out and f"agents go to the user store {user} where no --store" in out
+    assert sorted(DEFAULT_STORE.glob("*/*/*")) == shipped  # the shipped store is never written
+    run = ["run", "--plant", "first_order", "--controllers", "td3", "--set", "K=3", "--set", "td3.steps=600"]
+    assert main([*run, "--out", str(tmp_path / "mine"), "--no-progress"]) == 0
+    assert _run(out=tmp_path / "shipped")  # the shipped agents are still found, after the user's
+    assert main(["list", "agents", "--plant", "first_order"]) == 0
+    labels = [row["label"] for row in _listed(capsys.readouterr().out)["first_order"]]
+    assert f"{entry.parent.name}/{entry.name}" in labels and "table1-1/sb3-seed0" in labels
+    # A store named explicitly is read alone: its maintainers add to the shipped store so.
+    assert ModelStore(tmp_path / "other").layers == (tmp_path / "other",)
+    assert ModelStore(DEFAULT_STORE).layers == (DEFAULT_STORE,)
 
 
 @pytest.mark.parametrize(
@@ -150,6 +174,7 @@ def test_the_store_environment_variable_is_honoured(tmp_path, monkeypatch, capsy
         (["--set", "episode.init_low=-1"], "need episode.random_init=true"),
         (["--label", "a/b"], "--label must be 1 to 64 letters"),
         (["--label", "table1-2"], "is a paper preset's name"),
+        (["--preset", "table1-1", "--label", "table1-1", "--set", "K=3"], "is the paper preset's name, but"),
         (["--plant", "nope"], "unknown plant 'nope'; valid: first_order"),
     ],
 )
@@ -166,6 +191,7 @@ def test_bad_training_input_exits_2_and_writes_nothing(tmp_path, capsys, extra, 
         ("table1-1/foo-seed0", "is not a label <name>/<trainer>-seed<S>[-steps<N>]"),
         ("0123abcd", "no stored agent of plant 'first_order'"),
         ("nothing-here", "no trained TD3 policy nothing-here/population-seed0"),
+        ("929da8b", "and a hash prefix needs at least 8 hex digits (got 7)"),
     ],
 )
 def test_a_td3_agent_that_names_nothing_exits_2(tmp_path, capsys, agent, message):
@@ -263,3 +289,87 @@ def test_list_agents_of_the_shipped_store_counts_every_entry_folder(capsys):
     assert {plant: sorted(r["label"] for r in rows) for plant, rows in tables.items()} == folders
     assert len(folders["pendulum"]) >= 30  # the paper's Table III, 6 designs x 5 seeds at least
     assert main(["list", "agents", "--plant", "nope"]) == 2
+
+
+def test_a_short_hash_of_a_second_agent_says_a_hash_needs_8_digits(tmp_path, capsys):
+    args = ["run", "--plant", "first_order", "--controllers", "td3,td3@929da8b", "--out", str(tmp_path / "r")]
+    assert main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "a hash prefix needs at least 8 hex digits (got 7)" in err and err.count("\n") == 1
+    assert "bench train" not in err and not (tmp_path / "r").exists()
+
+
+def test_a_run_that_misses_an_agent_of_its_k_says_what_differs_and_how_to_pick_it(
+    tiny_store, tmp_path, capsys
+):
+    (trained,) = tiny_store.glob("first_order/*/*")
+    label = f"{trained.parent.name}/{trained.name}"
+    run = ["run", "--plant", "first_order", "--controllers", "td3", "--set", "K=2"]
+    run += ["--set", f"td3.store={tiny_store}", "--set", "td3.trainer=sb3", "--out", str(tmp_path / "r")]
+    assert main([*run, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert f"stored at K = 2: {label} (differs in trainer population, pick with" in err
+    assert "steps 600, pick with --set td3.steps=600" in err and f"or --set td3.agent={label})" in err
+    assert "--set td3.trainer=population; steps" in err and err.count("\n") == 1
+    assert not (tmp_path / "r").exists()
+
+
+def test_list_agents_of_a_plant_with_only_damaged_entries_lists_them(tmp_path, capsys):
+    where = ModelStore(tmp_path).directory(ModelKey("first_order", "table1-1", 0, "sb3"))
+    shutil.copytree(ModelStore(DEFAULT_STORE).directory(ModelKey("first_order", "table1-1", 0, "sb3")), where)
+    with (where / "model.zip").open("ab") as damaged:
+        damaged.write(b"\0")
+    for plant in ([], ["--plant", "first_order"]):
+        assert main(["list", "agents", "--store", str(tmp_path), *plant]) == 0
+        out = capsys.readouterr().out
+        assert "first_order: 0 agents of 0 designs" in out
+        assert "damaged, left out: table1-1/sb3-seed0: model file" in out and "corrupted" in out
+
+
+@pytest.mark.parametrize(
+    ("label", "extra", "differs"),
+    [
+        ("tune-Trle0.35-Ole2-SSEle0.5-d7aec763-t18", ["--set", "K=2"], ["reward.K (stored: 8.3", "new: 2)"]),
+        (
+            "table1-1+combined",
+            ["--set", "K=3"],
+            ["scenario (stored: combined, new: none", "reward.K (stored: 4"],
+        ),
+    ],
+)
+def test_a_label_of_a_shipped_design_is_refused_for_another_design(label, extra, differs, capsys):
+    args = ["train", "--plant", "first_order", *TINY, *extra, "--label", label, "--no-progress"]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"the design name {label!r} of plant first_order is taken by another design" in err
+    assert all(d in err for d in differs) and err.count("\n") == 1 and "Traceback" not in err
+    assert not user_root().exists()  # refused before the training: nothing written
+
+
+def test_a_label_holds_one_design_in_the_user_store_and_other_seeds_of_it(tmp_path, capsys):
+    store = tmp_path / "store"
+    train = [
+        "train",
+        "--plant",
+        "first_order",
+        "--set",
+        "K=2",
+        *TINY,
+        "--label",
+        "mine",
+        "--store",
+        str(store),
+    ]
+    assert main([*train, "--no-progress"]) == 0
+    assert main([*train, "--seed", "1", "--no-progress"]) == 0  # the same design: another seed of it
+    capsys.readouterr()
+    assert main([*train, "--seed", "2", "--set", "K=3", "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert (
+        "the design name 'mine' of plant first_order is taken" in err
+        and "reward.K (stored: 2, new: 3)" in err
+    )
+    assert sorted(p.name for p in (store / "first_order" / "mine").iterdir()) == [
+        "sb3-seed0-steps600",
+        "sb3-seed1-steps600",
+    ]
