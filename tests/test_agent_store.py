@@ -373,3 +373,25 @@ def test_a_label_holds_one_design_in_the_user_store_and_other_seeds_of_it(tmp_pa
         "sb3-seed0-steps600",
         "sb3-seed1-steps600",
     ]
+
+
+def test_a_user_scenario_of_a_shipped_scenarios_name_is_refused_under_its_design_name(tmp_path, capsys):
+    """The design name ``table1-1+combined`` of a scenario named ``combined`` that is noise only: the
+    whole training-scenario record is compared, not its name."""
+    noise = 'name = "combined"\ndescription = "noise only"\n\n[noise]\nstd = 0.02\nrelative = false\n'
+    (tmp_path / "mine.toml").write_text(noise)
+    args = [
+        "train",
+        "--plant",
+        "first_order",
+        "--preset",
+        "table1-1",
+        "--scenario",
+        str(tmp_path / "mine.toml"),
+    ]
+    assert main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "the design name 'table1-1+combined' of plant first_order is taken" in err
+    assert "scenario.description (stored: mismatch + sensor-noise" in err and "new: noise only)" in err
+    assert "scenario.load (stored: {kind, relative, size, time}, new: null)" in err
+    assert err.count("\n") == 1 and not user_root().exists()

@@ -153,7 +153,7 @@ def find(store: ModelStore, plant: str, digest: str) -> ModelKey:
         what = "no stored agent" if not matches else f"{len(matches)} stored agents"
         shown = f" ({listed([k.label for k in matches])})" if matches else ""
         raise ModelStoreError(
-            f"{what} of plant {plant!r} in {store.root} has a hash starting with {digest}{shown}; give "
+            f"{what} of plant {plant!r} in {store.describe()} has a hash starting with {digest}{shown}; give "
             f"more digits, or a label <name>/<trainer>-seed<S> (the folders under {store.root / plant})"
         )
     return matches[0]

@@ -60,6 +60,24 @@ def _scenario_shown(scenario: Any) -> str:
     return "none (the nominal plant)" if scenario is None else str(scenario.get("name", "unnamed"))
 
 
+def _section_shown(value: Any) -> str:
+    return "{" + ", ".join(value) + "}" if isinstance(value, dict) else show(value)
+
+
+def _design_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
+    """What differs between two designs, section by section: a section set on one side only is one
+    item (its keys shown), not one per field."""
+    if isinstance(stored, dict) and isinstance(new, dict):
+        said = []
+        for name in sorted(set(stored) | set(new)):
+            where = f"{prefix}.{name}" if prefix else str(name)
+            said += _design_differences(stored.get(name), new.get(name), where)
+        return said
+    if stored == new:
+        return []
+    return [f"{prefix} (stored: {_section_shown(stored)}, new: {_section_shown(new)})"]
+
+
 def design_conflict(
     where: Path, other: ModelKey, stored: dict[str, Any], new: dict[str, Any]
 ) -> ModelStoreError:
@@ -71,7 +89,7 @@ def design_conflict(
         shown = _scenario_shown(stored.get("scenario")), _scenario_shown(new.get("scenario"))
         said.append(f"scenario (stored: {shown[0]}, new: {shown[1]})")
         stored, new = ({k: v for k, v in d.items() if k != "scenario"} for d in (stored, new))
-    said += [f"{k} (stored: {show(a)}, new: {show(b)})" for k, a, b in differences(stored, new)]
+    said += _design_differences(stored, new)
     return ModelStoreError(
         f"the design name {other.name!r} of plant {other.plant} is taken by another design ({where.parent} "
         f"holds {other.label}), this one differs in {listed(said)}; a design name names one design "
