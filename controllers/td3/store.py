@@ -316,15 +316,17 @@ class ModelStore:
         """
         data = config.to_dict() if isinstance(config, AgentConfig) else config
         design = design_of(data)
-        for other in self.keys(key.plant):
-            if other.name != key.name or other == key:
-                continue
-            try:
-                stored_design = design_of(self.metadata(other)["agent"])
-            except ModelStoreError:  # a damaged entry binds nothing
-                continue
-            if stored_design != design:
-                raise design_conflict(self.directory(other), other, stored_design, design)
+        for layer in self.layers:  # each store's entries, also those the root's hide
+            alone = ModelStore(layer)
+            for other in _keys_in(layer, key.plant):
+                if other.name != key.name or other == key:
+                    continue
+                try:
+                    stored_design = design_of(alone.metadata(other)["agent"])
+                except ModelStoreError:  # a damaged entry binds nothing
+                    continue
+                if stored_design != design:
+                    raise design_conflict(alone.directory(other), other, stored_design, design)
 
     def _damaged(self, key: ModelKey, what: str) -> ModelStoreError:
         return ModelStoreError(
