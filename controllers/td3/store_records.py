@@ -56,6 +56,48 @@ def check_reward(where: Path, agent: dict[str, Any], expected: dict[str, float],
         raise ModelStoreError(f"model in {where} was trained with other settings than {what}: {listed(said)}")
 
 
+def _scenario_shown(scenario: Any) -> str:
+    return "none (the nominal plant)" if scenario is None else str(scenario.get("name", "unnamed"))
+
+
+def _section_shown(value: Any) -> str:
+    return "{" + ", ".join(value) + "}" if isinstance(value, dict) else show(value)
+
+
+def _design_differences(stored: Any, new: Any, prefix: str = "") -> list[str]:
+    """What differs between two designs, section by section: a section set on one side only is one
+    item (its keys shown), not one per field."""
+    if isinstance(stored, dict) and isinstance(new, dict):
+        said = []
+        for name in sorted(set(stored) | set(new)):
+            where = f"{prefix}.{name}" if prefix else str(name)
+            said += _design_differences(stored.get(name), new.get(name), where)
+        return said
+    if stored == new:
+        return []
+    return [f"{prefix} (stored: {_section_shown(stored)}, new: {_section_shown(new)})"]
+
+
+def design_conflict(
+    where: Path, other: ModelKey, stored: dict[str, Any], new: dict[str, Any]
+) -> ModelStoreError:
+    """The refusal of a design ``new`` under the design name of the entry ``other`` (stored at
+    ``where``), whose design is ``stored``: what differs (a training scenario against none as one
+    item, two scenarios field by field, so that their whole records are compared)."""
+    said = []
+    if (stored.get("scenario") is None) != (new.get("scenario") is None):
+        shown = _scenario_shown(stored.get("scenario")), _scenario_shown(new.get("scenario"))
+        said.append(f"scenario (stored: {shown[0]}, new: {shown[1]})")
+        stored, new = ({k: v for k, v in d.items() if k != "scenario"} for d in (stored, new))
+    said += _design_differences(stored, new)
+    return ModelStoreError(
+        f"the design name {other.name!r} of plant {other.plant} is taken by another design ({where.parent} "
+        f"holds {other.label}), this one differs in {listed(said)}; a design name names one design "
+        "(its agents differ only in seed, trainer, length and threads): give another --label, or "
+        "another store (--store DIR)"
+    )
+
+
 def recorded_identity(agent: dict[str, Any], key: ModelKey) -> dict[str, Any]:
     """The identity fields (:meth:`~controllers.td3.store_keys.ModelKey.identity`) that the
     configuration ``agent`` stored at ``key`` implies."""
