@@ -11,7 +11,8 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from controllers.td3.agent import from_legacy, from_preset
+from controllers.td3.agent import design_name, from_legacy, from_preset
+from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import (
     DEFAULT_STORE,
     STORE_ENV,
@@ -395,3 +396,14 @@ def test_a_user_scenario_of_a_shipped_scenarios_name_is_refused_under_its_design
     assert "scenario.description (stored: mismatch + sensor-noise" in err and "new: noise only)" in err
     assert "scenario.load (stored: {kind, relative, size, time}, new: null)" in err
     assert err.count("\n") == 1 and not user_root().exists()
+
+
+def test_a_preset_with_other_hyperparameters_is_named_as_its_own_design(tmp_path):
+    # The preset's reward and episode rule with another learning_starts: not the preset's design, so
+    # it takes the k<K>-<hash> name (and never the folder of the shipped table1-1 agents).
+    plant = make_plant("first_order")
+    changed = from_preset(plant, "table1-1", hyper=TD3Hyperparameters(learning_starts=100))
+    plain = from_preset(plant, "table1-1")
+    assert design_name(plain, preset="table1-1") == "table1-1"
+    name = design_name(changed, preset="table1-1")
+    assert name == f"k{changed.K:g}-{changed.design_hash()[:8]}" and name != "table1-1"

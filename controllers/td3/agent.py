@@ -439,7 +439,8 @@ def check_name(name: str, *, preset: str | None = None) -> str:
 
 def design_name(config: AgentConfig, *, label: str | None = None, preset: str | None = None) -> str:
     """The first part of the agent's label: ``label`` if given; else the preset's name where the
-    design is the preset's, or ``k<K>-<first 8 hex digits of the design hash>``, followed by
+    design is the preset's (its reward, episode rule and the default hyperparameters), or
+    ``k<K>-<first 8 hex digits of the design hash>``, followed by
     ``+<scenario>`` for an agent trained under a scenario (``table1-1+mismatch``; the hash is then the
     nominal design's, so the pair reads as one design), so that it never shares a name with the
     nominal agent of the same design. Two scenarios of one name but other contents would share a
@@ -460,9 +461,10 @@ def design_name(config: AgentConfig, *, label: str | None = None, preset: str | 
                 "rule is not the preset's (a --set changed it); give another label"
             )
         return name
-    if preset is not None and config.preset_name() == preset:
+    if preset is not None and config.preset_name() == preset and config.hyper == TD3Hyperparameters():
         name = preset
     else:  # the nominal design's name: the two agents of one design read as a pair
+        # (a preset with other hyperparameters is another design: it never takes the preset's folder)
         name = f"k{config.K:g}-{dataclasses.replace(config, scenario=None).design_hash()[:8]}"
     if config.scenario is None:
         return name
