@@ -62,7 +62,8 @@ from bench.executors import TuneExecutor, tune_executor
 from bench.spec import Spec, parse_spec
 from bench.training import TrainingChanges, parse_changes
 from bench.tune_scenario import TuneScenario, resolve_scenario
-from bench.tune_study import DB_FILE, SearchSpace, check_storage, refusal, storage_url
+from bench.tune_storage import DB_FILE, check_storage, storage_url
+from bench.tune_study import SearchSpace, refusal
 from common import stored, validate
 from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
 from common.errors import ConfigError

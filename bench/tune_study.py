@@ -25,22 +25,22 @@ budget goes on where the study stopped.
 A trial that was not finished (the process was killed, or a batch was interrupted or failed) is
 marked ``FAIL`` and its parameters are enqueued: the next batch asks that candidate again, under a new
 trial number (:func:`recover`). Only ``COMPLETE`` trials count toward the budget.
+
+The storage itself (its URL, its checks, its opening) is :mod:`bench.tune_storage`'s.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
-import os
-import sqlite3
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from common.errors import ConfigError, PathError
+from bench.tune_storage import open_storage, shown, storage_errors
+from common.errors import ConfigError
 from controllers.td3.identity import differences, listed, show
 
 if TYPE_CHECKING:
@@ -56,8 +56,6 @@ MARGIN_CAP = 1000.0
 """Margins handed to Optuna (and summed into the total violation) are capped at this: an unsettled
 or diverged candidate has an infinite margin, which Optuna's constraint handling would turn into
 ``inf - inf``; a capped margin still ranks it behind every candidate that settles."""
-DB_FILE = "study.db"
-"""The default storage: a SQLite file in the output folder."""
 DIGITS = 4
 """Significant digits of a candidate's K and weights: finer than any training resolves, and short
 enough that the ``--set K=...`` of a ``bench run`` or ``bench train`` command (printed with ``%g``)
@@ -133,76 +131,16 @@ class SearchSpace:
         }
 
 
-def storage_url(storage: str | None, out: Path) -> str:
-    """The storage URL: ``storage`` as given (an SQLAlchemy URL), else a SQLite file in ``out``."""
-    return f"sqlite:///{(out / DB_FILE).resolve()}" if storage is None else storage
-
-
-def sqlite_path(url: str) -> Path | None:
-    """The file of a ``sqlite:///`` URL (``None`` for another database or an in-memory one)."""
-    if not url.startswith("sqlite:///") or url in ("sqlite:///", "sqlite:///:memory:"):
-        return None
-    return Path(url.removeprefix("sqlite:///"))
-
-
-def check_storage(url: str) -> None:
-    """Refuse a storage that cannot be used, before anything is written.
-
-    A SQLite file must be a writable file or creatable in a writable folder (which may be created);
-    another URL must be one SQLAlchemy can connect to (its driver installed).
-
-    Raises
-    ------
-    ConfigError
-        If not (a :class:`~common.errors.PathError` for a path).
-    """
-    if not url.startswith(("sqlite:", "postgresql", "mysql", "oracle", "mssql")) or "://" not in url:
-        raise ConfigError(
-            f"--storage must be an SQLAlchemy database URL, e.g. sqlite:///tune.db or "
-            f"postgresql://user@host/db, got {url!r}"
-        )
-    path = sqlite_path(url)
-    if path is None:
-        return
-    if path.exists():
-        if not path.is_file() or not os.access(path, os.R_OK | os.W_OK):
-            raise PathError(f"cannot use the study storage {path}: not a readable and writable file")
-        try:
-            with sqlite3.connect(f"file:{path}?mode=ro", uri=True) as con:
-                con.execute("select name from sqlite_master limit 1").fetchall()
-        except sqlite3.DatabaseError as exc:
-            raise PathError(f"cannot use the study storage {path}: not a SQLite database ({exc})") from None
-        return
-    folder = path.parent
-    while not folder.exists() and folder != folder.parent:
-        folder = folder.parent
-    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
-        raise PathError(f"cannot create the study storage {path}: {folder} is not a writable folder")
-
-
-def _storage(url: str) -> optuna.storages.RDBStorage:
-    import optuna
-    import sqlalchemy.exc
-
-    path = sqlite_path(url)
-    if path is not None:
-        path.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        return optuna.storages.RDBStorage(url)
-    except (sqlalchemy.exc.SQLAlchemyError, ImportError, ValueError) as exc:
-        raise ConfigError(f"cannot open the study storage {url}: {exc}") from None
-
-
 def refusal(url: str, stored: Any, identity: Mapping[str, Any]) -> ConfigError:
     """The error for a storage (or tune folder) whose study has another identity than ``identity``."""
     if not isinstance(stored, dict) or stored.get("format") != FORMAT:
         return ConfigError(
-            f"the storage {url} holds a study {STUDY_NAME!r} that bench tune did not create (or of another "
-            "format); give another --storage or --out"
+            f"the storage {shown(url)} holds a study {STUDY_NAME!r} that bench tune did not create (or of "
+            "another format); give another --storage or --out"
         )
     said = [f"{k} (stored: {show(a)}, now: {show(b)})" for k, a, b in differences(stored, dict(identity))]
     return ConfigError(
-        f"the study in {url} was created for another tune: {listed(said)}. Rerun the command that "
+        f"the study in {shown(url)} was created for another tune: {listed(said)}. Rerun the command that "
         "created it to resume it, or give another --out (or --storage) for this one"
     )
 
@@ -215,20 +153,21 @@ def open_study(url: str, identity: Mapping[str, Any], sampler: optuna.samplers.B
     ------
     ConfigError
         If the storage holds a study of another identity (the message lists the differences), or
-        cannot be opened.
+        cannot be opened, or fails.
     """
     import optuna
 
-    storage = _storage(url)
-    study = optuna.create_study(
-        storage=storage, sampler=sampler, study_name=STUDY_NAME, direction="minimize", load_if_exists=True
-    )
-    stored = study.user_attrs.get(IDENTITY_KEY)
-    if stored is None and not study.trials:
-        study.set_user_attr(IDENTITY_KEY, dict(identity))
-    elif stored != identity:
-        raise refusal(url, stored, identity)
-    recover(study)
+    with storage_errors(url):
+        storage = open_storage(url)
+        study = optuna.create_study(
+            storage=storage, sampler=sampler, study_name=STUDY_NAME, direction="minimize", load_if_exists=True
+        )
+        stored = study.user_attrs.get(IDENTITY_KEY)
+        if stored is None and not study.trials:
+            study.set_user_attr(IDENTITY_KEY, dict(identity))
+        elif stored != identity:
+            raise refusal(url, stored, identity)
+        recover(study)
     return study
 
 
@@ -285,7 +224,8 @@ def make_sampler(seed: int, history: int) -> optuna.samplers.TPESampler:
 def trial_count(url: str) -> int:
     """Trials of the tune's study in the storage at ``url`` (0 where there is none yet)."""
 
-    storage = _storage(url)
+    with storage_errors(url):
+        storage = open_storage(url)
     try:
         study_id = storage.get_study_id_from_name(STUDY_NAME)
     except KeyError:

@@ -16,7 +16,8 @@ import pytest
 from bench import tune_cli, tune_loop
 from bench.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, MAX_BUDGET, TRIALS_FILE, TUNE_FILE, tune
-from bench.tune_study import DB_FILE, STUDY_NAME, storage_url
+from bench.tune_storage import DB_FILE, storage_url
+from bench.tune_study import STUDY_NAME
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION
 from controllers.td3.store import ModelStore, parse_label

@@ -126,7 +126,8 @@ def test_a_plant_registered_only_here_is_trained_on_the_workers(ray_up, tmp_path
 def _trials(out):
     import optuna
 
-    from bench.tune_study import STUDY_NAME, storage_url
+    from bench.tune_storage import storage_url
+    from bench.tune_study import STUDY_NAME
 
     study = optuna.load_study(study_name=STUDY_NAME, storage=storage_url(None, out))
     return study.trials
