@@ -46,6 +46,7 @@ population-seed<S>``), so an interrupted tune loses at most its running batch.
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import shutil
@@ -413,17 +414,18 @@ def run_tune(
     executor: TuneExecutor | None = None,
 ) -> TuneResult:
     """Run (or resume) the tune of ``plan`` until its study holds ``plan.budget`` completed trials
-    (on ``executor``; default: here, one batch after another)."""
-    from bench.tune_study import make_sampler, open_study, quiet_optuna, trial_count
+    (on ``executor``; default: here, one batch after another). The call drives the study alone
+    (:func:`bench.tune_study.held_study`): a study that another tune drives is refused."""
+    from bench.tune_study import held_study, quiet_optuna
 
     quiet_optuna()
     created = not plan.out.exists()
     make_directories(plan.out)
     start = time.perf_counter()
-    with directory_lock(plan.out):
+    with directory_lock(plan.out), contextlib.ExitStack() as held:
         try:
-            study = open_study(
-                plan.storage, plan.identity(), make_sampler(plan.template.seed, trial_count(plan.storage))
+            study, lease = held.enter_context(
+                held_study(plan.storage, plan.out, plan.identity(), plan.template.seed)
             )
         except ConfigError:
             if created:
@@ -434,7 +436,7 @@ def run_tune(
             write_json(plan.out / TUNE_FILE, record)
         from bench.tune_loop import run_batches
 
-        work = run_batches(plan, study, progress=progress, command=command, executor=executor)
+        work = run_batches(plan, study, lease, progress=progress, command=command, executor=executor)
         trials, best = write_outputs(plan, study)
         finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds

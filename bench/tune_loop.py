@@ -30,6 +30,7 @@ if TYPE_CHECKING:
 
     from bench.executors import TuneExecutor
     from bench.grid import Loop
+    from bench.tune_lease import StudyLease
     from controllers import Controller
     from controllers.td3.agent import AgentConfig
     from controllers.td3.population import PopulationAgent
@@ -184,23 +185,30 @@ class Work:
 
 
 def run_batches(
-    plan: TunePlan, study: optuna.Study, *, progress: bool, command: str, executor: TuneExecutor | None = None
+    plan: TunePlan,
+    study: optuna.Study,
+    lease: StudyLease,
+    *,
+    progress: bool,
+    command: str,
+    executor: TuneExecutor | None = None,
 ) -> Work:
     """Run batches until the study holds ``plan.budget`` completed trials: one after another here, or
-    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune_ray.run_ray_batches`)."""
+    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune_ray.run_ray_batches`), with
+    the study's ``lease`` held (renewed before every ask and tell)."""
     bar = _Bar(plan, study, progress)
     if executor is not None and executor.kind == "ray":
         from bench.tune_ray import run_ray_batches
 
         try:
-            return run_ray_batches(plan, study, bar, command, executor)
+            return run_ray_batches(plan, study, lease, bar, command, executor)
         finally:
             bar.bar.close()
     work = Work(0, 0, 0.0)
     try:
         while (done := len(_completed(study))) < plan.budget:
             size = min(plan.batch, plan.budget - done)
-            seconds = _batch(plan, study, size, bar, command)
+            seconds = _batch(plan, study, lease, size, bar, command)
             work = Work(
                 work.candidates + size,
                 work.agent_steps + size * plan.template.total_steps,
@@ -253,9 +261,13 @@ def train_and_evaluate(
     return BatchResult(agents, results, training)
 
 
-def ask_batch(plan: TunePlan, study: optuna.Study, size: int) -> tuple[list[optuna.Trial], list[AgentConfig]]:
+def ask_batch(
+    plan: TunePlan, study: optuna.Study, lease: StudyLease, size: int
+) -> tuple[list[optuna.Trial], list[AgentConfig]]:
     """Ask the study for ``size`` trials and suggest their parameters; returns the trials and the
-    candidates' configurations. On failure the trials asked so far are abandoned (see :func:`tell_batch`)."""
+    candidates' configurations. On failure the trials asked so far are abandoned (see :func:`tell_batch`).
+    The lease is renewed first (:meth:`~bench.tune_lease.StudyLease.require`)."""
+    lease.require()
     trials: list[optuna.Trial] = []
     try:
         for _ in range(size):
@@ -271,13 +283,16 @@ def ask_batch(plan: TunePlan, study: optuna.Study, size: int) -> tuple[list[optu
 def tell_batch(
     plan: TunePlan,
     study: optuna.Study,
+    lease: StudyLease,
     trials: Sequence[optuna.Trial],
     batch: BatchResult,
     bar: _Bar,
     command: str,
     told: set[int],
 ) -> None:
-    """Store a new best, record and tell every trial of a trained batch (adding each to ``told``)."""
+    """Store a new best, record and tell every trial of a trained batch (adding each to ``told``), the
+    lease renewed first (:meth:`~bench.tune_lease.StudyLease.require`)."""
+    lease.require()
     _store_new_best(plan, study, trials, batch.agents, batch.results, command)
     for trial, agent, result in zip(trials, batch.agents, batch.results, strict=True):
         _record(trial, plan, agent, result)
@@ -286,25 +301,32 @@ def tell_batch(
         bar.told(result)
 
 
-def abandon_untold(study: optuna.Study, trials: Sequence[optuna.Trial], told: set[int]) -> None:
-    """Mark the trials not in ``told`` FAIL and enqueue their candidates again (shielded from signals)."""
+def abandon_untold(
+    study: optuna.Study, lease: StudyLease, trials: Sequence[optuna.Trial], told: set[int]
+) -> None:
+    """Mark the trials not in ``told`` FAIL and enqueue their candidates again (shielded from signals);
+    nothing where the lease was lost: the study's new driver has recovered them."""
+    if not lease.held:
+        return
     with shielded():
         left = [t for t in trials if t.number not in told]
         abandon(study, [t.number for t in left], [t.params for t in left])
 
 
-def _batch(plan: TunePlan, study: optuna.Study, size: int, bar: _Bar, command: str) -> float:
+def _batch(
+    plan: TunePlan, study: optuna.Study, lease: StudyLease, size: int, bar: _Bar, command: str
+) -> float:
     """One batch: ask, train as one population, evaluate, store a new best, tell; returns the training
     time. A trial not told when something stops the batch is marked FAIL and its candidate enqueued
     (asked again)."""
-    trials, configs = ask_batch(plan, study, size)
+    trials, configs = ask_batch(plan, study, lease, size)
     told: set[int] = set()
     try:
         bar.since, bar.steps = time.perf_counter(), 0
         batch = train_and_evaluate(plan, configs, on_steps=bar.on_steps)
-        tell_batch(plan, study, trials, batch, bar, command, told)
+        tell_batch(plan, study, lease, trials, batch, bar, command, told)
     except BaseException:
-        abandon_untold(study, trials, told)
+        abandon_untold(study, lease, trials, told)
         raise
     return batch.training_seconds
 

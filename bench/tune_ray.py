@@ -9,7 +9,8 @@ trains them as one population and evaluates every agent
 the completed and in-flight candidates reach the budget. TPE's ``constant_liar`` keeps the
 candidates of the batches in flight apart. Every worker thus shares the one study storage through
 the driver; on a cluster, give an RDB URL (``--storage postgresql://...``) so that the study lives
-apart from the driver's machine and several drivers can work on one study.
+apart from the driver's machine. The driver holds the study's lease as a local one does
+(:mod:`bench.tune_lease`): several drivers work on one study one after another, never at once.
 
 A candidate's agent and metrics depend only on its configuration and its batch's composition, not on
 where it was trained: the Ray task runs the same function with the same thread count (the template's,
@@ -43,6 +44,7 @@ if TYPE_CHECKING:
     import optuna
 
     from bench.tune import TunePlan
+    from bench.tune_lease import StudyLease
     from controllers.td3.agent import AgentConfig
     from plants import Plant
 
@@ -71,7 +73,7 @@ def train_on_worker(plan: TunePlan, configs: list[AgentConfig], plant: Plant) ->
 
 
 def run_ray_batches(
-    plan: TunePlan, study: optuna.Study, bar: _Bar, command: str, executor: TuneExecutor
+    plan: TunePlan, study: optuna.Study, lease: StudyLease, bar: _Bar, command: str, executor: TuneExecutor
 ) -> Work:
     """Run batches on Ray until the study holds ``plan.budget`` completed trials (see the module).
 
@@ -91,14 +93,21 @@ def run_ray_batches(
         work, bar.since, bar.steps = Work(0, 0, 0.0), start, 0
         try:
             while True:
-                _fill(plan, study, executor.workers, flying, lambda c: remote.remote(shared[0], c, shared[1]))
+                _fill(
+                    plan,
+                    study,
+                    lease,
+                    executor.workers,
+                    flying,
+                    lambda c: remote.remote(shared[0], c, shared[1]),
+                )
                 if not flying:
                     return work
                 [ref], _ = ray.wait(list(flying), num_returns=1)
                 batch = _result(ray, ref)  # a failed task raises here
                 trials = flying[ref]
                 bar.batch_done(len(trials) * plan.template.total_steps)
-                tell_batch(plan, study, trials, batch, bar, command, told)
+                tell_batch(plan, study, lease, trials, batch, bar, command, told)
                 del flying[ref]
                 # the batches overlap: the training time of the call is the loop's wall time
                 work = Work(
@@ -108,7 +117,7 @@ def run_ray_batches(
                 )
         except BaseException:
             cancel(ray, flying)
-            abandon_untold(study, [t for trials in flying.values() for t in trials], told)
+            abandon_untold(study, lease, [t for trials in flying.values() for t in trials], told)
             raise
 
 
@@ -129,6 +138,7 @@ def _result(ray: Any, ref: Any) -> BatchResult:
 def _fill(
     plan: TunePlan,
     study: optuna.Study,
+    lease: StudyLease,
     workers: int,
     flying: dict[Any, list[optuna.Trial]],
     submit: Any,
@@ -140,9 +150,9 @@ def _fill(
         left = plan.budget - done - sum(len(t) for t in flying.values())
         if left <= 0:
             return
-        trials, configs = ask_batch(plan, study, min(plan.batch, left))
+        trials, configs = ask_batch(plan, study, lease, min(plan.batch, left))
         try:
             flying[submit(configs)] = trials
         except BaseException:
-            abandon_untold(study, trials, set())
+            abandon_untold(study, lease, trials, set())
             raise

@@ -30,6 +30,8 @@ if TYPE_CHECKING:
 
 DB_FILE = "study.db"
 """The default storage: a SQLite file in the output folder."""
+LEASE_TABLE = "bench_tune_lease"
+"""The one table a tune adds to an Optuna study's database (:mod:`bench.tune_lease`)."""
 _SCHEMES = ("sqlite", "postgresql", "mysql", "oracle", "mssql")
 _OPEN_TRIES = 3
 """Tries to open a storage (:func:`open_storage`): two tunes opening a new database at once race in
@@ -89,7 +91,7 @@ def check_storage(url: str) -> None:
     A SQLite file must be a readable and writable SQLite database that passes ``PRAGMA quick_check``,
     or be creatable in a writable folder (which may be created); an in-memory one is refused. Another
     URL must be one SQLAlchemy can connect to (its driver installed). Either database must be empty
-    or hold only an Optuna study's tables.
+    or hold only an Optuna study's tables (and :data:`LEASE_TABLE`).
 
     Raises
     ------
@@ -169,7 +171,7 @@ def _check_tables(engine: sqlalchemy.engine.Engine, where: str, error: type[Conf
     if not tables:
         return
     valid = "give a new or empty database, or one holding a bench tune's study"
-    foreign = sorted(tables - set(optuna_tables) - {"alembic_version"})
+    foreign = sorted(tables - set(optuna_tables) - {"alembic_version", LEASE_TABLE})
     if foreign:
         raise error(
             f"cannot use the study storage {where}: it is another program's database, not an Optuna "

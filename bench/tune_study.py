@@ -22,19 +22,24 @@ identity is refused (:func:`open_study`), so resuming never mixes candidates of 
 number of candidates (``--budget``) and the batch size are not part of it: a rerun with a larger
 budget goes on where the study stopped.
 
-A trial that was not finished (the process was killed, or a batch was interrupted or failed) is
-marked ``FAIL`` and its parameters are enqueued: the next batch asks that candidate again, under a new
-trial number (:func:`recover`). Only ``COMPLETE`` trials count toward the budget.
+One driver at a time drives a study (:func:`held_study`): it holds the study's lease
+(:mod:`bench.tune_lease`) while it runs, and a second driver on the same storage is refused until the
+first has ended. A trial that was not finished (the process was killed, or a batch was interrupted or
+failed) is marked ``FAIL`` and its parameters are enqueued: the next batch asks that candidate again,
+under a new trial number (:func:`recover`, by the driver itself or by the next one to take the lease).
+Only ``COMPLETE`` trials count toward the budget.
 
 The storage itself (its URL, its checks, its opening) is :mod:`bench.tune_storage`'s.
 """
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -45,6 +50,8 @@ from controllers.td3.identity import differences, listed, show
 
 if TYPE_CHECKING:
     import optuna
+
+    from bench.tune_lease import StudyLease
 
 STUDY_NAME = "bench-tune"
 """The name of the study in its storage."""
@@ -145,37 +152,64 @@ def refusal(url: str, stored: Any, identity: Mapping[str, Any]) -> ConfigError:
     )
 
 
-def open_study(url: str, identity: Mapping[str, Any], sampler: optuna.samplers.BaseSampler) -> optuna.Study:
-    """The study of ``identity`` in the storage at ``url``: created there, or loaded if its identity is
-    the same; unfinished trials are recovered (:func:`recover`).
+@contextlib.contextmanager
+def held_study(
+    url: str, out: Path, identity: Mapping[str, Any], seed: int
+) -> Iterator[tuple[optuna.Study, StudyLease]]:
+    """The study of ``identity`` in the storage at ``url`` (:func:`open_study`), driven by this process
+    alone for the block: its lease (:class:`bench.tune_lease.StudyLease`) is held, and renewed, until
+    the block ends. A failure of the storage in the block is a :class:`~common.errors.ConfigError` that
+    names it (:func:`bench.tune_storage.storage_errors`).
 
     Raises
     ------
     ConfigError
-        If the storage holds a study of another identity (the message lists the differences), or
-        cannot be opened, or fails.
+        If another driver holds the study, the storage holds a study of another identity, or the
+        storage cannot be opened or fails.
     """
-    import optuna
+    from bench.tune_lease import StudyLease
 
     with storage_errors(url):
         storage = open_storage(url)
-        study = optuna.create_study(
-            storage=storage, sampler=sampler, study_name=STUDY_NAME, direction="minimize", load_if_exists=True
-        )
-        stored = study.user_attrs.get(IDENTITY_KEY)
-        if stored is None and not study.trials:
-            study.set_user_attr(IDENTITY_KEY, dict(identity))
-        elif stored != identity:
-            raise refusal(url, stored, identity)
-        recover(study)
+        with StudyLease(storage, url, out, STUDY_NAME) as lease:
+            sampler = make_sampler(seed, trial_count(storage))
+            yield open_study(lease, identity, sampler), lease
+
+
+def open_study(
+    lease: StudyLease, identity: Mapping[str, Any], sampler: optuna.samplers.BaseSampler
+) -> optuna.Study:
+    """The study of ``identity`` in the storage of ``lease`` (held): created there, or loaded if its
+    identity is the same; the trials its gone drivers left running are recovered (:func:`recover`).
+
+    Raises
+    ------
+    ConfigError
+        If the storage holds a study of another identity (the message lists the differences).
+    """
+    import optuna
+
+    study = optuna.create_study(
+        storage=lease.storage,
+        sampler=sampler,
+        study_name=STUDY_NAME,
+        direction="minimize",
+        load_if_exists=True,
+    )
+    stored = study.user_attrs.get(IDENTITY_KEY)
+    if stored is None and not study.trials:
+        study.set_user_attr(IDENTITY_KEY, dict(identity))
+    elif stored != identity:
+        raise refusal(lease.url, stored, identity)
+    recover(study)
     return study
 
 
 def recover(study: optuna.Study) -> list[int]:
     """Mark every ``RUNNING`` trial ``FAIL`` and enqueue its parameters; returns their numbers.
 
-    A tune holds its study alone (its output folder is locked), so a running trial is one whose
-    process ended without telling it.
+    Called with the study's lease held (:func:`open_study`): one driver at a time drives a study and
+    its output folder is locked, so a running trial is one whose driver ended without telling it.
     """
     from optuna.trial import TrialState
 
@@ -221,11 +255,8 @@ def make_sampler(seed: int, history: int) -> optuna.samplers.TPESampler:
     return optuna.samplers.TPESampler(seed=state, multivariate=True, constant_liar=True)
 
 
-def trial_count(url: str) -> int:
-    """Trials of the tune's study in the storage at ``url`` (0 where there is none yet)."""
-
-    with storage_errors(url):
-        storage = open_storage(url)
+def trial_count(storage: optuna.storages.RDBStorage) -> int:
+    """Trials of the tune's study in ``storage`` (0 where there is none yet)."""
     try:
         study_id = storage.get_study_id_from_name(STUDY_NAME)
     except KeyError:

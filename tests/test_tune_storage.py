@@ -13,7 +13,7 @@ import optuna
 import pytest
 
 from bench.cli import main
-from bench.tune_storage import check_storage, storage_errors
+from bench.tune_storage import LEASE_TABLE, check_storage, storage_errors
 from common.errors import ConfigError
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
@@ -99,6 +99,7 @@ def test_an_empty_file_and_an_optuna_study_are_accepted(tmp_path):
     (tmp_path / "empty.db").write_bytes(b"")
     check_storage(f"sqlite:///{tmp_path / 'empty.db'}")
     _optuna_file(tmp_path / "study.db")
+    _sqlite(tmp_path / "study.db", f"create table {LEASE_TABLE} (study_name text primary key)")
     check_storage(f"sqlite:///{tmp_path / 'study.db'}")
 
 
