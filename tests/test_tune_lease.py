@@ -219,3 +219,26 @@ def test_a_held_lease_is_renewed_in_the_background(tmp_path, monkeypatch):
             assert time.monotonic() < deadline
             time.sleep(0.05)
     assert _leases(db) == []
+
+
+def test_a_driver_whose_lease_was_taken_stops_without_touching_the_study(tmp_path, monkeypatch):
+    from bench import tune_loop
+
+    db = tmp_path / "study.db"
+    url = f"sqlite:///{db}"
+    taker: list[StudyLease] = []
+
+    def taken_meanwhile(bar, n):  # while the batch trains, the driver is taken for gone
+        if not taker:
+            _age(db, tune_lease.EXPIRY_S + 5)
+            taker.append(StudyLease(open_storage(url), url, tmp_path / "taker", STUDY_NAME))
+            taker[0].acquire()
+
+    monkeypatch.setattr(tune_loop._Bar, "on_steps", taken_meanwhile)
+    args = {"budget": 2, "batch": 2, "storage": url, "out": tmp_path / "out", "store": tmp_path / "store"}
+    with pytest.raises(ConfigError, match=r"this tune lost the study in .* to another driver"):
+        tune("first_order", SPEC, **args, **TINY)
+    # its batch is left running for the new driver to recover: not failed, not enqueued twice
+    assert _states(db) == ["RUNNING", "RUNNING"]
+    assert [row[0] for row in _leases(db)] == [taker[0].holder.owner]
+    taker[0].release()
