@@ -34,7 +34,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     tune.add_argument(
         "--storage",
         default=None,
-        help="SQLAlchemy URL of the study (default: sqlite:///<out>/study.db); rerun to resume",
+        help="SQLAlchemy URL of the study: a new or empty database, or a tune's (default: "
+        "sqlite:///<out>/study.db); rerun to resume; one tune drives a study at a time",
     )
     tune.add_argument("--seed", type=int, default=0, help="training seed of every candidate and sampler seed")
     tune.add_argument(
