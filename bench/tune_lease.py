@@ -100,13 +100,16 @@ def lease_table() -> sqlalchemy.Table:
         sa.Column("host", sa.String(255), nullable=False),
         sa.Column("pid", sa.Integer, nullable=False),
         sa.Column("out", sa.Text, nullable=False),
-        sa.Column("renewed", sa.DateTime, nullable=False),
+        # with its zone (PostgreSQL's timestamptz): drivers whose sessions have other zones agree
+        sa.Column("renewed", sa.DateTime(timezone=True), nullable=False),
     )
 
 
-def _naive(moment: datetime) -> datetime:
-    # PostgreSQL's now() is timezone-aware and SQLite's naive (both UTC): compare them naive, as Optuna does
-    return moment.replace(tzinfo=None)
+def _seconds(since: datetime, now: datetime) -> float:
+    """Seconds from ``since`` to ``now``, two times of the database's clock."""
+    if (since.tzinfo is None) != (now.tzinfo is None):  # a column without zone: both local, as Optuna has it
+        since, now = since.replace(tzinfo=None), now.replace(tzinfo=None)
+    return (now - since).total_seconds()
 
 
 class StudyLease:
@@ -168,7 +171,7 @@ class StudyLease:
             if row is None:
                 continue  # given back between the two statements: ask again
             holder = Holder(row.owner, row.host, int(row.pid), row.out)
-            idle = (_naive(now) - _naive(row.renewed)).total_seconds()
+            idle = _seconds(row.renewed, now)
             if not holder.gone(idle):
                 raise ConfigError(
                     f"the study in {shown(self.url)} is driven by another bench tune ({holder}, its lease "
