@@ -4,7 +4,7 @@ Two real ``bench tune`` processes on one SQLite study, started at the same momen
 other trains: one drives, the other is refused (exit 2, one line naming the storage and the driver,
 nothing in its ``--out``); no trial is counted twice, none is lost, the budget is kept. A driver that
 is gone (its lease unrenewed, or its process ended on this machine) is taken over, and the trials it
-left running are asked again. Taking a lease is atomic: of drivers asking at the same moment, exactly
+left running are asked again; a Ray driver is held to the same rule. Taking a lease is atomic: of drivers asking at the same moment, exactly
 one gets it, free or over a gone holder; one whose lease was taken stops touching the study.
 """
 
@@ -145,33 +145,48 @@ def _dead_pid() -> int:
     return child.pid
 
 
-@pytest.mark.parametrize("gone", ["unrenewed elsewhere", "ended here"])
-def test_a_gone_drivers_lease_is_taken_over_and_its_running_trials_asked_again(tmp_path, gone):
+def _died_in_its_first_batch(tmp_path: Path, host: str, pid: int) -> dict:
+    """A study whose driver (``pid`` on ``host``) died in its first batch: two trials left running,
+    its lease left in the study, renewed just now. Returns the arguments of a tune that resumes it."""
     db = tmp_path / "study.db"
     url = f"sqlite:///{db}"
     args = {"budget": 2, "batch": 2, "storage": url, "out": tmp_path / "out", "store": tmp_path / "store"}
     plan = resolve_tune("first_order", SPEC, **args, **TINY)
-    # a driver that died in its first batch: two trials left running, its lease left in the study
     with held_study(url, tmp_path / "dead", plan.identity(), plan.template.seed) as (study, _):
         for _ in range(2):
             plan.space.suggest(study.ask())
-    host, pid = ("elsewhere", 4242) if gone == "unrenewed elsewhere" else (socket.gethostname(), _dead_pid())
     _sql(
         db,
         f"insert into {LEASE_TABLE} values (?, 'dead', ?, ?, '/dead/out', datetime('now'))",
         (STUDY_NAME, host, pid),
     )
+    return {"plant": "first_order", "spec": SPEC, **args, **TINY}
+
+
+@pytest.mark.parametrize("gone", ["unrenewed elsewhere", "ended here"])
+def test_a_gone_drivers_lease_is_taken_over_and_its_running_trials_asked_again(tmp_path, gone):
+    db = tmp_path / "study.db"
+    host, pid = ("elsewhere", 4242) if gone == "unrenewed elsewhere" else (socket.gethostname(), _dead_pid())
+    args = _died_in_its_first_batch(tmp_path, host, pid)
     if gone == "unrenewed elsewhere":  # renewed just now: alive, so refused, and nothing touched
         with pytest.raises(ConfigError, match=r"driven by another bench tune \(pid 4242 on elsewhere, --out"):
-            tune("first_order", SPEC, **args, **TINY)
+            tune(**args)
         assert not (tmp_path / "out").exists() and _states(db) == ["RUNNING", "RUNNING"]
         _age(db, tune_lease.EXPIRY_S + 5)
-    result = tune("first_order", SPEC, **args, **TINY)
+    result = tune(**args)
     assert result.new == 2
     trials = _trials(db)
     assert [t.state for t in trials] == [TrialState.FAIL] * 2 + [TrialState.COMPLETE] * 2
     assert _params(trials[:2]) == _params(trials[2:])  # the orphans' candidates, asked again
     assert _leases(db) == []
+
+
+def test_a_ray_driver_keeps_the_same_rule(tmp_path):
+    pytest.importorskip("ray")
+    args = _died_in_its_first_batch(tmp_path, "elsewhere", 4242)
+    with pytest.raises(ConfigError, match=r"driven by another bench tune \(pid 4242 on elsewhere"):
+        tune(**args, executor="ray", workers=1)  # refused before a Ray instance is started
+    assert not (tmp_path / "out").exists() and _states(tmp_path / "study.db") == ["RUNNING", "RUNNING"]
 
 
 def test_of_drivers_asking_at_the_same_moment_exactly_one_gets_the_lease(tmp_path):
