@@ -4,8 +4,9 @@ Two real ``bench tune`` processes on one SQLite study, started at the same momen
 other trains: one drives, the other is refused (exit 2, one line naming the storage and the driver,
 nothing in its ``--out``); no trial is counted twice, none is lost, the budget is kept. A driver that
 is gone (its lease unrenewed, or its process ended on this machine) is taken over, and the trials it
-left running are asked again; a Ray driver is held to the same rule. Taking a lease is atomic: of drivers asking at the same moment, exactly
-one gets it, free or over a gone holder; one whose lease was taken stops touching the study.
+left running are asked again; a Ray driver is held to the same rule. Taking a lease is atomic: of
+drivers asking at the same moment, exactly one gets it, free or over a gone holder; one whose lease
+was taken stops touching the study.
 """
 
 from __future__ import annotations
