@@ -21,7 +21,7 @@ from bench.config import (
 )
 from bench.scenario import load_scenario
 from common import validate
-from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
+from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_TRAIN_STEPS
 from controllers.td3.agent import (
     DEFAULT_TOTAL_STEPS,
     AgentConfig,
@@ -198,7 +198,7 @@ def resolve_training(
     if preset is not None:
         get_preset(preset, plant)
     seed = validate.seed(seed, "--seed")
-    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    threads = validate.threads(threads, "--threads")
     if steps is not None:
         steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
     changes = parse_changes(overrides)
@@ -316,7 +316,7 @@ def measure_training(
     population = validate.integer(population, "--population", low=1, high=MAX_POPULATION)
     steps = validate.integer(steps, "--steps", low=1, high=MAX_TRAIN_STEPS)
     rounds = validate.integer(rounds, "--rounds", low=1, high=MAX_ROUNDS)
-    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    threads = validate.threads(threads, "--threads")
     learning_starts = validate.integer(learning_starts, "learning_starts", low=0, high=MAX_TRAIN_STEPS)
     if learning_starts >= steps:
         raise ConfigError(f"--steps must exceed learning_starts ({learning_starts}), got {steps}")

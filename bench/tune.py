@@ -66,7 +66,7 @@ from bench.tune_study import DB_FILE, SearchSpace, check_storage, refusal, stora
 from common import stored, validate
 from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
 from common.errors import ConfigError
-from common.limits import MAX_POPULATION, MAX_THREADS, MAX_TRAIN_STEPS
+from common.limits import MAX_POPULATION, MAX_TRAIN_STEPS
 from controllers.td3.agent import DEFAULT_TOTAL_STEPS, AgentConfig, default_config, default_episode_steps
 from controllers.td3.presets import default_preset
 from controllers.td3.settings import require_learning
@@ -258,7 +258,7 @@ def resolve_tune(
     budget = validate.integer(budget, "--budget", low=1, high=MAX_BUDGET)
     batch = validate.integer(batch, "--batch", low=1, high=MAX_POPULATION)
     seed = validate.seed(seed, "--seed")
-    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    threads = validate.threads(threads, "--threads")
     if steps_per_candidate is not None:
         steps_per_candidate = validate.integer(steps_per_candidate, "--steps", low=1, high=MAX_TRAIN_STEPS)
     changes = _parse_overrides(overrides)

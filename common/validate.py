@@ -14,7 +14,7 @@ from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from common.errors import ConfigError
-from common.limits import MAX_LIST, MAX_SEED, MAX_TEXT, MAX_VECTOR
+from common.limits import MAX_LIST, MAX_SEED, MAX_TEXT, MAX_THREADS, MAX_VECTOR
 
 
 def _show(value: object) -> str:
@@ -99,6 +99,11 @@ def integer(
 def seed(value: object, key: str = "seed") -> int:
     """A seed: an integer in ``[0, 2**32 - 1]``."""
     return integer(value, key, low=0, high=MAX_SEED)
+
+
+def threads(value: object, key: str = "--threads") -> int:
+    """A thread count (torch threads, a Ray task's CPUs): an integer in ``[1, MAX_THREADS]``."""
+    return integer(value, key, low=1, high=MAX_THREADS)
 
 
 _TRUE, _FALSE = ("true", "1", "yes"), ("false", "0", "no")
