@@ -416,26 +416,30 @@ def run_tune(
     from bench.tune_study import make_sampler, open_study, quiet_optuna, trial_count
 
     quiet_optuna()
-    created = not plan.out.exists()
-    make_directories(plan.out)
+    where = executor if executor is not None else TuneExecutor()
     start = time.perf_counter()
-    with directory_lock(plan.out):
-        try:
-            study = open_study(
-                plan.storage, plan.identity(), make_sampler(plan.template.seed, trial_count(plan.storage))
-            )
-        except ConfigError:
-            if created:
-                shutil.rmtree(plan.out, ignore_errors=True)
-            raise
-        if not (plan.out / TUNE_FILE).exists():
-            record = {"identity": plan.identity(), "storage": plan.storage_option}
-            write_json(plan.out / TUNE_FILE, record)
-        from bench.tune_loop import run_batches
+    # Ray is connected to (or started) before anything is written: an address that does not answer
+    # leaves the output folder as it was
+    with where.session(plan.template.threads):
+        created = not plan.out.exists()
+        make_directories(plan.out)
+        with directory_lock(plan.out):
+            try:
+                study = open_study(
+                    plan.storage, plan.identity(), make_sampler(plan.template.seed, trial_count(plan.storage))
+                )
+            except ConfigError:
+                if created:
+                    shutil.rmtree(plan.out, ignore_errors=True)
+                raise
+            if not (plan.out / TUNE_FILE).exists():
+                record = {"identity": plan.identity(), "storage": plan.storage_option}
+                write_json(plan.out / TUNE_FILE, record)
+            from bench.tune_loop import run_batches
 
-        work = run_batches(plan, study, progress=progress, command=command, executor=executor)
-        trials, best = write_outputs(plan, study)
-        finish(plan, study, best)
+            work = run_batches(plan, study, progress=progress, command=command, executor=where)
+            trials, best = write_outputs(plan, study)
+            finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds
     rate = work.agent_steps / training if training > 0 else math.nan
     return TuneResult(plan.out, trials, best, work.candidates, seconds, training, rate)
