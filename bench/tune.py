@@ -288,7 +288,37 @@ def resolve_tune(
         nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step, judged_on
     )
     _check_out(folder, option, url, plan.identity())
+    _check_store(plan)
     return plan
+
+
+def _check_store(plan: TunePlan) -> None:
+    """The agents the study stored must be in ``plan.store``: ``best.json`` and ``best-run/`` name the
+    tune's store, and a tune resumed with another would point them to a store without its agents."""
+    from bench.tune_study import stored_agents
+    from controllers.td3.store import parse_label
+
+    missing = [
+        f"{label} (trial {number})"
+        for number, label, agent in stored_agents(plan.storage)
+        if not plan.store.holds(parse_label(plan.plant.name, label), agent)
+    ]
+    if not missing:
+        return
+    shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+    raise ConfigError(
+        f"the model store {plan.store.root} does not hold the agents this tune stored: {shown}; resume "
+        f"it with the --store that holds them{_recorded_store(plan.out)}, or give another --out"
+    )
+
+
+def _recorded_store(out: Path) -> str:
+    """Where ``best.json`` in ``out`` says the tune's agents are, as a parenthesis ("" if it cannot say)."""
+    try:
+        best = stored.read_json(out / BEST_FILE, what="best candidate")
+    except ConfigError:
+        return ""
+    return f" ({BEST_FILE} says {best.get('store') or 'the default model store'})"
 
 
 @dataclass(frozen=True)

@@ -293,6 +293,27 @@ def trial_count(url: str) -> int:
     return len(storage.get_all_trials(study_id, deepcopy=False))
 
 
+def stored_agents(url: str) -> list[tuple[int, str, dict[str, Any]]]:
+    """The agents the tune's study in the storage at ``url`` put in its model store: ``(trial number,
+    label, configuration)`` of each completed trial that records a label (the candidates that were the
+    best when their batch ended). Empty where there is no study; a SQLite file that does not exist is
+    not created."""
+    from optuna.trial import TrialState
+
+    path = sqlite_path(url)
+    if path is not None and not path.is_file():
+        return []
+    storage = _storage(url)
+    try:
+        study_id = storage.get_study_id_from_name(STUDY_NAME)
+    except KeyError:
+        return []
+    trials = storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE,))
+    return [
+        (t.number, t.user_attrs["label"], t.user_attrs["agent"]) for t in trials if "label" in t.user_attrs
+    ]
+
+
 def quiet_optuna() -> None:
     """Keep Optuna's per-trial log lines off stderr (the progress bar says what they would)."""
     import optuna
