@@ -20,7 +20,7 @@ from tqdm import tqdm
 from bench.harness import simulate
 from bench.metrics import evaluate
 from bench.training import store_agent
-from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
+from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan, write_outputs
 from bench.tune_study import abandon, set_constraints, violation
 from common.signals import shielded
 from controllers.td3.store import key_of
@@ -277,13 +277,16 @@ def tell_batch(
     command: str,
     told: set[int],
 ) -> None:
-    """Store a new best, record and tell every trial of a trained batch (adding each to ``told``)."""
+    """Store a new best, record and tell every trial of a trained batch (adding each to ``told``),
+    then rewrite ``trials.csv`` and ``best.json`` (:func:`bench.tune.write_outputs`, atomically), so
+    that an interrupted tune leaves the outputs of every batch it told."""
     _store_new_best(plan, study, trials, batch.agents, batch.results, command)
     for trial, agent, result in zip(trials, batch.agents, batch.results, strict=True):
         _record(trial, plan, agent, result)
         study.tell(trial, result.value)
         told.add(trial.number)
         bar.told(result)
+    write_outputs(plan, study)
 
 
 def abandon_untold(study: optuna.Study, trials: Sequence[optuna.Trial], told: set[int]) -> None:
