@@ -5,7 +5,9 @@ candidate whose trial was interrupted, refuses another tune's study, and refuses
 from __future__ import annotations
 
 import argparse
+import io
 import json
+import re
 import shlex
 from pathlib import Path
 
@@ -15,10 +17,11 @@ import pytest
 
 from bench import tune_cli, tune_loop
 from bench.spec import SETTLED, parse_spec
-from bench.tune import BEST_FILE, MAX_BUDGET, TRIALS_FILE, TUNE_FILE, tune
+from bench.tune import BEST_FILE, MAX_BUDGET, TRIALS_FILE, TUNE_FILE, tune, write_outputs
 from bench.tune_study import DB_FILE, STUDY_NAME, storage_url
 from common.errors import ConfigError
-from common.limits import MAX_POPULATION
+from common.limits import MAX_POPULATION, MAX_THREADS
+from common.signals import Terminated
 from controllers.td3.store import ModelStore, parse_label
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
@@ -39,10 +42,30 @@ def _complete(out):
     return [t for t in _study(out).trials if t.state == optuna.trial.TrialState.COMPLETE]
 
 
+def _files(folder):
+    """Every file under ``folder``, by its relative path, with its bytes."""
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
 @pytest.fixture(scope="module")
-def tuned(tmp_path_factory):
+def after_batch():
+    """``trials.csv`` and ``best.json`` as the tune of :func:`tuned` left them after each batch."""
+    return []
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory, after_batch):
+    """The tiny tune: two batches of two."""
     tmp = tmp_path_factory.mktemp("tune")
-    first = _run(tmp, 4)
+
+    def recorded(plan, study):
+        found = write_outputs(plan, study)
+        after_batch.append({name: (plan.out / name).read_bytes() for name in (TRIALS_FILE, BEST_FILE)})
+        return found
+
+    with pytest.MonkeyPatch.context() as patch:
+        patch.setattr(tune_loop, "write_outputs", recorded)
+        first = _run(tmp, 4)
     return tmp, first, pd.read_csv(tmp / "out" / TRIALS_FILE, keep_default_na=True)
 
 
@@ -76,6 +99,44 @@ def test_best_json_names_the_best_candidate_and_its_stored_agent(tuned):
     assert meta["agent_hash"] == best["agent_hash"]
     assert meta["agent"]["reward"] == best["weights"]
     assert (tmp / "out" / TUNE_FILE).is_file() and (tmp / "out" / DB_FILE).is_file()
+
+
+def test_trials_and_best_are_written_after_every_batch_and_the_last_are_the_final_ones(tuned, after_batch):
+    tmp, _, _ = tuned
+    assert len(after_batch) == 2
+    first = pd.read_csv(io.BytesIO(after_batch[0][TRIALS_FILE]))
+    assert first["number"].tolist() == [0, 1] and set(first["state"]) == {"COMPLETE"}
+    assert json.loads(after_batch[0][BEST_FILE])["candidates"] == 2
+    # the finished tune's files (the budget complete: no further write changes them) are the last batch's
+    assert after_batch[1] == {name: (tmp / "out" / name).read_bytes() for name in (TRIALS_FILE, BEST_FILE)}
+
+
+def test_a_tune_stopped_in_its_second_batch_keeps_the_outputs_of_its_first(tmp_path, monkeypatch):
+    real, calls = tune_loop.train_and_evaluate, []
+
+    def stopped_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise Terminated("signal SIGTERM")  # what SIGTERM raises in bench (common.signals)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(tune_loop, "train_and_evaluate", stopped_second)
+    with pytest.raises(Terminated):
+        _run(tmp_path, 4)
+    out = tmp_path / "out"
+    trials = pd.read_csv(out / TRIALS_FILE)
+    assert trials["number"].tolist() == [0, 1] and set(trials["state"]) == {"COMPLETE"}
+    best = json.loads((out / BEST_FILE).read_text())
+    assert best["candidates"] == 2 and best["trial"] in (0, 1)
+    ranked = trials.sort_values(["violation", "CE_abs"], kind="stable")
+    assert best["trial"] == int(ranked["number"].iloc[0])
+    stored = ModelStore(tmp_path / "store").verify(parse_label("first_order", best["label"]))
+    assert (
+        stored["agent_hash"]
+        == best["agent_hash"]
+        == trials.set_index("number").loc[best["trial"], "agent_hash"]
+    )
+    assert [t.state.name for t in _study(out).trials][:4] == ["COMPLETE"] * 2 + ["FAIL"] * 2
 
 
 def test_bench_run_of_the_stored_best_agent_gives_the_metrics_of_its_trial(tuned):
@@ -139,6 +200,27 @@ def test_an_interrupted_batch_is_asked_again(tuned, monkeypatch):
     assert len(_complete(out)) == done + 1
 
 
+@pytest.mark.parametrize("more", [0, 2], ids=["finished", "resumed"])
+def test_a_resume_with_a_store_without_the_tunes_agents_exits_2_and_changes_nothing(
+    tuned, tmp_path, capsys, more
+):
+    from bench.cli import main
+
+    tmp, _, _ = tuned
+    out = tmp / "out"
+    before = _files(out)
+    budget = len(_complete(out)) + more
+    argv = ["tune", "--plant", "first_order", "--spec", SPEC, "--budget", str(budget), "--batch", "2"]
+    argv += ["--out", str(out), "--store", str(tmp_path / "other"), "--steps", "1000"]
+    argv += ["--set", "learning_starts=500", "--no-progress"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and f"the model store {tmp_path / 'other'} does not hold the agents" in err
+    assert "best.json says" in err
+    assert _files(out) == before  # every file's bytes, the study's included, and no new file
+    assert not (tmp_path / "other").exists()
+
+
 def test_another_spec_on_the_same_storage_is_refused(tuned, tmp_path):
     tmp, _, _ = tuned
     with pytest.raises(ConfigError, match="created for another tune: spec"):
@@ -159,6 +241,7 @@ def test_another_spec_on_the_same_storage_is_refused(tuned, tmp_path):
         ({"budget": MAX_BUDGET + 1}, "--budget"),
         ({"batch": 0}, "--batch must be an integer in"),
         ({"batch": MAX_POPULATION + 1}, "--batch"),
+        ({"threads": 0}, re.escape(f"--threads must be an integer in [1, {MAX_THREADS}], got 0")),
         ({"plant": "no_such_plant"}, "no_such_plant"),
         ({"storage": "study.db"}, "SQLAlchemy database URL"),
         ({"overrides": ["K=1", "lambda1=0", "lambda2=0", "w1=1", "w2=0.001"]}, "nothing to search"),
