@@ -83,7 +83,9 @@ def test_two_batches_in_flight_resume_the_tune_and_give_each_candidate_its_local
     pd.testing.assert_frame_equal(after.iloc[:2], before)  # finished trials are not run again
     assert after["number"].tolist() == list(range(6)) and set(after["state"]) == {"COMPLETE"}
     # the batches (2, 3) and (4, 5), asked together, trained again here as one population each
-    plan = resolve_tune("first_order", SPEC, budget=6, batch=2, out=tmp / "ray", store=tmp / "x", **TINY)
+    plan = resolve_tune(
+        "first_order", SPEC, budget=6, batch=2, out=tmp / "ray", store=tmp / "ray-store", **TINY
+    )
     trials = {t.number: t for t in _trials(tmp / "ray")}
     for numbers in ((2, 3), (4, 5)):
         configs = [from_dict(trials[n].user_attrs["agent"]) for n in numbers]
@@ -173,10 +175,43 @@ def test_an_interrupt_cancels_the_batches_in_flight_and_asks_them_again(ray_up, 
     assert [t.params for t in trials[:4]] == [t.system_attrs["fixed_params"] for t in trials[4:]]
 
 
+def test_a_ray_tune_stopped_in_its_second_batch_keeps_the_outputs_of_its_first(ray_up, tmp_path, monkeypatch):
+    import bench.tune_ray
+    from common.signals import Terminated
+
+    real, calls = bench.tune_ray.tell_batch, []
+
+    def stopped_second(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise Terminated("signal SIGTERM")  # what SIGTERM raises in bench (common.signals)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(bench.tune_ray, "tell_batch", stopped_second)
+    with pytest.raises(Terminated):
+        _tune(tmp_path, "stopped", 4, executor="ray", workers=1)
+    out = tmp_path / "stopped"
+    trials = pd.read_csv(out / TRIALS_FILE)
+    assert trials["number"].tolist() == [0, 1] and set(trials["state"]) == {"COMPLETE"}
+    best = json.loads((out / BEST_FILE).read_text())
+    assert best["candidates"] == 2 and best["trial"] in (0, 1)
+    stored = ModelStore(tmp_path / "stopped-store").verify(parse_label("first_order", best["label"]))
+    assert stored["agent_hash"] == best["agent_hash"]
+    assert [t.state.name for t in _trials(out)][:4] == ["COMPLETE"] * 2 + ["FAIL"] * 2
+
+
 @pytest.mark.parametrize(
     ("argv", "message"),
     [
         (["--executor", "slurm"], "valid: local, ray"),
+        (["--threads", "0"], "--threads must be an integer in [1, 256], got 0"),
+        (["--executor", "ray", "--threads", "0"], "--threads must be an integer in [1, 256], got 0"),
+        (
+            ["--executor", "ray", "--address", "not an address"],
+            "--address must be a Ray cluster address, HOST:PORT or ray://HOST:PORT",
+        ),
+        (["--executor", "ray", "--address", "ray://head"], "--address must be a Ray cluster address"),
+        (["--executor", "ray", "--address", "head:70000"], "the port of --address head:70000 must be"),
         (["--address", "ray://head:10001"], "with --executor ray"),
         (["--executor", "ray", "--workers", "0"], "--workers must be an integer in"),
         (["--workers", "2"], "with --executor ray"),
@@ -191,6 +226,79 @@ def test_bad_executor_input_exits_2_before_anything_is_written(tmp_path, capsys,
     command = ["tune", "--plant", "first_order", "--spec", SPEC, "--out", str(out), "--no-progress", *argv]
     assert main(command) == 2
     assert message in capsys.readouterr().err and not out.exists()
+
+
+def _closed_port() -> int:
+    """A port of this machine where nothing listens (bound, then released)."""
+    import socket
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        return int(probe.getsockname()[1])
+
+
+def test_an_address_where_no_cluster_answers_exits_2_at_once_naming_it(tmp_path):
+    """A real ``bench tune --executor ray --address A`` (a process of its own, so that no Ray session
+    of this module is connected) where nothing listens at ``A``: exit 2 within 30 s (the bound is
+    behaviour, not speed: the probe waits at most bench.executors.CONNECT_TIMEOUT, where Ray retried
+    for minutes) with one line naming the address, and no output folder."""
+    import os
+    import subprocess
+    import time
+    from pathlib import Path
+
+    address = f"127.0.0.1:{_closed_port()}"
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "bench.cli", "tune", "--plant", "first_order", "--spec", SPEC]
+    command += ["--budget", "2", "--batch", "2", "--steps", "1000", "--set", "learning_starts=500"]
+    command += ["--executor", "ray", "--address", address, "--workers", "1"]
+    command += ["--out", str(out), "--store", str(tmp_path / "store"), "--no-progress"]
+    root = str(Path(__file__).parents[1])
+    env = os.environ | {"PYTHONPATH": os.pathsep.join([root, os.environ.get("PYTHONPATH", "")])}
+    start = time.monotonic()
+    done = subprocess.run(command, capture_output=True, text=True, timeout=120, env=env)
+    seconds = time.monotonic() - start
+    assert done.returncode == 2, done.stderr
+    assert seconds < 30
+    assert done.stderr.count("\n") == 1
+    assert f"cannot reach the Ray cluster at --address {address}" in done.stderr
+    assert not out.exists() and not (tmp_path / "store").exists()
+
+
+@pytest.mark.parametrize("listening", [False, True], ids=["nothing-listens", "ray-init-fails"])
+def test_a_ray_session_that_cannot_connect_is_one_error_naming_the_address(monkeypatch, listening):
+    """:func:`bench.executors.ray_session` (bench sweep's and bench tune's) on a Ray Client address:
+    refused before ``ray.init`` where nothing listens; where ``ray.init`` fails (here as it does
+    without ``ray[client]``), its ``ValueError`` becomes a ConfigError naming the address; either way
+    the caller's SIGTERM handler is left in force. (This module's Ray session is hidden from it.)"""
+    import re
+    import signal
+    import socket
+
+    from bench.executors import ray_session
+    from common.errors import ConfigError
+
+    def init(**kwargs):
+        assert listening, "ray.init called for an address where nothing listens"
+        raise ValueError("Ray Client requires pip package `ray[client]`.\nIf you installed ...")
+
+    monkeypatch.setattr(ray, "is_initialized", lambda: False)
+    monkeypatch.setattr(ray, "init", init)
+    monkeypatch.setattr(ray, "shutdown", lambda: None)
+    handler = signal.getsignal(signal.SIGTERM)
+    with socket.socket() as server:
+        if listening:
+            server.bind(("127.0.0.1", 0))
+            server.listen()
+            port = server.getsockname()[1]
+        else:
+            port = _closed_port()
+        address = f"ray://127.0.0.1:{port}"
+        reason = "Ray Client requires pip package `ray[client]`." if listening else "Connection refused"
+        with pytest.raises(ConfigError, match=re.escape(f"the Ray cluster at --address {address}: {reason}")):
+            with ray_session(address, 1):
+                pass
+    assert signal.getsignal(signal.SIGTERM) is handler
 
 
 @pytest.mark.slow
