@@ -158,12 +158,35 @@ def _init(ray: ModuleType, address: str | None, num_cpus: int) -> None:
     cluster = RayAddress.parse(address)
     cluster.reachable()
     try:
-        ray.init(include_dashboard=False, log_to_driver=False, address=str(cluster))
+        with _one_gcs_attempt():
+            ray.init(include_dashboard=False, log_to_driver=False, address=str(cluster))
     except (ConnectionError, RuntimeError, ValueError) as exc:
         ray.shutdown()
         lines = str(exc).strip().splitlines()
         reason = lines[0] if lines else type(exc).__name__
         raise ConfigError(f"cannot connect to the Ray cluster at --address {cluster}: {reason}") from None
+
+
+_GCS_ATTEMPTS = "RAY_gcs_server_port_wait_time_s"
+"""Ray's knob of how many times (about one a second) a driver tries the GCS of an address
+(``ray/_private/node.py``: 20 by default, each try waiting up to about 40 s for an answer)."""
+
+
+@contextmanager
+def _one_gcs_attempt() -> Iterator[None]:
+    """One try at the GCS of an address for the block, unless the user set :data:`_GCS_ATTEMPTS`:
+    an address that accepts connections but is not a Ray cluster fails in one try's time, not in
+    twenty. The environment is put back after the block."""
+    import os
+
+    if _GCS_ATTEMPTS in os.environ:
+        yield
+        return
+    os.environ[_GCS_ATTEMPTS] = "1"
+    try:
+        yield
+    finally:
+        os.environ.pop(_GCS_ATTEMPTS, None)
 
 
 def cancel(ray: ModuleType, refs: Iterable[Any]) -> None:
