@@ -88,6 +88,22 @@ def check_executor(name: str) -> str:
     return name
 
 
+def check_address(kind: str, address: str | None) -> str | None:
+    """``--address`` for the executor ``kind``: ``None`` as it is; else refused without ``ray``, and
+    checked for its form (:class:`RayAddress`; nothing is connected to), returned as written there.
+
+    Raises
+    ------
+    ConfigError
+        On an address without ``--executor ray``, or one that is not ``HOST:PORT`` or ``ray://HOST:PORT``.
+    """
+    if address is None:
+        return None
+    if kind != "ray":
+        raise ConfigError("--address is the address of a Ray cluster: give it with --executor ray")
+    return str(RayAddress.parse(address))
+
+
 def import_ray() -> ModuleType:
     """The ``ray`` module; :class:`ConfigError` with the install command where Ray is not installed."""
     try:
@@ -236,10 +252,7 @@ def tune_executor(
 
     threads = validate.threads(threads, "--threads")
     check_executor(kind)
-    if address is not None:
-        if kind != "ray":
-            raise ConfigError("--address is the address of a Ray cluster: give it with --executor ray")
-        address = str(RayAddress.parse(address))
+    address = check_address(kind, address)
     if workers is None:
         workers = max(1, (os.cpu_count() or 1) // threads)
     elif kind != "ray":

@@ -22,7 +22,7 @@ import pandas as pd
 from tqdm import tqdm
 
 from bench.config import parse_controllers, resolve
-from bench.executors import cancel, check_executor, ray_session
+from bench.executors import cancel, check_address, check_executor, ray_session
 from bench.runner import run
 from common import validate
 from common.limits import MAX_SEED, MAX_TRAIN_STEPS
@@ -283,6 +283,7 @@ def train_missing(
 ) -> list[ModelKey]:
     """Train every missing agent; one progress bar with agents done / total and agent-steps/s."""
     check_executor(executor)
+    address = check_address(executor, address)
     todo = missing(plan)
     if todo:
         plan.store.require_writable()  # before the training, not when the first agent is saved

@@ -193,6 +193,20 @@ def test_bad_sweep_input_exits_2(tmp_path, capsys):
     )
     err = capsys.readouterr().err
     assert "valid: I, II, III, all" in err and "valid: population, sb3" in err and "valid: local, ray" in err
+    # an --address is checked before anything is trained (or found stored), as bench tune checks it
+    for executor, address, message in [
+        ("ray", "not an address", "--address must be a Ray cluster address, HOST:PORT or ray://HOST:PORT"),
+        (
+            "local",
+            "ray://head:10001",
+            "--address is the address of a Ray cluster: give it with --executor ray",
+        ),
+    ]:
+        argv = ["sweep", "--presets", "table1-1", "--store", str(tmp_path / "store"), "--no-progress"]
+        argv += ["--executor", executor, "--address", address, "--out", str(tmp_path / "out")]
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+        assert not (tmp_path / "out").exists() and not (tmp_path / "store").exists()
 
 
 def test_same_spread_needs_the_median_in_range_and_no_rank_test_rejection():
