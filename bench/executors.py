@@ -8,6 +8,7 @@ command and shut down after it, or of a running cluster named by its address.
 from __future__ import annotations
 
 import contextlib
+import os
 import re
 import signal
 import socket
@@ -20,6 +21,7 @@ from typing import Any
 
 from common import validate
 from common.errors import ConfigError
+from common.limits import MAX_THREADS
 
 EXECUTORS = ("local", "ray")
 RAY_INSTALL = "pip install -c constraints.txt -e '.[ray]'"
@@ -184,8 +186,8 @@ def _init(ray: ModuleType, address: str | None, num_cpus: int) -> None:
 
 
 _GCS_ATTEMPTS = "RAY_gcs_server_port_wait_time_s"
-"""Ray's knob of how many times (about one a second) a driver tries the GCS of an address
-(``ray/_private/node.py``: 20 by default, each try waiting up to about 40 s for an answer)."""
+"""Ray's knob of how many times a driver tries the GCS of an address (``ray/_private/node.py``: 20 by
+default; one try at a port that answers but is not a GCS took about 40 s on the development machine)."""
 
 
 @contextmanager
@@ -193,8 +195,6 @@ def _one_gcs_attempt() -> Iterator[None]:
     """One try at the GCS of an address for the block, unless the user set :data:`_GCS_ATTEMPTS`:
     an address that accepts connections but is not a Ray cluster fails in one try's time, not in
     twenty. The environment is put back after the block."""
-    import os
-
     if _GCS_ATTEMPTS in os.environ:
         yield
         return
@@ -248,8 +248,6 @@ def tune_executor(
         ``ray``, an address that is not ``HOST:PORT`` or ``ray://HOST:PORT``, workers outside
         ``[1, MAX_THREADS]``, or ``ray`` where Ray is not installed (with the command that installs it).
     """
-    import os
-
     threads = validate.threads(threads, "--threads")
     check_executor(kind)
     address = check_address(kind, address)
@@ -257,7 +255,7 @@ def tune_executor(
         workers = max(1, (os.cpu_count() or 1) // threads)
     elif kind != "ray":
         raise ConfigError("--workers is the number of batches in flight on Ray: give it with --executor ray")
-    workers = validate.threads(workers, "--workers")
+    workers = validate.integer(workers, "--workers", low=1, high=MAX_THREADS)
     if kind == "ray":
         import_ray()
     return TuneExecutor(kind, address, workers)
