@@ -298,11 +298,12 @@ def _check_store(plan: TunePlan) -> None:
     from bench.tune_study import stored_agents
     from controllers.td3.store import parse_label
 
-    missing = [
-        f"{label} (trial {number})"
-        for number, label, agent in stored_agents(plan.storage)
-        if not plan.store.holds(parse_label(plan.plant.name, label), agent)
-    ]
+    missing = []
+    for number, label, agent in stored_agents(plan.storage):
+        key = parse_label(plan.plant.name, label)
+        if not plan.store.holds(key, agent):  # another agent under that label raises
+            state = "damaged" if plan.store.directory(key).exists() else "missing"
+            missing.append(f"{label} (trial {number}, {state})")
     if not missing:
         return
     shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")

@@ -22,7 +22,7 @@ from bench.tune_study import DB_FILE, STUDY_NAME, storage_url
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION, MAX_THREADS
 from common.signals import Terminated
-from controllers.td3.store import ModelStore, parse_label
+from controllers.td3.store import MODEL_FILE, ModelStore, parse_label
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
 TINY = {"steps_per_candidate": 1000, "overrides": ["learning_starts=500"]}
@@ -200,25 +200,37 @@ def test_an_interrupted_batch_is_asked_again(tuned, monkeypatch):
     assert len(_complete(out)) == done + 1
 
 
-@pytest.mark.parametrize("more", [0, 2], ids=["finished", "resumed"])
+@pytest.mark.parametrize(
+    ("more", "store", "state"),
+    [(0, "empty", "missing"), (2, "empty", "missing"), (0, "damaged", "damaged")],
+    ids=["finished", "resumed", "damaged"],
+)
 def test_a_resume_with_a_store_without_the_tunes_agents_exits_2_and_changes_nothing(
-    tuned, tmp_path, capsys, more
+    tuned, tmp_path, capsys, more, store, state
 ):
+    import shutil
+
     from bench.cli import main
 
     tmp, _, _ = tuned
     out = tmp / "out"
-    before = _files(out)
+    other = tmp_path / store
+    if store == "damaged":  # the tune's store, its best agent's model cut short
+        shutil.copytree(tmp / "store", other)
+        key = parse_label("first_order", json.loads((out / BEST_FILE).read_text())["label"])
+        model = ModelStore(other).directory(key) / MODEL_FILE
+        model.write_bytes(model.read_bytes()[:100])
+    before, stored = _files(out), other.exists() and _files(other)
     budget = len(_complete(out)) + more
     argv = ["tune", "--plant", "first_order", "--spec", SPEC, "--budget", str(budget), "--batch", "2"]
-    argv += ["--out", str(out), "--store", str(tmp_path / "other"), "--steps", "1000"]
+    argv += ["--out", str(out), "--store", str(other), "--steps", "1000"]
     argv += ["--set", "learning_starts=500", "--no-progress"]
     assert main(argv) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and f"the model store {tmp_path / 'other'} does not hold the agents" in err
-    assert "best.json says" in err
+    assert err.count("\n") == 1 and f"the model store {other} does not hold the agents" in err
+    assert f", {state})" in err and "best.json says" in err
     assert _files(out) == before  # every file's bytes, the study's included, and no new file
-    assert not (tmp_path / "other").exists()
+    assert (other.exists() and _files(other)) == stored
 
 
 def test_another_spec_on_the_same_storage_is_refused(tuned, tmp_path):
