@@ -248,8 +248,9 @@ def resolve_tune(
     ConfigError
         On a malformed spec (listing the valid metrics), a budget outside ``[1, MAX_BUDGET]``, a batch
         outside ``[1, MAX_POPULATION]``, an unknown plant or setting, every parameter pinned, a
-        training too short to learn, an output folder that is not this tune's, or a storage or model
-        store that cannot be written; an unknown scenario (listing the valid ones), ``episodes``
+        training too short to learn, an output folder that is not this tune's, a storage or model
+        store that cannot be written, or a model store without the agents the study stored
+        (:func:`_check_store`); an unknown scenario (listing the valid ones), ``episodes``
         outside ``[1, MAX_EPISODES]``, ``fraction`` outside ``(0, 1]``, or either without a scenario.
     """
     from bench.scenario import load_scenario
