@@ -68,7 +68,7 @@ from bench.tune_study import SearchSpace, refusal
 from common import stored, validate
 from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
 from common.errors import ConfigError
-from common.limits import MAX_POPULATION, MAX_THREADS, MAX_TRAIN_STEPS
+from common.limits import MAX_POPULATION, MAX_TRAIN_STEPS
 from controllers.td3.agent import DEFAULT_TOTAL_STEPS, AgentConfig, default_config, default_episode_steps
 from controllers.td3.presets import default_preset
 from controllers.td3.settings import require_learning
@@ -250,8 +250,9 @@ def resolve_tune(
     ConfigError
         On a malformed spec (listing the valid metrics), a budget outside ``[1, MAX_BUDGET]``, a batch
         outside ``[1, MAX_POPULATION]``, an unknown plant or setting, every parameter pinned, a
-        training too short to learn, an output folder that is not this tune's, or a storage or model
-        store that cannot be written; an unknown scenario (listing the valid ones), ``episodes``
+        training too short to learn, an output folder that is not this tune's, a storage or model
+        store that cannot be written, or a model store without the agents the study stored
+        (:func:`_check_store`); an unknown scenario (listing the valid ones), ``episodes``
         outside ``[1, MAX_EPISODES]``, ``fraction`` outside ``(0, 1]``, or either without a scenario.
     """
     from bench.scenario import load_scenario
@@ -260,7 +261,7 @@ def resolve_tune(
     budget = validate.integer(budget, "--budget", low=1, high=MAX_BUDGET)
     batch = validate.integer(batch, "--batch", low=1, high=MAX_POPULATION)
     seed = validate.seed(seed, "--seed")
-    threads = validate.integer(threads, "--threads", low=1, high=MAX_THREADS)
+    threads = validate.threads(threads, "--threads")
     if steps_per_candidate is not None:
         steps_per_candidate = validate.integer(steps_per_candidate, "--steps", low=1, high=MAX_TRAIN_STEPS)
     changes = _parse_overrides(overrides)
@@ -290,7 +291,38 @@ def resolve_tune(
         nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step, judged_on
     )
     _check_out(folder, option, url, plan.identity())
+    _check_store(plan)
     return plan
+
+
+def _check_store(plan: TunePlan) -> None:
+    """The agents the study stored must be in ``plan.store``: ``best.json`` and ``best-run/`` name the
+    tune's store, and a tune resumed with another would point them to a store without its agents."""
+    from bench.tune_study import stored_agents
+    from controllers.td3.store import parse_label
+
+    missing = []
+    for number, label, agent in stored_agents(plan.storage):
+        key = parse_label(plan.plant.name, label)
+        if not plan.store.holds(key, agent):  # another agent under that label raises
+            state = "damaged" if plan.store.directory(key).exists() else "missing"
+            missing.append(f"{label} (trial {number}, {state})")
+    if not missing:
+        return
+    shown = ", ".join(missing[:3]) + (f" and {len(missing) - 3} more" if len(missing) > 3 else "")
+    raise ConfigError(
+        f"the model store {plan.store.root} does not hold the agents this tune stored: {shown}; resume "
+        f"it with the --store that holds them{_recorded_store(plan.out)}, or give another --out"
+    )
+
+
+def _recorded_store(out: Path) -> str:
+    """Where ``best.json`` in ``out`` says the tune's agents are, as a parenthesis ("" if it cannot say)."""
+    try:
+        best = stored.read_json(out / BEST_FILE, what="best candidate")
+    except ConfigError:
+        return ""
+    return f" ({BEST_FILE} says {best.get('store') or 'the default model store'})"
 
 
 @dataclass(frozen=True)
@@ -419,26 +451,30 @@ def run_tune(
     from bench.tune_study import held_study, quiet_optuna
 
     quiet_optuna()
-    created = not plan.out.exists()
-    make_directories(plan.out)
+    where = executor if executor is not None else TuneExecutor()
     start = time.perf_counter()
-    with directory_lock(plan.out), contextlib.ExitStack() as held:
-        try:
-            study, lease = held.enter_context(
-                held_study(plan.storage, plan.out, plan.identity(), plan.template.seed)
-            )
-        except ConfigError:
-            if created:
-                shutil.rmtree(plan.out, ignore_errors=True)
-            raise
-        if not (plan.out / TUNE_FILE).exists():
-            record = {"identity": plan.identity(), "storage": plan.storage_option}
-            write_json(plan.out / TUNE_FILE, record)
-        from bench.tune_loop import run_batches
+    # Ray is connected to (or started) before anything is written: an address that does not answer
+    # leaves the output folder as it was
+    with where.session(plan.template.threads):
+        created = not plan.out.exists()
+        make_directories(plan.out)
+        with directory_lock(plan.out), contextlib.ExitStack() as held:
+            try:
+                study, lease = held.enter_context(
+                    held_study(plan.storage, plan.out, plan.identity(), plan.template.seed)
+                )
+            except ConfigError:
+                if created:
+                    shutil.rmtree(plan.out, ignore_errors=True)
+                raise
+            if not (plan.out / TUNE_FILE).exists():
+                record = {"identity": plan.identity(), "storage": plan.storage_option}
+                write_json(plan.out / TUNE_FILE, record)
+            from bench.tune_loop import run_batches
 
-        work = run_batches(plan, study, lease, progress=progress, command=command, executor=executor)
-        trials, best = write_outputs(plan, study)
-        finish(plan, study, best)
+            work = run_batches(plan, study, lease, progress=progress, command=command, executor=where)
+            trials, best = write_outputs(plan, study)
+            finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds
     rate = work.agent_steps / training if training > 0 else math.nan
     return TuneResult(plan.out, trials, best, work.candidates, seconds, training, rate)

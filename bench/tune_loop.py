@@ -20,7 +20,7 @@ from tqdm import tqdm
 from bench.harness import simulate
 from bench.metrics import evaluate
 from bench.training import store_agent
-from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
+from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan, write_outputs
 from bench.tune_study import abandon, set_constraints, violation
 from common.signals import shielded
 from controllers.td3.store import key_of
@@ -291,7 +291,9 @@ def tell_batch(
     told: set[int],
 ) -> None:
     """Store a new best, record and tell every trial of a trained batch (adding each to ``told``), the
-    lease renewed first (:meth:`~bench.tune_lease.StudyLease.require`)."""
+    lease renewed first (:meth:`~bench.tune_lease.StudyLease.require`), then rewrite ``trials.csv``
+    and ``best.json`` (:func:`bench.tune.write_outputs`, atomically), so that an interrupted tune
+    leaves the outputs of every batch it told."""
     lease.require()
     _store_new_best(plan, study, trials, batch.agents, batch.results, command)
     for trial, agent, result in zip(trials, batch.agents, batch.results, strict=True):
@@ -299,6 +301,7 @@ def tell_batch(
         study.tell(trial, result.value)
         told.add(trial.number)
         bar.told(result)
+    write_outputs(plan, study)
 
 
 def abandon_untold(

@@ -44,7 +44,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.tune_storage import open_storage, shown, storage_errors
+from bench.tune_storage import open_storage, shown, sqlite_path, storage_errors
 from common.errors import ConfigError
 from controllers.td3.identity import differences, listed, show
 
@@ -262,6 +262,28 @@ def trial_count(storage: optuna.storages.RDBStorage) -> int:
     except KeyError:
         return 0
     return len(storage.get_all_trials(study_id, deepcopy=False))
+
+
+def stored_agents(url: str) -> list[tuple[int, str, dict[str, Any]]]:
+    """The agents the tune's study in the storage at ``url`` put in its model store: ``(trial number,
+    label, configuration)`` of each completed trial that records a label (the candidates that were the
+    best when their batch ended). Empty where there is no study; a SQLite file that does not exist is
+    not created."""
+    from optuna.trial import TrialState
+
+    path = sqlite_path(url)
+    if path is not None and not path.is_file():
+        return []
+    with storage_errors(url):
+        storage = open_storage(url)
+        try:
+            study_id = storage.get_study_id_from_name(STUDY_NAME)
+        except KeyError:
+            return []
+        trials = storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE,))
+    return [
+        (t.number, t.user_attrs["label"], t.user_attrs["agent"]) for t in trials if "label" in t.user_attrs
+    ]
 
 
 def quiet_optuna() -> None:
