@@ -36,6 +36,7 @@ from controllers import Specification, get_controller, list_controllers
 from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
+from scenarios.episodes import check_fixed_truth
 
 PLANT_STEPS: Mapping[str, int] = types.MappingProxyType(
     {"first_order": 200, "second_order": 400, "pendulum": 200}
@@ -199,12 +200,24 @@ def setting_owner(key: str, controllers: Iterable[str]) -> tuple[str, str]:
     return head, tail
 
 
-def split_assignment(assignment: str) -> tuple[str, str]:
-    """``"key=value"`` -> ``("key", "value")``; the key stripped, the value as given."""
-    key, sep, value = assignment.partition("=")
-    if not sep or not key.strip():
-        raise ConfigError(f"--set takes key=value, got {assignment!r}")
-    return validate.text(key, "--set key"), value
+def split_assignments(assignments: Sequence[str], option: str = "--set") -> list[tuple[str, str]]:
+    """``["key=value", ...]`` -> ``[("key", "value"), ...]``: the keys stripped, the values as given.
+
+    The one reader of repeatable ``key=value`` options (``--set``, ``--truth``): a key given twice is
+    refused, since taking one of the two values would silently drop the other.
+    """
+    pairs: dict[str, tuple[str, str]] = {}
+    for assignment in assignments:
+        key, sep, value = assignment.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"{option} takes key=value, got {assignment!r}")
+        key = validate.text(key, f"{option} key")
+        if key in pairs:
+            raise ConfigError(
+                f"{option} gives {key} twice ({pairs[key][1]!r} and {assignment!r}); give each key once"
+            )
+        pairs[key] = (value, assignment)
+    return [(key, value) for key, (value, _) in pairs.items()]
 
 
 def parse_plant_override(name: str, value: str, key: str) -> Any:
@@ -229,14 +242,16 @@ def _settings_override(current: Any, field_name: str, value: str, key: str) -> A
 def parse_truth(assignments: Sequence[str], nominal: Plant) -> dict[str, float]:
     """``["plant.zeta=0.3"]`` (``--truth``) -> ``{"zeta": 0.3}``: named parameters of the plant."""
     truth: dict[str, float] = {}
+    valid = ", ".join(f"plant.{p}" for p in nominal.params) or "none (the plant has no parameters)"
     for assignment in assignments:
-        key, sep, value = assignment.partition("=")
-        name = key.strip().removeprefix("plant.")
-        if not sep or not key.strip().startswith("plant.") or name not in nominal.params:
-            valid = ", ".join(f"plant.{p}" for p in nominal.params) or "none (the plant has no parameters)"
+        if not assignment.strip().startswith("plant.") or "=" not in assignment:
             raise ConfigError(f"--truth takes plant.<parameter>=value, got {assignment!r}; valid: {valid}")
-        truth[name] = validate.number(value, f"--truth {key.strip()}")
-    return truth
+    for key, value in split_assignments(assignments, "--truth"):
+        name = key.removeprefix("plant.")
+        if name not in nominal.params:
+            raise ConfigError(f"--truth takes plant.<parameter>=value, got {key}={value}; valid: {valid}")
+        truth[name] = validate.number(value, f"--truth {key}")
+    return check_fixed_truth(nominal, truth, "--truth")
 
 
 def _episode_fields(
@@ -289,8 +304,7 @@ def resolve(
             settings["td3"] = dataclasses.replace(settings["td3"], preset=preset)
     run: dict[str, Any] = {"K": K, "seed": None, "threads": 1}
     plant_overrides: dict[str, Any] = {}
-    for assignment in overrides:
-        key, value = split_assignment(assignment)
+    for key, value in split_assignments(overrides):
         head, tail = setting_owner(key, settings)
         if key in _RUN_KEYS:
             run[key] = _RUN_KEYS[key](value, key)

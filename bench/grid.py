@@ -33,6 +33,7 @@ from common.limits import MAX_GRID
 from common.signals import worker_pool
 from controllers import Controller
 from plants import Plant
+from scenarios.episodes import check_fixed_truth
 
 PREFIX = "plant."
 """The grid varies a plant parameter, named as ``--set`` names it: ``plant.<parameter>``."""
@@ -59,8 +60,9 @@ def parse_vary(text: object, plant: Plant, key: str = "--vary") -> Vary:
 
     Parameters
     ----------
-    text : str
-        ``plant.<parameter>=<lo>:<hi>:<n>``.
+    text : str or sequence of str
+        ``plant.<parameter>=<lo>:<hi>:<n>``, or every value of a repeated option (exactly one is
+        taken: a second one is refused, not dropped).
     plant : Plant
         The nominal plant: the parameter must be one of its named parameters.
     key : str
@@ -73,6 +75,11 @@ def parse_vary(text: object, plant: Plant, key: str = "--vary") -> Vary:
         finite or not ``lo < hi``, or ``n`` outside ``[2, MAX_VALUES]``.
     """
     form = f"{key} takes {PREFIX}<parameter>=<lo>:<hi>:<n>, e.g. {PREFIX}zeta=0.1:1.0:10"
+    if isinstance(text, list | tuple):  # the option as given, every time (argparse's "append")
+        if len(text) != 1:
+            given = ", ".join(map(str, text)) or "none"
+            raise ConfigError(f"{key} is given {len(text)} times ({given}); a grid varies one parameter once")
+        text = text[0]
     name, sep, grid = validate.text(text, key).partition("=")
     name = name.strip()
     if not sep or not name.startswith(PREFIX):
@@ -92,6 +99,8 @@ def parse_vary(text: object, plant: Plant, key: str = "--vary") -> Vary:
     values = np.linspace(lo, hi, n)
     if not np.all(np.diff(values) > 0):  # lo and hi a few ulps apart: not n distinct values
         raise ConfigError(f"{key}: {lo!r}:{hi!r} is too narrow for {n} distinct values")
+    for value in values:  # each value on its own, before a scenario's draw is blamed for it
+        check_fixed_truth(plant, {parameter: float(value)}, f"{key} {name}={grid.strip()}: the value")
     return Vary(parameter, tuple(float(v) for v in values))
 
 

@@ -91,6 +91,7 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     )
     robust.add_argument(
         "--vary",
+        action="append",
         default=None,
         metavar="plant.PARAM=LO:HI:N",
         help="robustness grid: N values of a parameter of the simulated plant only, e.g. plant.zeta=0.1:1:10",

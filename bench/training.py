@@ -17,7 +17,7 @@ from bench.config import (
     default_k,
     parse_plant_override,
     parse_value,
-    split_assignment,
+    split_assignments,
 )
 from bench.scenario import load_scenario
 from common import validate
@@ -102,13 +102,14 @@ def parse_changes(
     """
     changes = TrainingChanges()
     hints = typing.get_type_hints(TD3Hyperparameters)
-    for assignment in overrides:
-        key, value = split_assignment(assignment)
+    for key, value in split_assignments(overrides):
         head, _, tail = key.partition(".")
         weight = tail if head == "reward" else key
         if head == "plant" and tail:
             changes.plant[tail] = parse_plant_override(tail, value, key)
         elif weight in REWARD_KEYS and (head == "reward" or not tail):
+            if weight in changes.reward:  # K and reward.K name one weight
+                raise ConfigError(f"--set gives the reward weight {weight} twice; give it once")
             changes.reward[weight] = validate.number(value, key, low=0, low_open=weight == "K")
         elif head == "episode" and tail in episode_keys:
             changes.episode[tail] = _EPISODE_VALUES[tail](value, key)

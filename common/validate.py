@@ -10,11 +10,19 @@ returns the typed value or raises :class:`~common.errors.ConfigError`.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 
 from common.errors import ConfigError
 from common.limits import MAX_LIST, MAX_SEED, MAX_TEXT, MAX_VECTOR
+
+_DECIMAL = re.compile(r"[+-]?(?:[0-9]+(?:\.[0-9]*)?|\.[0-9]+)(?:[eE][+-]?[0-9]+)?", re.ASCII)
+"""A plain decimal literal: ASCII digits, an optional point and exponent. Python's ``float`` and ``int``
+also read ``1_0`` (as 10) and digits of other scripts (an Arabic-Indic one as 1): a value typed by a
+person means what it shows, so those are refused."""
+_INTEGER = re.compile(r"[+-]?[0-9]+", re.ASCII)
+"""A plain integer literal: ASCII digits only."""
 
 
 def _show(value: object) -> str:
@@ -59,10 +67,11 @@ def number(
 ) -> float:
     """A finite float in the given range (``low_open``: ``> low`` instead of ``>=``).
 
-    Text is parsed with ``float``; booleans, NaN and infinities are refused.
+    Text must be a plain decimal literal (``2``, ``-0.5``, ``1e-3``: ASCII digits, no ``_``);
+    booleans, NaN and infinities are refused.
     """
     expected = f"{key} must be a finite number{_range_text(low, high, low_open, high_open, unit)}"
-    if isinstance(value, bool):
+    if isinstance(value, bool) or (isinstance(value, str) and not _DECIMAL.fullmatch(value.strip())):
         raise ConfigError(f"{expected}, got {_show(value)}")
     try:
         parsed = float(value.strip() if isinstance(value, str) else value)  # type: ignore[arg-type]
@@ -76,7 +85,8 @@ def number(
 def integer(
     value: object, key: str, *, low: int | None = None, high: int | None = None, unit: str = ""
 ) -> int:
-    """An integer in ``[low, high]``; text must spell an integer (``"3"``, not ``"3.0"`` or ``"1e3"``)."""
+    """An integer in ``[low, high]``; text must spell an integer in ASCII digits (``"3"``, not ``"3.0"``,
+    ``"1e3"`` or ``"1_000"``)."""
     expected = f"{key} must be an integer{_range_text(low, high, False, False, unit)}"
     if isinstance(value, bool):
         raise ConfigError(f"{expected}, got {_show(value)}")
@@ -84,11 +94,8 @@ def integer(
         parsed = value
     elif isinstance(value, float) and value.is_integer():
         parsed = int(value)
-    elif isinstance(value, str) and len(value) <= 100:
-        try:
-            parsed = int(value.strip())
-        except ValueError:
-            raise ConfigError(f"{expected}, got {_show(value)}") from None
+    elif isinstance(value, str) and len(value) <= 100 and _INTEGER.fullmatch(value.strip()):
+        parsed = int(value.strip())
     else:
         raise ConfigError(f"{expected}, got {_show(value)}")
     if not _in_range(parsed, low, high, False, False):

@@ -31,7 +31,15 @@ from scenarios.disturbances import Disturbances
 if TYPE_CHECKING:
     from scenarios.model import Box, LoadDisturbance, ParameterChange, Scenario
 
-__all__ = ["COMPONENTS", "EVALUATION", "TRAINING", "Episode", "draw_episodes", "episode_generators"]
+__all__ = [
+    "COMPONENTS",
+    "EVALUATION",
+    "TRAINING",
+    "Episode",
+    "check_fixed_truth",
+    "draw_episodes",
+    "episode_generators",
+]
 
 COMPONENTS = ("truth", "initial", "reference", "noise", "load", "process")
 """The parts of an episode with their own generator, in the order they are spawned."""
@@ -159,6 +167,25 @@ def _truth_overrides(overrides: Mapping[str, float], nominal: Plant) -> dict[str
     return {name: validate.number(value, f"parameter {name}") for name, value in overrides.items()}
 
 
+def check_fixed_truth(nominal: Plant, values: Mapping[str, float], option: str) -> dict[str, float]:
+    """``values`` (parameters of the truth fixed by ``option``: ``--truth``, a ``--vary`` value), if
+    the plant takes them on their own; else the error names the option and the value.
+
+    Raises
+    ------
+    ConfigError
+        If the nominal plant with ``values`` is refused (a mass of 0, a negative time constant).
+    """
+    if not values:
+        return dict(values)
+    try:
+        nominal.with_params(**values)
+    except ConfigError as exc:
+        given = ", ".join(f"plant.{name}={value:g}" for name, value in values.items())
+        raise ConfigError(f"{option} {given}: plant {nominal.name!r} refuses it ({exc})") from None
+    return dict(values)
+
+
 def _read_only(array: np.ndarray) -> np.ndarray:
     array.flags.writeable = False
     return array
@@ -272,6 +299,13 @@ class _Drawer:
         nominal = self.nominal.params
         flipped = [n for n, v in values.items() if v == 0 or np.sign(v) != np.sign(nominal[n])]
         culprits = flipped or list(values)
+        fixed = [n for n in culprits if n in self.overrides]
+        if fixed:  # a value the caller fixed (--truth, a --vary value), not the scenario's draw
+            given = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in fixed)
+            return (
+                f"the truth fixed at {given} (a --vary or --truth value) is refused by plant "
+                f"{self.nominal.name!r} in episode {index} (seed {self.seed}) of {self.where} ({exc})"
+            )
         drawn = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in culprits)
         return (
             f"{self.where}: episode {index} (seed {self.seed}) draws {drawn}, which plant "

@@ -56,6 +56,15 @@ def test_number_refuses_with_key_value_and_range(value, kwargs, message):
     assert str(info.value) == message
 
 
+@pytest.mark.parametrize("text", ["1_0", "\u0661", "\u0663.5", "1e1_0", "0x10", "\uff11", "1 0"])
+def test_number_and_integer_read_plain_ascii_decimal_literals_only(text):
+    # float() and int() read 1_0 as 10 and an Arabic-Indic one as 1: a typed value means what it shows.
+    with pytest.raises(ConfigError, match="must be a finite number"):
+        validate.number(text, "x")
+    with pytest.raises(ConfigError, match="must be an integer"):
+        validate.integer(text, "n")
+
+
 def test_a_long_bad_value_is_shortened_in_the_message():
     with pytest.raises(ConfigError) as info:
         validate.number("9" * 5000 + "x", "plant.a")
@@ -384,3 +393,63 @@ def test_a_population_whose_replay_would_not_fit_is_refused_before_allocating():
     hyper = TD3Hyperparameters(buffer_size=MAX_REPLAY // 10)
     with pytest.raises(ConfigError, match=r"11 agents trained together with buffer_size 10000000"):
         train_population(specs, hyper, total_steps=2000)
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (["--set", "K=2", "--set", "K=3"], "--set gives K twice ('K=2' and 'K=3'); give each key once"),
+        (["--truth", "plant.a=1", "--truth", "plant.a=2"], "--truth gives plant.a twice"),
+        (["--set", "lqr.R=1", "--set", " lqr.R =2"], "--set gives lqr.R twice"),
+    ],
+)
+def test_a_key_given_twice_is_refused_not_overwritten(tmp_path, capsys, command, message):
+    out = tmp_path / "run"
+    args = ["run", "--plant", "first_order", "--controllers", "lqr", *command, "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not out.exists()
+
+
+def test_a_training_reward_weight_given_twice_is_refused_under_either_name():
+    from bench.training import parse_changes
+
+    with pytest.raises(ConfigError, match="--set gives K twice"):
+        parse_changes(["K=2", "K=3"])
+    with pytest.raises(ConfigError, match="the reward weight lambda1 twice"):
+        parse_changes(["lambda1=1", "reward.lambda1=2"])
+
+
+def test_a_repeated_vary_is_refused(tmp_path, capsys):
+    out = tmp_path / "robust"
+    args = ["robust", "--plant", "first_order", "--controllers", "lqr", "--scenario", "nominal"]
+    args += ["--vary", "plant.a=0.5:1:2", "--vary", "plant.a=1:2:2", "--out", str(out), "--no-progress"]
+    assert main(args) == 2
+    assert "--vary is given 2 times" in capsys.readouterr().err
+    assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    ("command", "message"),
+    [
+        (["--vary", "plant.m=-1:1:3"], "--vary plant.m=-1:1:3: the value plant.m=0: plant 'pendulum'"),
+        (["--vary", "plant.m=0:1:2"], "--vary plant.m=0:1:2: the value plant.m=0"),
+    ],
+)
+def test_a_vary_value_the_plant_refuses_is_named_not_the_scenario(tmp_path, capsys, command, message):
+    out = tmp_path / "robust"
+    args = ["robust", "--plant", "pendulum", "--controllers", "lqr", "--scenario", "mismatch", *command]
+    assert main([*args, "--episodes", "1", "--out", str(out), "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert message in err and "narrow the spread" not in err and "mismatch.toml" not in err
+    assert not out.exists()
+
+
+def test_a_truth_value_the_plant_refuses_is_named(tmp_path, capsys):
+    out = tmp_path / "run"
+    args = ["run", "--plant", "pendulum", "--controllers", "lqr", "--truth", "plant.m=0", "--out", str(out)]
+    assert main([*args, "--no-progress"]) == 2
+    err = capsys.readouterr().err
+    assert "--truth plant.m=0: plant 'pendulum' refuses it" in err and "nominal.toml" not in err
+    assert not out.exists()
