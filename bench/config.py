@@ -37,6 +37,7 @@ from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
 from scenarios.episodes import check_fixed_truth
+from scenarios.library import identified
 
 PLANT_STEPS: Mapping[str, int] = types.MappingProxyType(
     {"first_order": 200, "second_order": 400, "pendulum": 200}
@@ -86,7 +87,9 @@ class RunConfig:
     settings: Mapping[str, Any] = field(default_factory=dict)
     """Settings dataclass per controller name."""
     scenario: Scenario = field(default_factory=lambda: load_scenario("nominal"))
-    """The scenario whose episode runs, resolved for the plant; the library's ``nominal`` by default."""
+    """The scenario whose episode runs, resolved for the plant and named by its identity
+    (:func:`scenarios.library.identified`: a user's file named like a library scenario but with other
+    content is ``<name>-<digest>``); the library's ``nominal`` by default."""
     episode: int = 0
     """The index of the episode that runs (``--episode``)."""
     truth: Mapping[str, float] = field(default_factory=dict)
@@ -265,7 +268,7 @@ def _episode_fields(
             raise ConfigError(f"--seed {chosen} and --set seed={run_seed} disagree; give the seed once")
     return {
         "seed": chosen,
-        "scenario": load_scenario(validate.text(scenario, "--scenario")).for_plant(nominal.name),
+        "scenario": identified(load_scenario(validate.text(scenario, "--scenario")), nominal.name),
         "episode": validate.integer(episode, "--episode", low=0, high=MAX_SEED),
         "truth": parse_truth(truth, nominal),
     }

@@ -3,22 +3,23 @@
 A scenario is data (:mod:`scenarios.model`: its file format, every key, is documented there) and
 draws its episodes through :func:`scenarios.episodes.draw_episodes`; both live below
 ``controllers`` so that training under a scenario uses the same definitions as evaluation. This
-module adds what only the bench needs: the library of named scenarios (:func:`list_scenarios`,
-:func:`describe_scenarios`) and :func:`load_scenario` (a name or a path). The data model and the
+module adds what only the bench needs: the list of named scenarios (:func:`list_scenarios`,
+:func:`describe_scenarios`; the library itself and what identifies a scenario are
+:mod:`scenarios.library`) and :func:`load_scenario` (a name or a path). The data model and the
 episode draws are re-exported here, so ``from bench.scenario import Scenario, draw_episodes`` keeps
 working.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import tomllib
-from importlib import resources
 from pathlib import Path
-from typing import Any
 
 from common import validate
 from common.errors import ConfigError, PathError
 from scenarios.episodes import Episode, draw_episodes
+from scenarios.library import library_names, library_scenario
 from scenarios.model import (
     ALL_PARAMETERS,
     DEFAULT_MIN_STEP,
@@ -57,14 +58,9 @@ __all__ = [
 ]
 
 
-def _library() -> dict[str, Any]:
-    folder = resources.files("bench") / "scenarios"
-    return {entry.name[: -len(".toml")]: entry for entry in folder.iterdir() if entry.name.endswith(".toml")}
-
-
 def list_scenarios() -> list[str]:
     """Names of the library's scenarios, sorted."""
-    return sorted(_library())
+    return library_names()
 
 
 def describe_scenarios() -> dict[str, str]:
@@ -87,15 +83,14 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         Unknown name (the message lists the valid ones), unreadable file (:class:`PathError`),
         malformed TOML, or a key or value the schema refuses (named with the file).
     """
-    library = _library()
     text_value = str(name_or_path)
-    if not isinstance(name_or_path, Path) and text_value in library:
-        entry = library[text_value]
-        return _parse_text(entry.read_text(encoding="utf-8"), f"bench/scenarios/{entry.name}", text_value)
+    shipped = None if isinstance(name_or_path, Path) else library_scenario(text_value)
+    if shipped is not None:
+        return shipped
     path = validate.path(name_or_path, "scenario")
     if not (isinstance(name_or_path, Path) or path.suffix == ".toml" or len(path.parts) > 1):
         raise ConfigError(
-            f"unknown scenario {text_value!r}; valid: {', '.join(sorted(library))}, or a path to a .toml file"
+            f"unknown scenario {text_value!r}; valid: {', '.join(library_names())}, or a path to a .toml file"
         )
     try:
         content = path.read_text(encoding="utf-8")
@@ -111,4 +106,10 @@ def _parse_text(content: str, source: str, default_name: str) -> Scenario:
         data = tomllib.loads(content)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario file {source} is not valid TOML: {exc}") from None
-    return parse_scenario(data, source=source, default_name=default_name)
+    scenario = parse_scenario(data, source=source, default_name=default_name)
+    # Every command reads the scenario back from this form later (an agent's configuration, a tune's
+    # plan, a Ray worker): checked here, once, before any work, so that none fails half-way.
+    stored = {key: value for key, value in scenario.to_dict().items() if key != "source"}
+    if parse_scenario(stored, source=source) != dataclasses.replace(scenario, source=source):
+        raise ConfigError(f"scenario file {source}: does not read back from its stored form")
+    return scenario

@@ -78,8 +78,9 @@ class TuneScenario:
     arg: str
     """The scenario as the user named it (a library name or a ``.toml`` path): the commands use it."""
     data: Mapping[str, Any]
-    """:meth:`scenarios.model.Scenario.to_dict` of the scenario resolved for the plant, without its
-    ``source`` (a file's place is not its content)."""
+    """:meth:`scenarios.model.Scenario.to_dict` of the scenario resolved for the plant and named by its
+    identity (:func:`scenarios.library.identified`), without its ``source`` (a file's place is not its
+    content)."""
     episodes: int
     fraction: float
 
@@ -118,13 +119,14 @@ def resolve_scenario(
 
     from bench.grid import draw_grid
     from bench.scenario import load_scenario
+    from scenarios.library import identified
 
     if scenario is None:
         if episodes is not None or fraction is not None:
             raise ConfigError("--episodes and --fraction apply to a tune with --scenario; give --scenario S")
         return None
     arg = validate.text(scenario, "--scenario")
-    resolved = load_scenario(arg).for_plant(plant.name)
+    resolved = identified(load_scenario(arg), plant.name)  # a user's "combined" is not the library's
     data = resolved.to_dict()
     data.pop("source")
     count = validate.integer(

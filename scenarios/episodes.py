@@ -206,9 +206,9 @@ class _Drawer:
         self.nominal, self.steps, self.seed, self.overrides = nominal, steps, seed, overrides
         self.stream = stream
         self.plan = scenario.for_plant(nominal.name)
-        given = scenario.plants[nominal.name].given if nominal.name in scenario.plants else frozenset()
-        # A key in messages says where it was set: in the section itself or in the plant's override.
-        self.keys = {name: f"plants.{nominal.name}.{name}" if name in given else name for name in COMPONENTS}
+        # A key in messages says where it was set: in the section itself or in the plant's override
+        # (also where the scenario was resolved for the plant before it came here).
+        self.keys = {name: self.plan.key(name) for name in COMPONENTS}
         self.where = f"scenario file {scenario.source}" if scenario.source else f"scenario {scenario.name!r}"
         self.feasible: set[tuple[float, ...]] = set()
         try:

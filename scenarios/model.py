@@ -244,15 +244,25 @@ class Scenario:
     """Per-plant overrides by plant name."""
     source: str = ""
     """The file the scenario was read from (named in error messages), or ``""``."""
+    keys: Mapping[str, str] = field(default_factory=dict, compare=False, repr=False)
+    """Where a section of a scenario resolved for a plant was set, by section name, for messages:
+    ``plants.<plant>.<section>`` for one its override replaced (:meth:`for_plant`); a section not
+    listed was set by its own name. Not part of the content."""
 
     def for_plant(self, plant_name: str) -> Scenario:
         """The scenario as it applies to ``plant_name``: its override's sections in place, no
-        overrides left."""
+        overrides left (:attr:`keys` says which came from the override)."""
         override = self.plants.get(plant_name)
         changes: dict[str, Any] = {"plants": MappingProxyType({})}
         if override is not None:
             changes.update({name: getattr(override, name) for name in override.given})
+            keys = dict(self.keys) | {name: f"plants.{plant_name}.{name}" for name in override.given}
+            changes["keys"] = MappingProxyType(keys)
         return dataclasses.replace(self, **changes)
+
+    def key(self, section: str) -> str:
+        """The full key of ``section`` in the file (``reference`` or ``plants.pendulum.reference``)."""
+        return self.keys.get(section, section)
 
     @property
     def randomised(self) -> bool:
@@ -310,7 +320,9 @@ _OVERRIDE_KEYS = (*SECTIONS, "min_step")
 def _scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
     data = _table(data, "the top level", _TOP_KEYS)
     name = validate.text(data.get("name", default_name), "name")
-    description = validate.text(data["description"], "description") if "description" in data else ""
+    # "" is to_dict()'s form of a file without one: every key of a file is optional.
+    raw = data.get("description", "")
+    description = "" if raw == "" else validate.text(raw, "description")
     parts = _sections(data, "")
     plants = _table(data.get("plants", {}), "plants", None)
     overrides = {plant: _override(table, plant) for plant, table in plants.items()}
@@ -428,7 +440,7 @@ def _load(value: Any, key: str) -> LoadDisturbance:
     kind = validate.choice(table["kind"], f"{key}.kind", LOAD_KINDS)
     size = _vector(table["size"], f"{key}.size", low=0 if kind == "white" else None)
     relative = validate.boolean(table.get("relative", True), f"{key}.relative")
-    if kind == "white" and "time" in table:
+    if kind == "white" and "time" in table and table["time"] != 0:  # 0: to_dict()'s form of no time
         raise ConfigError(f"{key}.time applies to a step or impulse load, not to white noise")
     time = validate.number(table.get("time", 0.0), f"{key}.time", low=0, unit="s")
     return LoadDisturbance(kind=kind, size=size, relative=relative, time=time)

@@ -358,7 +358,7 @@ def test_a_missing_file_names_the_path(tmp_path):
             "[plants.pendulum]\nnoise = { std = -1 }\n",
             r"plants\.pendulum\.noise\.std must be a finite number >= 0",
         ),
-        ('description = ""\n', r"description must be non-empty text"),
+        ('description = " "\n', r"description must be non-empty text"),
     ],
 )
 def test_a_bad_file_names_the_file_the_key_and_what_is_valid(tmp_path, text, message):

@@ -37,6 +37,7 @@ from controllers.td3.presets import Preset, get_preset, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
 from plants import Plant, make_plant
 from scenarios.episodes import TRAINING, Episode, draw_episodes
+from scenarios.library import scenario_identity
 from scenarios.model import Scenario, parse_scenario
 
 DEFAULT_TOTAL_STEPS = 150_000
@@ -57,6 +58,18 @@ DEFAULTS_DOC = (
 """The defaults of :func:`default_config`, in words (``bench train --help`` and the README)."""
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
 """A design name (the first part of a label): a folder name, 1 to 64 characters."""
+
+
+def scenario_label(scenario: Mapping[str, Any] | None, plant_name: str) -> str | None:
+    """How an agent's training scenario (:attr:`AgentConfig.scenario`, or the ``agent.scenario`` of its
+    metadata) is named in labels and reports: its identity (:func:`scenarios.library.scenario_identity`,
+    on ``plant_name``), so that a user's scenario is never named as the library's; ``None`` for the
+    nominal plant."""
+    if scenario is None:
+        return None
+    data = {key: value for key, value in scenario.items() if key != "source"}
+    parsed = parse_scenario(data, source="(the agent's training scenario)")
+    return str(scenario_identity(parsed, plant_name))
 
 
 def scenario_field(scenario: Scenario, plant_name: str) -> dict[str, Any] | None:
@@ -445,9 +458,9 @@ def design_name(config: AgentConfig, *, label: str | None = None, preset: str | 
     design is the preset's, or ``k<K>-<first 8 hex digits of the design hash>``, followed by
     ``+<scenario>`` for an agent trained under a scenario (``table1-1+mismatch``; the hash is then the
     nominal design's, so the pair reads as one design), so that it never shares a name with the
-    nominal agent of the same design. Two scenarios of one name but other contents would share a
-    label: the store refuses the second (:meth:`~controllers.td3.store.ModelStore.holds`), give it
-    a ``label``.
+    nominal agent of the same design. The scenario is named by its identity
+    (:func:`scenarios.library.scenario_identity`): a user's scenario named ``combined`` whose content
+    is not the library's gets ``+combined-<digest>``, never the library scenario's folder.
 
     Raises
     ------
@@ -460,9 +473,10 @@ def design_name(config: AgentConfig, *, label: str | None = None, preset: str | 
         name = preset
     else:  # the nominal design's name: the two agents of one design read as a pair
         name = f"k{config.K:g}-{dataclasses.replace(config, scenario=None).design_hash()[:8]}"
-    if config.scenario is None:
+    scenario = scenario_label(config.scenario, config.plant_name)
+    if scenario is None:
         return name
-    name = f"{name}+{config.scenario['name']}"
+    name = f"{name}+{scenario}"
     if not NAME_PATTERN.fullmatch(name):
         raise ConfigError(
             f"the design name {name!r} (with the training scenario's name) is not a valid label; give one "

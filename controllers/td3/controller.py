@@ -30,7 +30,7 @@ from torch.nn import functional
 
 from controllers.base import STATUS_OK, Specification
 from controllers.settings import TD3Settings
-from controllers.td3.agent import close, default_length, plant_identity
+from controllers.td3.agent import close, default_length, plant_identity, scenario_label
 from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.identity import differences, listed, plant_overrides
 from controllers.td3.presets import Preset, default_preset, get_preset
@@ -169,7 +169,7 @@ class TD3Controller:
             "config_hash": metadata.get("config_hash", metadata["agent_hash"]),
             "model_sha256": metadata["model_sha256"],
             "training_steps": metadata.get("steps"),
-            "training_scenario": None if agent.get("scenario") is None else agent["scenario"]["name"],
+            "training_scenario": scenario_label(agent.get("scenario"), plant.name),
         }
         self._plant = plant
         self._observer = ErrorObserver(plant, K)

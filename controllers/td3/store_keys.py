@@ -15,6 +15,7 @@ from controllers.settings import TD3_TRAINERS
 from controllers.td3.agent import AgentConfig, default_length
 from controllers.td3.identity import listed
 from plants import ConfigError
+from scenarios.library import library_names
 
 if TYPE_CHECKING:
     from controllers.td3.store import ModelStore
@@ -58,7 +59,7 @@ class ModelKey:
         from controllers.td3.presets import presets
 
         preset, _, scenario = self.name.partition("+")  # a design trained under a scenario: <name>+<scenario>
-        if preset not in presets():
+        if preset not in presets() or (scenario and scenario not in library_names()):  # a user's file
             return (
                 f"bench train --plant {self.plant} --label {self.name} --seed {self.seed} --trainer "
                 f"{self.trainer} with the --set options of its configuration (metadata.json, 'agent')"

@@ -1,0 +1,135 @@
+"""The library of named scenarios, and what identifies a scenario: its content, not its ``name``.
+
+The library is the TOML files of ``bench/scenarios/`` (package data of ``bench``, read here as data:
+no code of ``bench`` is imported, so the import order ``plants`` -> ``scenarios`` -> ``controllers``
+-> ``bench`` holds). A library name stands for that file's content. A user's file may carry any
+``name``, a library one included; what it does is its content, so every place that names a scenario
+(a store label ``<design>+<scenario>``, the ``scenario`` column and title of a robust folder, the name
+a report shows for an agent trained under it, a tune's scenario) names it by
+:func:`scenario_identity`: a library name where the content is that library scenario's; a library
+name on other content followed by the first 8 hex digits of the content's digest
+(``combined-1a2b3c4d``, never a library name); any other name as it is, since it stands for no
+shipped content (two user files of one such name and other contents are two designs, which a store
+folder refuses to mix).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import tomllib
+from dataclasses import dataclass
+from importlib import resources
+from typing import Any
+
+from common.errors import ConfigError
+from scenarios.model import Scenario, parse_scenario
+
+__all__ = [
+    "NOMINAL",
+    "ScenarioIdentity",
+    "identified",
+    "library_names",
+    "library_scenario",
+    "scenario_identity",
+]
+
+NOMINAL = "nominal"
+"""The library scenario without any difference from the design (the paper's test condition)."""
+DIGEST_DIGITS = 8
+"""Hex digits of the content digest in the identity of a scenario that is not the library's."""
+_NOT_CONTENT = ("name", "description", "source")
+"""Keys of :meth:`~scenarios.model.Scenario.to_dict` that say nothing about what a scenario does."""
+
+
+def _entries() -> dict[str, Any]:
+    folder = resources.files("bench") / "scenarios"
+    return {entry.name[: -len(".toml")]: entry for entry in folder.iterdir() if entry.name.endswith(".toml")}
+
+
+def library_names() -> list[str]:
+    """Names of the library's scenarios, sorted."""
+    return sorted(_entries())
+
+
+@functools.cache
+def library_scenario(name: str) -> Scenario | None:
+    """The library scenario ``name`` (parsed once), or ``None`` where the library has none of it."""
+    entry = _entries().get(name)
+    if entry is None:
+        return None
+    source = f"bench/scenarios/{entry.name}"
+    try:
+        data = tomllib.loads(entry.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"scenario file {source} is not valid TOML: {exc}") from None
+    return parse_scenario(data, source=source, default_name=name)
+
+
+def _content(scenario: Scenario, plant_name: str | None) -> dict[str, Any]:
+    resolved = scenario if plant_name is None else scenario.for_plant(plant_name)
+    data = resolved.to_dict()
+    return {key: value for key, value in data.items() if key not in _NOT_CONTENT}
+
+
+@dataclass(frozen=True)
+class ScenarioIdentity:
+    """What names a scenario wherever it is shown or stored (:func:`scenario_identity`)."""
+
+    name: str
+    """The scenario's own ``name``."""
+    digest: str
+    """SHA-256 (hex) of its content: every section, ``min_step`` and the overrides, not ``name``,
+    ``description`` or the file it was read from."""
+    library: bool
+    """Whether the content is that of the library scenario of the same name."""
+    library_name: bool
+    """Whether the library has a scenario of this name (with this content or not)."""
+
+    def __str__(self) -> str:
+        """The name, or ``<name>-<first 8 digits of the digest>`` for a library name on other content."""
+        if self.library_name and not self.library:
+            return f"{self.name}-{self.digest[:DIGEST_DIGITS]}"
+        return self.name
+
+    @property
+    def nominal(self) -> bool:
+        """Whether this is the library's ``nominal``: no difference from the design."""
+        return self.library and self.name == NOMINAL
+
+
+def scenario_identity(scenario: Scenario, plant_name: str | None = None) -> ScenarioIdentity:
+    """The identity of ``scenario``, compared with the library's scenario of its name.
+
+    Parameters
+    ----------
+    scenario : Scenario
+        A library or user scenario, or one already resolved for a plant (an agent's training
+        scenario, a run's scenario).
+    plant_name : str, optional
+        Compare the two as they apply to this plant (:meth:`~scenarios.model.Scenario.for_plant`):
+        a scenario resolved for a plant is the library's where it equals the library scenario
+        resolved for that plant. Without it, the whole content (every plant's overrides) is compared.
+
+    Returns
+    -------
+    ScenarioIdentity
+        ``library`` true only where the content equals the library scenario of that name; its text
+        is the name, with the digest added where the name is the library's and the content is not.
+    """
+    content = _content(scenario, plant_name)
+    text = json.dumps(content, sort_keys=True, separators=(",", ":"), allow_nan=True)
+    digest = hashlib.sha256(text.encode("utf-8")).hexdigest()
+    shipped = library_scenario(scenario.name)
+    same = shipped is not None and _content(shipped, plant_name) == content
+    return ScenarioIdentity(scenario.name, digest, same, shipped is not None)
+
+
+def identified(scenario: Scenario, plant_name: str) -> Scenario:
+    """``scenario`` resolved for the plant and named by its identity (:func:`scenario_identity`), so
+    that a run, a robust folder or a tune that reads its ``name`` never shows a user's scenario as the
+    library's."""
+    resolved = scenario.for_plant(plant_name)
+    return dataclasses.replace(resolved, name=str(scenario_identity(resolved, plant_name)))
