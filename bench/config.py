@@ -31,7 +31,7 @@ from typing import Any
 
 from bench.scenario import Scenario, load_scenario
 from common import validate
-from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS
+from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS, MIN_STEPS
 from controllers import Specification, get_controller, list_controllers
 from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
@@ -320,7 +320,9 @@ def resolve(
                 ["K", "seed", "threads", "plant.<field or parameter>", *(f"{n}.<field>" for n in names)]
             )
             raise ConfigError(f"unknown setting {key!r}; valid: {groups}")
-    steps = validate.integer(default_steps if steps is None else steps, "--steps", low=2, high=MAX_STEPS)
+    steps = validate.integer(
+        default_steps if steps is None else steps, "--steps", low=MIN_STEPS, high=MAX_STEPS
+    )
     spec = Specification(K=run["K"])
     config = RunConfig(plant, names, steps, spec, preset, 0, run["threads"], plant_overrides, settings)
     nominal = config.build_plant()  # validate the overrides now, before anything runs

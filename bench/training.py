@@ -21,7 +21,7 @@ from bench.config import (
 )
 from bench.scenario import load_scenario
 from common import validate
-from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_THREADS, MAX_TRAIN_STEPS
+from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS, MIN_STEPS
 from controllers.td3.agent import (
     DEFAULT_TOTAL_STEPS,
     AgentConfig,
@@ -79,7 +79,7 @@ class TrainingChanges:
 
 
 _EPISODE_VALUES: dict[str, typing.Callable[[str, str], Any]] = {
-    "steps": lambda value, key: validate.integer(value, key, low=2),
+    "steps": lambda value, key: validate.integer(value, key, low=MIN_STEPS, high=MAX_STEPS),
     "random_init": lambda value, key: parse_value(value, bool, key),
     "init_low": validate.numbers,
     "init_high": validate.numbers,

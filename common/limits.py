@@ -7,6 +7,10 @@ paper or the shipped defaults use; raise one here if a real study needs more.
 
 from __future__ import annotations
 
+MIN_STEPS = 2
+"""Fewest closed-loop samples of an episode (``bench run --steps``, ``--set episode.steps``, an
+agent's training episode): a response needs two samples to have a rise, a settling or an error to
+integrate, and a tune scores each candidate over its episode's length."""
 MAX_STEPS = 100_000
 """Closed-loop samples of one episode (``bench run --steps``): the trajectory arrays and
 ``trajectories.csv`` grow with it (the paper's longest episode is 1000)."""

@@ -311,9 +311,9 @@ def test_invalid_reward_weights_are_rejected(kwargs, match):
 @pytest.mark.parametrize(
     ("kwargs", "match"),
     [
-        ({"episode_steps": 0}, r"episode_steps must be an integer in \[1, 100000\]"),
-        ({"episode_steps": 2.5}, r"episode_steps must be an integer in \[1, 100000\]"),
-        ({"episode_steps": True}, r"episode_steps must be an integer in \[1, 100000\]"),
+        ({"episode_steps": 0}, r"episode_steps must be an integer in \[2, 100000\]"),
+        ({"episode_steps": 2.5}, r"episode_steps must be an integer in \[2, 100000\]"),
+        ({"episode_steps": True}, r"episode_steps must be an integer in \[2, 100000\]"),
         ({"random_init": "maybe"}, "random_init must be true or false"),
         ({"init_high": (1.0,)}, "only used with random_init=True"),
         ({"random_init": True, "init_low": (1.0,), "init_high": (0.0,)}, "init_low <= init_high"),

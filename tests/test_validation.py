@@ -275,7 +275,7 @@ def test_the_environment_validates_through_the_one_validator():
 
     with pytest.raises(ConfigError, match="reward weight K must be a finite number > 0"):
         RewardWeights(K="1e309")
-    with pytest.raises(ConfigError, match=r"episode_steps must be an integer in \[1, 100000\]"):
+    with pytest.raises(ConfigError, match=r"episode_steps must be an integer in \[2, 100000\]"):
         EnvSettings(episode_steps=10**9)
     env = ResponseShapingEnv("first_order")
     with pytest.raises(ConfigError, match="x0 must be a finite number, got nan"):
@@ -453,3 +453,16 @@ def test_a_truth_value_the_plant_refuses_is_named(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "--truth plant.m=0: plant 'pendulum' refuses it" in err and "nominal.toml" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize("value", ["0", "1", "100001"])
+@pytest.mark.parametrize("command", ["train", "tune"])
+def test_episode_steps_has_one_name_and_one_range(tmp_path, capsys, command, value):
+    args = [command, "--plant", "first_order", "--set", f"episode.steps={value}", "--steps", "3000"]
+    args += ["--store", str(tmp_path / "store")]
+    if command == "tune":
+        args += ["--spec", "SSE<=2", "--out", str(tmp_path / "tune")]
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"episode.steps must be an integer in [2, 100000], got '{value}'" in err
+    assert "episode_steps" not in err and not (tmp_path / "tune").exists()

@@ -30,7 +30,7 @@ import numpy as np
 from gymnasium import spaces
 
 from common import validate
-from common.limits import MAX_STEPS
+from common.limits import MAX_STEPS, MIN_STEPS
 from controllers.td3.observation import BatchErrorObserver, ErrorObserver, observation_space, scale_action
 from controllers.td3.reward import RewardWeights, StackedRewardWeights, batch_reward, reward
 from plants import ConfigError, Plant, make_plant
@@ -78,7 +78,7 @@ class EnvSettings:
     """Upper corner; ``None``: pi on angle states and 1.0 on the others (Pendulum-v1's reset range)."""
 
     def __post_init__(self) -> None:
-        steps = validate.integer(self.episode_steps, "episode_steps", low=1, high=MAX_STEPS)
+        steps = validate.integer(self.episode_steps, "episode_steps", low=MIN_STEPS, high=MAX_STEPS)
         object.__setattr__(self, "episode_steps", steps)
         random_init = bool(self.random_init) if isinstance(self.random_init, np.bool_) else self.random_init
         object.__setattr__(self, "random_init", validate.boolean(random_init, "random_init"))
