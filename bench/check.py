@@ -54,7 +54,7 @@ import numpy as np
 import pandas as pd
 
 from bench.metrics import Metrics
-from common import stored, validate
+from common import paths, stored, validate
 from plants import ConfigError
 
 KEY_COLUMNS = ("plant", "controller")
@@ -176,8 +176,7 @@ def read_tolerances(path: Path) -> dict[str, Tolerance]:
         If the file is missing or unreadable, names an unknown metric, or gives a negative or
         non-finite tolerance.
     """
-    if not path.is_file():
-        raise ConfigError(f"tolerances file {path} does not exist")
+    paths.require(path, "tolerances file", kind="file")
     data = stored.read_json(
         path, what="tolerances file", example='an object of metrics {"Tr": {"abs": 0.05}}'
     )
@@ -196,8 +195,7 @@ def table_path(where: Path) -> Path:
     """The metric table of a run directory (``where/metrics.csv``), or ``where`` if it is a file."""
     if where.is_file():
         return where
-    if not where.is_dir():
-        raise ConfigError(f"run directory {where} does not exist")
+    paths.require(where, "run folder (or its metrics.csv)", kind="folder")
     path = where / TABLE_NAME
     if not path.is_file():
         raise ConfigError(f"{where} holds no {TABLE_NAME}: expected a run directory written by `bench run`")
@@ -212,8 +210,7 @@ def load_table(path: Path, what: str = "table") -> pd.DataFrame:
     ConfigError
         If the file is missing, not a CSV table, or has no rows.
     """
-    if not path.is_file():
-        raise ConfigError(f"{what} {path} does not exist")
+    paths.require(path, what, kind="file")
     table = stored.read_csv(
         path, text=(*KEY_COLUMNS, *OPTIONAL_KEY_COLUMNS, *TEXT_COLUMNS), numeric=(), what=what
     )

@@ -44,12 +44,13 @@ def _check_parser(sub: argparse._SubParsersAction) -> None:
 
 def _report(args: argparse.Namespace) -> int:
     import reports
-    from plants import ConfigError
+    from common import paths
+    from common.errors import PathError
 
-    if not args.dir.is_dir():
-        raise ConfigError(
-            f"{args.dir} is not a directory; give a folder written by bench run, robust, tune or reproduce"
-        )
+    try:
+        paths.require(args.dir, "folder", kind="folder")
+    except PathError as exc:
+        raise PathError(f"{exc}; give a folder written by bench run, robust, tune or reproduce") from None
     if reports.is_reproduction(args.dir):
         written = reports.render_reproduction(args.dir, title=args.title)
     elif reports.is_robust(args.dir):

@@ -16,7 +16,7 @@ import dataclasses
 import tomllib
 from pathlib import Path
 
-from common import validate
+from common import paths, validate
 from common.errors import ConfigError, PathError
 from scenarios.episodes import Episode, draw_episodes
 from scenarios.library import library_names, library_scenario
@@ -92,6 +92,7 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise ConfigError(
             f"unknown scenario {text_value!r}; valid: {', '.join(library_names())}, or a path to a .toml file"
         )
+    paths.require(path, "scenario file", kind="file")
     try:
         content = path.read_text(encoding="utf-8")
     except OSError as exc:

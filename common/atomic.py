@@ -32,6 +32,7 @@ from pathlib import Path
 from types import TracebackType
 
 from common.errors import ConfigError, PathError
+from common.paths import describe, not_writable
 from common.signals import shielded
 
 _TEMPORARY = re.compile(r"^\..*\.tmp-(?P<pid>\d+)-[0-9a-f]{8}$")
@@ -88,8 +89,13 @@ def make_directories(path: Path) -> None:
     """``mkdir -p path``, with a :class:`PathError` that names the path if it cannot be done."""
     try:
         path.mkdir(parents=True, exist_ok=True)
-    except FileExistsError:
-        raise PathError(f"cannot create directory {path}: a file of that name is in the way") from None
+    except (FileExistsError, NotADirectoryError):  # the path, or a folder on the way, is a file
+        base, _ = _first_existing(path)
+        raise PathError(f"cannot create {path}: {base} is {describe(base)}; a folder is needed") from None
+    except PermissionError as exc:
+        raise PathError(
+            not_writable(_first_existing(path)[0], f"cannot create {path}: folder", exc)
+        ) from None
     except OSError as exc:
         raise PathError.from_os(exc, path, "create directory") from None
 
@@ -116,7 +122,7 @@ def require_fresh(out: Path) -> None:
         raise ConfigError(f"output directory {out} already exists and is not empty; choose another --out")
     base, missing = _first_existing(out.parent if exists else out)
     if not base.is_dir():
-        raise PathError(f"cannot create directory {base}: a file of that name is in the way")
+        raise PathError(f"cannot create {out}: {base} is {describe(base)}; a folder is needed")
     for name in missing:
         if len(os.fsencode(name)) > _NAME_MAX:
             raise PathError(
@@ -126,6 +132,8 @@ def require_fresh(out: Path) -> None:
     probe = temporary_path(base / (missing[0] if missing else out.name))
     try:
         probe.mkdir()
+    except PermissionError as exc:
+        raise PathError(not_writable(base, f"cannot create {out}: folder", exc)) from None
     except OSError as exc:
         raise PathError.from_os(
             exc, base / (missing[0] if missing else out.name), "create directory"
@@ -152,6 +160,8 @@ def write_atomic(path: Path, data: bytes | str) -> Path:
             with shielded():
                 _remove(temporary)
             raise
+    except PermissionError as exc:
+        raise PathError(not_writable(path, "cannot write: file", exc)) from None
     except OSError as exc:
         raise PathError.from_os(exc, path, "write") from None
     return path

@@ -9,8 +9,8 @@ from typing import Any
 
 import pandas as pd
 
-from common import stored
-from common.errors import StoredFileError
+from common import paths, stored
+from common.errors import PathError, StoredFileError
 from reports.errors import ReportError
 from reports.schema import (
     CONFIG_FILE,
@@ -86,8 +86,10 @@ def read_run(run_dir: str | Path) -> Run:
         disagree on the plant or on the controllers.
     """
     path = Path(run_dir)
-    if not path.is_dir():
-        raise ReportError(f"run directory {path} does not exist or is not a directory")
+    try:
+        paths.require(path, "run folder", kind="folder")
+    except PathError as exc:
+        raise ReportError(str(exc)) from None
     config = read_config(path / CONFIG_FILE)
     metrics = read_table(path / METRICS_FILE, METRIC_TABLE_COLUMNS, _METRIC_TEXT, RUN_METRIC_OPTIONAL)
     names = config["plant"]["state_names"]

@@ -13,8 +13,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from common import stored
-from common.errors import StoredFileError
+from common import paths, stored
+from common.errors import PathError, StoredFileError
 from reports.errors import ReportError
 from reports.reading import read_config, read_table
 from reports.schema import (
@@ -30,6 +30,7 @@ from reports.schema import (
     ROBUST_TRAJECTORIES_FILE,
     ROBUST_TRAJECTORY_COLUMNS,
     ROBUST_TRAJECTORY_TEXT,
+    SUCCESS,
     SUMMARY_COLUMNS,
     SUMMARY_FILE,
     SUMMARY_OPTIONAL,
@@ -197,8 +198,10 @@ def read_robust(folder: str | Path) -> Robust:
         on the plant, the controllers or the episodes.
     """
     path = Path(folder)
-    if not path.is_dir():
-        raise ReportError(f"robust folder {path} does not exist or is not a directory")
+    try:
+        paths.require(path, "robust folder", kind="folder")
+    except PathError as exc:
+        raise ReportError(str(exc)) from None
     config = read_config(path / CONFIG_FILE, ROBUST_CONFIG_TYPES, ROBUST_FILES)
     _check_config(path / CONFIG_FILE, config)
     names = config["plant"]["state_names"]
@@ -308,6 +311,38 @@ def _check_agreement(robust: Robust) -> None:
     unknown = sorted(set(robust.summary["controller"]) - set(robust.controllers))
     if unknown:
         raise ReportError(f"{path / SUMMARY_FILE}: rows for controller(s) {', '.join(unknown)} not run")
+    _check_summary(robust)
+
+
+def _check_summary(robust: Robust) -> None:
+    """``summary.csv`` against what the folder records it holds: one row per controller of
+    ``config.json`` (per grid value of its ``vary``) and metric, every block the same metrics, the
+    success rate among them. A file cut at a line boundary passes the reader's line checks; its last
+    block then lacks rows (at least ``success``, written last), and it is refused here rather than
+    shown with a controller missing."""
+    file, summary = robust.path / SUMMARY_FILE, robust.summary
+    vary = robust.config["vary"]
+    values = len(vary["values"]) if vary is not None else 1
+    keys = ["controller", "metric", *([VARY_COLUMN] if vary is not None else [])]
+    if vary is not None and VARY_COLUMN not in summary.columns:
+        raise ReportError(f"{file}: missing column {VARY_COLUMN} ({CONFIG_FILE} has a vary)")
+    repeated = summary.duplicated(keys)
+    if repeated.any():
+        first = summary.loc[:, keys].iloc[repeated.to_numpy().argmax()]
+        raise ReportError(
+            f"{file}: more than one row for {', '.join(f'{k} {_plain(v)}' for k, v in first.items())}"
+        )
+    metrics = sorted(set(summary["metric"]))
+    if SUCCESS not in metrics:
+        raise ReportError(f"{file}: no {SUCCESS!r} rows: the file is cut or damaged")
+    counts = summary.groupby("controller").size().to_dict()
+    short = [c for c in robust.controllers if counts.get(c, 0) != values * len(metrics)]
+    if short:
+        found = ", ".join(f"{c} {counts.get(c, 0)}" for c in short)
+        raise ReportError(
+            f"{file}: expected {values * len(metrics)} rows per controller of {CONFIG_FILE} ({len(metrics)} "
+            f"metrics x {values} grid value(s)), found {found}: the file is cut or damaged"
+        )
 
 
 def _plain(value: Any) -> Any:

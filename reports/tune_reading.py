@@ -16,8 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from common import stored
-from common.errors import StoredFileError
+from common import paths, stored
+from common.errors import PathError, StoredFileError
 from reports.errors import ReportError
 from reports.reading import Run, read_run
 from reports.robust_reading import Robust, read_robust
@@ -34,6 +34,9 @@ TRIAL_TEXT = ("state", "notes", "feasible", "agent_hash", "label")
 TRIAL_COLUMNS = ("number", "state", *PARAMETERS, *TRIAL_METRICS, "notes", "violation", "feasible", "label")
 COMPLETE = "COMPLETE"
 _FILES = f"{TUNE_FILE}, {TRIALS_FILE} (and {BEST_FILE} once a candidate completed)"
+_TUNE_ONLY = (TRIALS_FILE, BEST_FILE, "study.db")
+"""Files only a tune folder holds besides ``tune.json`` (``study.db``: ``bench.tune_study.DB_FILE``,
+named here because ``reports`` imports nothing of ``bench``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,13 +79,12 @@ class Tune:
 
 
 def is_tune(folder: str | Path) -> bool:
-    """Whether ``folder`` holds a tune: its ``tune.json`` has an identity with a spec and a space."""
-    try:
-        record = stored.read_json(Path(folder) / TUNE_FILE)
-    except StoredFileError:
-        return False
-    identity = record.get("identity")
-    return isinstance(identity, dict) and {"spec", "space", "agent"} <= set(identity)
+    """Whether ``folder`` is a tune folder: it holds ``tune.json`` (readable or not) or a file only a
+    tune writes (``trials.csv``, ``best.json``, the study's default ``study.db``), so that a tune folder
+    whose record is missing or damaged is read as a tune and told what a tune folder needs
+    (:func:`read_tune`), not what a run folder needs."""
+    path = Path(folder)
+    return any((path / name).exists() for name in (TUNE_FILE, *_TUNE_ONLY))
 
 
 def read_tune(folder: str | Path) -> Tune:
@@ -96,8 +98,10 @@ def read_tune(folder: str | Path) -> Tune:
         trial that trials.csv does not hold.
     """
     path = Path(folder)
-    if not path.is_dir():
-        raise ReportError(f"tune folder {path} does not exist or is not a directory")
+    try:
+        paths.require(path, "tune folder", kind="folder")
+    except PathError as exc:
+        raise ReportError(str(exc)) from None
     record = _json(path / TUNE_FILE, required=True)
     assert record is not None
     identity = record.get("identity")

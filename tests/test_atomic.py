@@ -131,7 +131,7 @@ def test_path_problems_are_path_errors_naming_the_path(tmp_path):
     blocker = tmp_path / "file"
     blocker.write_text("x")
     cases = {
-        blocker / "run": "a file of that name is in the way",
+        blocker / "run": "is a file; a folder is needed",
         tmp_path / ("x" * 300): "File name too long",
         tmp_path / "missing" / ".." / "x" / ("y" * 300): "File name too long",
     }
@@ -141,7 +141,7 @@ def test_path_problems_are_path_errors_naming_the_path(tmp_path):
         assert str(out.parent)[:40] in str(caught.value) or str(out)[:40] in str(caught.value)
     with pytest.raises(ConfigError, match="already exists and is not empty"):
         require_fresh(tmp_path)
-    with pytest.raises(PathError, match="a file of that name is in the way"):
+    with pytest.raises(PathError, match="is a file; a folder is needed"):
         write_atomic(blocker / "x.txt", "x")
 
 
@@ -153,7 +153,7 @@ def test_a_refused_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypa
         raise PermissionError(errno.EACCES, "Permission denied", str(args[0]))
 
     monkeypatch.setattr("common.atomic.os.replace", read_only)
-    with pytest.raises(PathError, match="Permission denied"):
+    with pytest.raises(PathError, match=r"report\.md is not writable"):
         write_atomic(target, "new")
     assert [p.name for p in tmp_path.iterdir()] == ["report.md"] and target.read_text() == "old"
 

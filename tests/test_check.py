@@ -176,7 +176,7 @@ def test_a_missing_tolerances_file_exits_2(tmp_path, capsys):
 def test_a_missing_run_directory_or_metric_table_exits_2(tmp_path, capsys):
     base = _write(tmp_path / "baseline.csv", ROWS)
     assert main(["check", str(tmp_path / "absent"), "--baseline", str(base)]) == 2
-    assert "run directory" in capsys.readouterr().err
+    assert f"run folder (or its metrics.csv) {tmp_path / 'absent'} is missing" in capsys.readouterr().err
     (tmp_path / "empty").mkdir()
     assert main(["check", str(tmp_path / "empty"), "--baseline", str(base)]) == 2
     assert "holds no metrics.csv" in capsys.readouterr().err
@@ -186,7 +186,7 @@ def test_a_missing_baseline_names_the_file(tmp_path, capsys):
     _write(tmp_path / "run" / "metrics.csv", ROWS)
     assert main(["check", str(tmp_path / "run"), "--baseline", str(tmp_path / "nope.csv")]) == 2
     err = capsys.readouterr().err
-    assert "baseline" in err and "nope.csv does not exist" in err
+    assert "baseline" in err and "nope.csv is missing" in err
 
 
 def test_a_missing_metric_column_exits_2_and_names_it(tmp_path, capsys):

@@ -206,7 +206,7 @@ def test_bench_report_refuses_a_reproduction_with_a_non_number(tmp_path, capsys,
     ("where", "reason"),
     [
         (lambda tmp: tmp / ("n" * 300), "File name too long"),
-        (lambda tmp: tmp / "file" / "run", "a file of that name is in the way"),
+        (lambda tmp: tmp / "file" / "run", "file is a file; a folder is needed"),
         (lambda tmp: Path("/proc/version/run"), "/proc/version"),
         (lambda tmp: Path("/proc/sys/run"), "/proc/sys/run"),
     ],
@@ -242,7 +242,7 @@ def test_bench_report_on_a_folder_it_cannot_write_is_exit_2(tmp_path, capsys, mo
     monkeypatch.setattr("common.atomic.os.open", read_only)  # root ignores chmod: refuse as a mount would
     assert main(["report", str(out)]) == 2
     err = capsys.readouterr().err
-    assert "Permission denied" in err and str(out) in err
+    assert "is not writable" in err and str(out) in err
     assert {p: p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
 
@@ -257,7 +257,7 @@ def test_a_model_store_that_is_a_file_is_exit_2_before_training(tmp_path, capsys
     started = time.perf_counter()
     assert main([*args, "--store", str(store), "--no-progress"]) == 2
     assert time.perf_counter() - started < 10
-    assert f"model store {store} is not a directory" in capsys.readouterr().err
+    assert f"model store {store} is a file; a folder (or a new name) is needed" in capsys.readouterr().err
 
 
 # -- every option of the other commands with extreme values -----------------------------------------

@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from common import stored
+from common import paths, stored
 from common.atomic import (
     clean_stale,
     directory_lock,
@@ -149,7 +149,9 @@ class ModelStore:
     def __post_init__(self) -> None:
         root = Path(self.root)
         if root.exists() and not root.is_dir():
-            raise PathError(f"model store {root} is not a directory; give a folder (or a new name)")
+            raise PathError(
+                f"model store {root} is {paths.describe(root)}; a folder (or a new name) is needed"
+            )
         object.__setattr__(self, "root", root)
 
     def require_writable(self) -> None:
