@@ -56,5 +56,10 @@ MAX_EPISODES = 10_000
 """Episodes per controller of one ``bench robust`` (``--episodes`` times the values of a grid): each
 keeps its trajectory in memory until it is written and in ``trajectories.csv.gz`` (10 000 episodes x
 5 controllers x 400 steps is 2e7 rows, about 3 GB as a table)."""
+MAX_DISTURBANCE = 1e6
+"""Largest magnitude of a scenario's noise std (``[noise]``, ``[process]``) and load size (``[load]``), in
+their units or as a fraction: far beyond any physical loop, and small enough that the draws and the
+closed loop stay inside float64 (a std of 1e308 overflows the draw itself; 1e9 still runs cleanly on
+every plant here, measured)."""
 MAX_GRID = 100
 """Values of one robustness grid (``--vary plant.<p>=lo:hi:n``): every value runs every episode again."""

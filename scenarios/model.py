@@ -36,7 +36,7 @@ A file, with every key (all optional)::
     [reference]                  # the same per output; default center: the plant's y_ref
     spread = 0.5
     [noise]
-    std = 0.01                   # scalar or per state
+    std = 0.01                   # scalar or per state, each in [0, 1e6]
     relative = false             # true: std as a fraction of |x| (the true state)
     [load]
     kind = "step"                # step | impulse | white
@@ -59,6 +59,7 @@ from typing import Any
 
 from common import validate
 from common.errors import ConfigError
+from common.limits import MAX_DISTURBANCE
 from plants import list_plants
 
 __all__ = [
@@ -339,7 +340,8 @@ def _sections(data: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     }
     if "process" in data:
         table = _table(data["process"], prefix + "process", ("std",), required=("std",))
-        parts["process"] = ProcessNoise(std=_vector(table["std"], f"{prefix}process.std", low=0))
+        std = _vector(table["std"], f"{prefix}process.std", low=0, high=MAX_DISTURBANCE)
+        parts["process"] = ProcessNoise(std=std)
     if "min_step" in data:
         parts["min_step"] = validate.number(data["min_step"], prefix + "min_step", low=0, unit="output units")
     return parts
@@ -372,11 +374,11 @@ def _table(
     return table
 
 
-def _vector(value: Any, key: str, low: float | None = None) -> tuple[float, ...]:
-    """A scalar (kept as one entry, broadcast later) or a list of numbers."""
+def _vector(value: Any, key: str, low: float | None = None, high: float | None = None) -> tuple[float, ...]:
+    """A scalar (kept as one entry, broadcast later) or a list of numbers, each in ``[low, high]``."""
     if isinstance(value, list | tuple):
-        return validate.numbers(value, key, low=low)
-    return (validate.number(value, key, low=low),)
+        return validate.numbers(value, key, low=low, high=high)
+    return (validate.number(value, key, low=low, high=high),)
 
 
 def _truth(value: Any, key: str) -> Mapping[str, ParameterChange]:
@@ -430,7 +432,7 @@ def _box(value: Any, key: str) -> Box:
 
 def _noise(value: Any, key: str) -> MeasurementNoise:
     table = _table(value, key, ("std", "relative"), required=("std",))
-    std = _vector(table["std"], f"{key}.std", low=0)
+    std = _vector(table["std"], f"{key}.std", low=0, high=MAX_DISTURBANCE)
     relative = validate.boolean(table.get("relative", False), f"{key}.relative")
     return MeasurementNoise(std=std, relative=relative)
 
@@ -438,7 +440,9 @@ def _noise(value: Any, key: str) -> MeasurementNoise:
 def _load(value: Any, key: str) -> LoadDisturbance:
     table = _table(value, key, ("kind", "size", "relative", "time"), required=("kind", "size"))
     kind = validate.choice(table["kind"], f"{key}.kind", LOAD_KINDS)
-    size = _vector(table["size"], f"{key}.size", low=0 if kind == "white" else None)
+    size = _vector(
+        table["size"], f"{key}.size", low=0 if kind == "white" else -MAX_DISTURBANCE, high=MAX_DISTURBANCE
+    )
     relative = validate.boolean(table.get("relative", True), f"{key}.relative")
     if kind == "white" and "time" in table and table["time"] != 0:  # 0: to_dict()'s form of no time
         raise ConfigError(f"{key}.time applies to a step or impulse load, not to white noise")
