@@ -101,6 +101,8 @@ def _overview() -> None:
 
 def agent_row(label: str, meta: dict[str, Any]) -> dict[str, Any]:
     """The row of ``bench list agents`` (:data:`AGENT_COLUMNS`) of a verified entry's metadata."""
+    from controllers.td3.agent import scenario_label
+
     agent = meta["agent"]
     reward, scenario = agent["reward"], agent["scenario"]
     return {
@@ -109,7 +111,7 @@ def agent_row(label: str, meta: dict[str, Any]) -> dict[str, Any]:
         "trainer": agent["trainer"],
         "seed": agent["seed"],
         "steps": agent["total_steps"],
-        "scenario": "nominal" if scenario is None else scenario["name"],
+        "scenario": scenario_label(scenario, str(agent["plant"]["name"])) or "nominal",
         "hash": str(meta["agent_hash"])[:HASH_DIGITS],
     }
 
