@@ -46,12 +46,15 @@ from common.atomic import StagedDirectory, write_json
 from common.errors import ConfigError
 from common.limits import MAX_EPISODES, MAX_THREADS
 from plants import Plant
+from scenarios import library
 
 TRAJECTORY_FORMAT = "%.7g"
 """Number format of ``trajectories.csv.gz`` (the metrics are computed at full precision before)."""
-NOMINAL = "nominal"
+NOMINAL = library.NOMINAL
 """The library scenario without any difference from the design, and the ``scenario`` of the
-nominal counterparts' rows."""
+nominal counterparts' rows. The run's scenario is named by its identity
+(:func:`scenarios.library.identified`), so its name is this only for the library's content: a user's
+file named ``nominal`` with other content gets its counterparts."""
 DEFAULT_EPISODES = 20
 WORKERS = 2
 """Processes of ``--workers`` by default: the cores here."""
