@@ -12,14 +12,12 @@ working.
 
 from __future__ import annotations
 
-import dataclasses
-import tomllib
 from pathlib import Path
 
 from common import paths, validate
 from common.errors import ConfigError, PathError
 from scenarios.episodes import Episode, draw_episodes
-from scenarios.library import library_names, library_scenario
+from scenarios.library import library_names, library_scenario, parse_toml
 from scenarios.model import (
     ALL_PARAMETERS,
     DEFAULT_MIN_STEP,
@@ -99,18 +97,4 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
         raise PathError.from_os(exc, path, "read the scenario file") from None
     except UnicodeDecodeError as exc:
         raise ConfigError(f"scenario file {path} is not UTF-8 text ({exc.reason})") from None
-    return _parse_text(content, str(path), path.stem)
-
-
-def _parse_text(content: str, source: str, default_name: str) -> Scenario:
-    try:
-        data = tomllib.loads(content)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"scenario file {source} is not valid TOML: {exc}") from None
-    scenario = parse_scenario(data, source=source, default_name=default_name)
-    # Every command reads the scenario back from this form later (an agent's configuration, a tune's
-    # plan, a Ray worker): checked here, once, before any work, so that none fails half-way.
-    stored = {key: value for key, value in scenario.to_dict().items() if key != "source"}
-    if parse_scenario(stored, source=source) != dataclasses.replace(scenario, source=source):
-        raise ConfigError(f"scenario file {source}: does not read back from its stored form")
-    return scenario
+    return parse_toml(content, str(path), path.stem)

@@ -33,6 +33,7 @@ __all__ = [
     "identified",
     "library_names",
     "library_scenario",
+    "parse_toml",
     "scenario_identity",
 ]
 
@@ -60,12 +61,32 @@ def library_scenario(name: str) -> Scenario | None:
     entry = _entries().get(name)
     if entry is None:
         return None
-    source = f"bench/scenarios/{entry.name}"
+    return parse_toml(entry.read_text(encoding="utf-8"), f"bench/scenarios/{entry.name}", name)
+
+
+def parse_toml(content: str, source: str, default_name: str) -> Scenario:
+    """The scenario of a TOML file's text (``source`` names the file in messages; ``default_name`` is
+    the name when the file gives none), checked to read back from its stored form.
+
+    Every command reads a scenario back from :meth:`~scenarios.model.Scenario.to_dict` later (an
+    agent's configuration, a tune's plan, a Ray worker): checked here, once, before any work, so that
+    none fails half-way (a file without ``description``, a white load).
+
+    Raises
+    ------
+    ConfigError
+        Malformed TOML, a key or value the schema refuses, or a form that does not read back (named
+        with the file).
+    """
     try:
-        data = tomllib.loads(entry.read_text(encoding="utf-8"))
+        data = tomllib.loads(content)
     except tomllib.TOMLDecodeError as exc:
         raise ConfigError(f"scenario file {source} is not valid TOML: {exc}") from None
-    return parse_scenario(data, source=source, default_name=name)
+    scenario = parse_scenario(data, source=source, default_name=default_name)
+    stored = {key: value for key, value in scenario.to_dict().items() if key != "source"}
+    if parse_scenario(stored, source=source) != scenario:
+        raise ConfigError(f"scenario file {source}: does not read back from its stored form")
+    return scenario
 
 
 def _content(scenario: Scenario, plant_name: str | None) -> dict[str, Any]:
