@@ -29,7 +29,6 @@ from controllers.td3.agent import (
     design_name,
     episode_rule,
     from_preset,
-    scenario_field,
 )
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
@@ -206,9 +205,7 @@ def resolve_training(
     resolved = apply_plant_overrides(base, changes.plant)
     config = build_config(resolved, preset, changes, seed=seed, steps=steps, threads=threads, trainer=trainer)
     if scenario is not None:
-        chosen = load_scenario(validate.text(scenario, "--scenario"))
-        config = dataclasses.replace(config, scenario=scenario_field(chosen, resolved.name))
-        config.training_draws(resolved)  # a scenario this plant cannot draw is refused before training
+        config = config.trained_under(load_scenario(validate.text(scenario, "--scenario")), resolved)
     key = key_of(config, design_name(config, label=label, preset=preset))
     target = ModelStore(store) if store else ModelStore()
     target.require_writable()  # before the training, not when it saves

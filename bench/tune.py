@@ -193,12 +193,8 @@ def _trained_under(template: AgentConfig, plant: Plant, scenario: str) -> AgentC
     """The template trained under ``scenario`` (``--train-scenario``, as ``bench train --scenario``:
     :attr:`~controllers.td3.agent.AgentConfig.scenario`); refused where the plant cannot draw it."""
     from bench.scenario import load_scenario
-    from controllers.td3.agent import scenario_field
 
-    chosen = load_scenario(validate.text(scenario, "--train-scenario"))
-    config = dataclasses.replace(template, scenario=scenario_field(chosen, plant.name))
-    config.training_draws(plant)
-    return config
+    return template.trained_under(load_scenario(validate.text(scenario, "--train-scenario")), plant)
 
 
 def _check_out(out: Path, option: str | None, url: str, identity: Mapping[str, Any]) -> None:

@@ -135,8 +135,8 @@ def resolve_scenario(
     share = DEFAULT_FRACTION if fraction is None else fraction
     share = validate.number(share, "--fraction", low=0, low_open=True, high=1)
     chosen = TuneScenario(arg, json.loads(json.dumps(data)), count, share)
-    # Drawn from the form every batch reads back (chosen.model()), so that nothing fails after work.
-    draw_grid(chosen.model(), plant, horizon, seed=seed, episodes=count)
+    chosen.model()  # the form every batch reads back, so that nothing fails after work
+    draw_grid(resolved, plant, horizon, seed=seed, episodes=count)  # its messages name file and key
     return chosen
 
 

@@ -139,3 +139,28 @@ def test_an_override_s_section_is_named_by_its_full_key(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "(plants.pendulum.reference) is too large for 'pendulum'" in err and "(reference)" not in err
     assert not out.exists()
+
+
+@pytest.mark.parametrize(
+    "command",
+    [
+        ["robust", "--controllers", "pid", "--episodes", "3"],
+        ["train", "--steps", "3000"],
+        ["tune", "--spec", "SSE<=2", "--steps", "3000", "--scenario", "{file}"],
+        ["tune", "--spec", "SSE<=2", "--steps", "3000", "--train-scenario", "{file}"],
+    ],
+)
+def test_every_command_refuses_a_scenario_the_same_way_naming_the_file_before_any_work(
+    tmp_path, capsys, command
+):
+    wide = _file(tmp_path, "wide", "[plants.pendulum]\nreference = { spread = 3.0 }\n")
+    words = [word.format(file=wide) for word in command]
+    if "--scenario" not in words and "--train-scenario" not in words:
+        words += ["--scenario", wide]
+    out = ["--out", str(tmp_path / "out")] if command[0] != "train" else []
+    store = ["--store", str(tmp_path / "store")] if command[0] != "robust" else []
+    assert main([words[0], "--plant", "pendulum", *words[1:], *out, *store]) == 2
+    err = capsys.readouterr().err
+    assert f"scenario file {wide}: episode 0's reference" in err
+    assert "(plants.pendulum.reference) is too large for 'pendulum'" in err
+    assert not (tmp_path / "out").exists() and not (tmp_path / "store").exists()

@@ -219,6 +219,16 @@ class AgentConfig:
             draw, start=scenario.initial is not None, reference=scenario.reference is not None
         )
 
+    def trained_under(self, scenario: Scenario, plant: Plant) -> AgentConfig:
+        """This configuration trained under ``scenario`` on ``plant`` (:func:`scenario_field`). Its
+        first training episode is drawn here from the scenario as the user gave it, so that one the
+        plant cannot draw is refused before any work, naming the scenario's file and full key (the
+        stored form knows neither)."""
+        config = dataclasses.replace(self, scenario=scenario_field(scenario, plant.name))
+        if config.scenario is not None:
+            config._draw(scenario, plant, [0])
+        return config
+
     @property
     def plant_name(self) -> str:
         """The plant's registry name."""
