@@ -24,6 +24,19 @@ def path(text: str) -> Path:
         raise argparse.ArgumentTypeError(str(exc)) from None
 
 
+def integer(text: str) -> int:
+    """An argparse ``type`` for integers, through the one validator: plain ASCII digits, so that
+    ``1_0`` and digits of other scripts are refused as :func:`common.validate.integer` refuses them
+    (``int`` reads them as 10 and 1). The range is checked where the value is used."""
+    from common import validate
+    from common.errors import ConfigError
+
+    try:
+        return validate.integer(text, "the value")
+    except ConfigError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def command_line(argv: Sequence[str]) -> str:
     """The command as the user typed it (recorded in what it writes)."""
     return shlex.join(["bench", *argv])

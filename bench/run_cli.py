@@ -32,7 +32,10 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
         "--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc"
     )
     run.add_argument(
-        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+        "--steps",
+        type=cli_common.integer,
+        default=None,
+        help="closed-loop horizon in samples (default: per plant)",
     )
     run.add_argument(
         "--out",
@@ -106,7 +109,10 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     )
     robust.add_argument("--preset", default=None, help="paper preset: sets K, horizon, TD3 policy")
     robust.add_argument(
-        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+        "--steps",
+        type=cli_common.integer,
+        default=None,
+        help="closed-loop horizon in samples (default: per plant)",
     )
     robust.add_argument(
         "--workers",

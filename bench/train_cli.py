@@ -48,11 +48,13 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
     )
     train.add_argument(
         "--steps",
-        type=int,
+        type=cli_common.integer,
         default=None,
         help="environment steps (default: the preset's, else 150000); another length is stored apart",
     )
-    train.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
+    train.add_argument(
+        "--threads", type=cli_common.integer, default=1, help="torch threads (default 1; recorded)"
+    )
     train.add_argument(
         "--scenario",
         default=None,
@@ -93,7 +95,7 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument("--controllers", default="td3,place,lqr,mpc", help="controllers evaluated per preset")
     sweep.add_argument(
         "--steps",
-        type=int,
+        type=cli_common.integer,
         default=None,
         help="training steps per agent (default: the preset's); another length is another agent, stored and "
         "evaluated apart",
@@ -129,7 +131,7 @@ def _reproduce_parser(sub: argparse._SubParsersAction) -> None:
     )
     reproduce.add_argument(
         "--steps",
-        type=int,
+        type=cli_common.integer,
         default=None,
         help="training steps of the agents evaluated (default: the preset's); another length is "
         "another agent, stored and evaluated apart",
@@ -144,10 +146,18 @@ def add_perf_parser(sub: argparse._SubParsersAction) -> None:
     """``bench perf``: training throughput of both trainers."""
     perf = sub.add_parser("perf", help="measure performance figures (training throughput)")
     perf.add_argument("what", help="what to measure: training")
-    perf.add_argument("--population", type=int, default=64, help="agents trained together (default 64)")
-    perf.add_argument("--steps", type=int, default=2000, help="environment steps per agent and round")
-    perf.add_argument("--rounds", type=int, default=3, help="alternating rounds of both trainers (median)")
-    perf.add_argument("--threads", type=int, default=1, help="torch threads of both trainers (default 1)")
+    perf.add_argument(
+        "--population", type=cli_common.integer, default=64, help="agents trained together (default 64)"
+    )
+    perf.add_argument(
+        "--steps", type=cli_common.integer, default=2000, help="environment steps per agent and round"
+    )
+    perf.add_argument(
+        "--rounds", type=cli_common.integer, default=3, help="alternating rounds of both trainers (median)"
+    )
+    perf.add_argument(
+        "--threads", type=cli_common.integer, default=1, help="torch threads of both trainers (default 1)"
+    )
     perf.add_argument("--plant", default="first_order", help="plant (default first_order)")
     perf.add_argument("--preset", default="table1-1", help="preset (default table1-1)")
 

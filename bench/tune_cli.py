@@ -11,6 +11,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from bench import cli_common
+
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``tune`` to the ``bench`` subcommands ``sub``; returns its parser."""
@@ -26,17 +28,25 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "CE_sq, IAE, sat_frac)",
     )
     tune.add_argument(
-        "--budget", type=int, default=64, help="candidates to complete in the study (default 64)"
+        "--budget",
+        type=cli_common.integer,
+        default=64,
+        help="candidates to complete in the study (default 64)",
     )
     tune.add_argument(
-        "--batch", type=int, default=16, help="candidates trained together as one population (default 16)"
+        "--batch",
+        type=cli_common.integer,
+        default=16,
+        help="candidates trained together as one population (default 16)",
     )
     tune.add_argument(
         "--storage",
         default=None,
         help="SQLAlchemy URL of the study (default: sqlite:///<out>/study.db); rerun to resume",
     )
-    tune.add_argument("--seed", type=int, default=0, help="training seed of every candidate and sampler seed")
+    tune.add_argument(
+        "--seed", type=cli_common.integer, default=0, help="training seed of every candidate and sampler seed"
+    )
     tune.add_argument(
         "--out",
         type=Path,
@@ -62,11 +72,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     tune.add_argument(
         "--steps",
-        type=int,
+        type=cli_common.integer,
         default=None,
         help="training steps per candidate (default: the paper's budget for the plant, else 150000)",
     )
-    tune.add_argument("--threads", type=int, default=1, help="torch threads (default 1; recorded)")
+    tune.add_argument(
+        "--threads", type=cli_common.integer, default=1, help="torch threads (default 1; recorded)"
+    )
     tune.add_argument(
         "--store",
         type=Path,
@@ -93,7 +105,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     tune.add_argument(
         "--workers",
-        type=int,
+        type=cli_common.integer,
         default=None,
         help="batches in flight with --executor ray (default: this machine's CPUs / --threads)",
     )

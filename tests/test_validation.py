@@ -466,3 +466,13 @@ def test_episode_steps_has_one_name_and_one_range(tmp_path, capsys, command, val
     err = capsys.readouterr().err
     assert f"episode.steps must be an integer in [2, 100000], got '{value}'" in err
     assert "episode_steps" not in err and not (tmp_path / "tune").exists()
+
+
+@pytest.mark.parametrize("value", ["1_00", "\u0661\u0660\u0660"])
+def test_integer_options_read_plain_ascii_digits_only(tmp_path, capsys, value):
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit) as caught:
+        main(["run", "--plant", "first_order", "--controllers", "pid", "--steps", value, "--out", str(out)])
+    assert caught.value.code == 2
+    assert f"argument --steps: the value must be an integer, got '{value}'" in capsys.readouterr().err
+    assert not out.exists()
