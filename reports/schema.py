@@ -86,7 +86,9 @@ Robust folder
     One row per controller (and grid value) and metric, :data:`SUMMARY_COLUMNS`, optionally
     ``vary_value``: the statistics over the episodes, with 95 % bootstrap intervals. The rows with
     ``metric`` ``"success"`` hold the success rate as ``mean`` (interval ``mean_low``,
-    ``mean_high``) over the ``n`` judged episodes.
+    ``mean_high``) over the ``n`` judged episodes. The reader checks the file against
+    ``config.json``: every controller it lists has one row per grid value and metric, the same
+    metrics for each, ``success`` among them (a file cut at a line boundary is refused).
 
 Notes
 -----
