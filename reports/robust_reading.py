@@ -134,7 +134,9 @@ def shown_names(config: dict[str, Any], controllers: tuple[str, ...]) -> dict[st
     -------
     dict
         Controller name -> shown name. A controller whose design records ``training_scenario`` (a
-        TD3 agent: the scenario's name, or null for the nominal plant) shows as ``<controller>
+        TD3 agent: the scenario's identity, :func:`scenarios.library.scenario_identity`, so a user's
+        file named like a library scenario with other content is ``<name>-<digest>``; null for the
+        nominal plant) shows as ``<controller>
         (trained: <scenario>|nominal)``, its name before any ``@<variant>``; where two shown names
         would be equal, the design's trainer and seed are added (``td3 (trained: nominal, sb3 seed
         0)``), and where they are still equal, the controller's full name is kept. Every other
