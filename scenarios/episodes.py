@@ -300,11 +300,11 @@ class _Drawer:
         flipped = [n for n, v in values.items() if v == 0 or np.sign(v) != np.sign(nominal[n])]
         culprits = flipped or list(values)
         fixed = [n for n in culprits if n in self.overrides]
-        if fixed:  # a value the caller fixed (--truth, a --vary value), not the scenario's draw
+        if fixed:  # a value the caller fixed (truth_overrides), not the scenario's draw: name it
             given = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in fixed)
             return (
-                f"the truth fixed at {given} (a --vary or --truth value) is refused by plant "
-                f"{self.nominal.name!r} in episode {index} (seed {self.seed}) of {self.where} ({exc})"
+                f"the truth's fixed value {given} is refused by plant {self.nominal.name!r} in episode "
+                f"{index} (seed {self.seed}) of {self.where} ({exc})"
             )
         drawn = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in culprits)
         return (
