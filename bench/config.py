@@ -29,14 +29,13 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from bench.scenario import Scenario, load_scenario
+from bench.scenario import Scenario, check_fixed_truth, load_scenario
 from common import validate
 from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS, MIN_STEPS
 from controllers import Specification, get_controller, list_controllers
 from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
-from scenarios.episodes import check_fixed_truth
 from scenarios.library import identified
 
 PLANT_STEPS: Mapping[str, int] = types.MappingProxyType(

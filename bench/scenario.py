@@ -5,17 +5,20 @@ draws its episodes through :func:`scenarios.episodes.draw_episodes`; both live b
 ``controllers`` so that training under a scenario uses the same definitions as evaluation. This
 module adds what only the bench needs: the list of named scenarios (:func:`list_scenarios`,
 :func:`describe_scenarios`; the library itself and what identifies a scenario are
-:mod:`scenarios.library`) and :func:`load_scenario` (a name or a path). The data model and the
+:mod:`scenarios.library`), :func:`load_scenario` (a name or a path) and :func:`check_fixed_truth`
+(a truth value fixed on the command line). The data model and the
 episode draws are re-exported here, so ``from bench.scenario import Scenario, draw_episodes`` keeps
 working.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from pathlib import Path
 
 from common import paths, validate
 from common.errors import ConfigError, PathError
+from plants import Plant
 from scenarios.episodes import Episode, draw_episodes
 from scenarios.library import library_names, library_scenario, parse_toml
 from scenarios.model import (
@@ -48,6 +51,7 @@ __all__ = [
     "PlantOverride",
     "ProcessNoise",
     "Scenario",
+    "check_fixed_truth",
     "describe_scenarios",
     "draw_episodes",
     "list_scenarios",
@@ -98,3 +102,22 @@ def load_scenario(name_or_path: str | Path) -> Scenario:
     except UnicodeDecodeError as exc:
         raise ConfigError(f"scenario file {path} is not UTF-8 text ({exc.reason})") from None
     return parse_toml(content, str(path), path.stem)
+
+
+def check_fixed_truth(nominal: Plant, values: Mapping[str, float], option: str) -> dict[str, float]:
+    """``values`` (parameters of the truth fixed by ``option``: ``--truth``, a ``--vary`` value), if
+    the plant takes them on their own; else the error names the option and the value.
+
+    Raises
+    ------
+    ConfigError
+        If the nominal plant with ``values`` is refused (a mass of 0, a negative time constant).
+    """
+    if not values:
+        return dict(values)
+    try:
+        nominal.with_params(**values)
+    except ConfigError as exc:
+        given = ", ".join(f"plant.{name}={value:g}" for name, value in values.items())
+        raise ConfigError(f"{option} {given}: plant {nominal.name!r} refuses it ({exc})") from None
+    return dict(values)

@@ -36,7 +36,6 @@ __all__ = [
     "EVALUATION",
     "TRAINING",
     "Episode",
-    "check_fixed_truth",
     "draw_episodes",
     "episode_generators",
 ]
@@ -165,25 +164,6 @@ def _truth_overrides(overrides: Mapping[str, float], nominal: Plant) -> dict[str
             f"valid: {', '.join(nominal.params) or '(none)'}"
         )
     return {name: validate.number(value, f"parameter {name}") for name, value in overrides.items()}
-
-
-def check_fixed_truth(nominal: Plant, values: Mapping[str, float], option: str) -> dict[str, float]:
-    """``values`` (parameters of the truth fixed by ``option``: ``--truth``, a ``--vary`` value), if
-    the plant takes them on their own; else the error names the option and the value.
-
-    Raises
-    ------
-    ConfigError
-        If the nominal plant with ``values`` is refused (a mass of 0, a negative time constant).
-    """
-    if not values:
-        return dict(values)
-    try:
-        nominal.with_params(**values)
-    except ConfigError as exc:
-        given = ", ".join(f"plant.{name}={value:g}" for name, value in values.items())
-        raise ConfigError(f"{option} {given}: plant {nominal.name!r} refuses it ({exc})") from None
-    return dict(values)
 
 
 def _read_only(array: np.ndarray) -> np.ndarray:
