@@ -32,7 +32,10 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
         "--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc"
     )
     run.add_argument(
-        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+        "--steps",
+        type=cli_common.integer,
+        default=None,
+        help="closed-loop horizon in samples (default: per plant)",
     )
     run.add_argument(
         "--out",
@@ -91,6 +94,7 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     )
     robust.add_argument(
         "--vary",
+        action="append",
         default=None,
         metavar="plant.PARAM=LO:HI:N",
         help="robustness grid: N values of a parameter of the simulated plant only, e.g. plant.zeta=0.1:1:10",
@@ -105,7 +109,10 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     )
     robust.add_argument("--preset", default=None, help="paper preset: sets K, horizon, TD3 policy")
     robust.add_argument(
-        "--steps", type=int, default=None, help="closed-loop horizon in samples (default: per plant)"
+        "--steps",
+        type=cli_common.integer,
+        default=None,
+        help="closed-loop horizon in samples (default: per plant)",
     )
     robust.add_argument(
         "--workers",

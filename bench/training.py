@@ -17,11 +17,11 @@ from bench.config import (
     default_k,
     parse_plant_override,
     parse_value,
-    split_assignment,
+    split_assignments,
 )
 from bench.scenario import load_scenario
 from common import validate
-from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_TRAIN_STEPS
+from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_STEPS, MAX_TRAIN_STEPS, MIN_STEPS
 from controllers.td3.agent import (
     DEFAULT_TOTAL_STEPS,
     AgentConfig,
@@ -29,7 +29,6 @@ from controllers.td3.agent import (
     design_name,
     episode_rule,
     from_preset,
-    scenario_field,
 )
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
@@ -79,7 +78,7 @@ class TrainingChanges:
 
 
 _EPISODE_VALUES: dict[str, typing.Callable[[str, str], Any]] = {
-    "steps": lambda value, key: validate.integer(value, key, low=2),
+    "steps": lambda value, key: validate.integer(value, key, low=MIN_STEPS, high=MAX_STEPS),
     "random_init": lambda value, key: parse_value(value, bool, key),
     "init_low": validate.numbers,
     "init_high": validate.numbers,
@@ -102,13 +101,14 @@ def parse_changes(
     """
     changes = TrainingChanges()
     hints = typing.get_type_hints(TD3Hyperparameters)
-    for assignment in overrides:
-        key, value = split_assignment(assignment)
+    for key, value in split_assignments(overrides):
         head, _, tail = key.partition(".")
         weight = tail if head == "reward" else key
         if head == "plant" and tail:
             changes.plant[tail] = parse_plant_override(tail, value, key)
         elif weight in REWARD_KEYS and (head == "reward" or not tail):
+            if weight in changes.reward:  # K and reward.K name one weight
+                raise ConfigError(f"--set gives the reward weight {weight} twice; give it once")
             changes.reward[weight] = validate.number(value, key, low=0, low_open=weight == "K")
         elif head == "episode" and tail in episode_keys:
             changes.episode[tail] = _EPISODE_VALUES[tail](value, key)
@@ -205,9 +205,7 @@ def resolve_training(
     resolved = apply_plant_overrides(base, changes.plant)
     config = build_config(resolved, preset, changes, seed=seed, steps=steps, threads=threads, trainer=trainer)
     if scenario is not None:
-        chosen = load_scenario(validate.text(scenario, "--scenario"))
-        config = dataclasses.replace(config, scenario=scenario_field(chosen, resolved.name))
-        config.training_draws(resolved)  # a scenario this plant cannot draw is refused before training
+        config = config.trained_under(load_scenario(validate.text(scenario, "--scenario")), resolved)
     key = key_of(config, design_name(config, label=label, preset=preset))
     target = ModelStore(store) if store else ModelStore()
     target.require_writable()  # before the training, not when it saves

@@ -31,7 +31,14 @@ from scenarios.disturbances import Disturbances
 if TYPE_CHECKING:
     from scenarios.model import Box, LoadDisturbance, ParameterChange, Scenario
 
-__all__ = ["COMPONENTS", "EVALUATION", "TRAINING", "Episode", "draw_episodes", "episode_generators"]
+__all__ = [
+    "COMPONENTS",
+    "EVALUATION",
+    "TRAINING",
+    "Episode",
+    "draw_episodes",
+    "episode_generators",
+]
 
 COMPONENTS = ("truth", "initial", "reference", "noise", "load", "process")
 """The parts of an episode with their own generator, in the order they are spawned."""
@@ -179,9 +186,9 @@ class _Drawer:
         self.nominal, self.steps, self.seed, self.overrides = nominal, steps, seed, overrides
         self.stream = stream
         self.plan = scenario.for_plant(nominal.name)
-        given = scenario.plants[nominal.name].given if nominal.name in scenario.plants else frozenset()
-        # A key in messages says where it was set: in the section itself or in the plant's override.
-        self.keys = {name: f"plants.{nominal.name}.{name}" if name in given else name for name in COMPONENTS}
+        # A key in messages says where it was set: in the section itself or in the plant's override
+        # (also where the scenario was resolved for the plant before it came here).
+        self.keys = {name: self.plan.key(name) for name in COMPONENTS}
         self.where = f"scenario file {scenario.source}" if scenario.source else f"scenario {scenario.name!r}"
         self.feasible: set[tuple[float, ...]] = set()
         try:
@@ -272,6 +279,13 @@ class _Drawer:
         nominal = self.nominal.params
         flipped = [n for n, v in values.items() if v == 0 or np.sign(v) != np.sign(nominal[n])]
         culprits = flipped or list(values)
+        fixed = [n for n in culprits if n in self.overrides]
+        if fixed:  # a value the caller fixed (truth_overrides), not the scenario's draw: name it
+            given = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in fixed)
+            return (
+                f"the truth's fixed value {given} is refused by plant {self.nominal.name!r} in episode "
+                f"{index} (seed {self.seed}) of {self.where} ({exc})"
+            )
         drawn = ", ".join(f"{n} = {values[n]:.6g} (nominal {nominal[n]:.6g})" for n in culprits)
         return (
             f"{self.where}: episode {index} (seed {self.seed}) draws {drawn}, which plant "

@@ -317,10 +317,10 @@ def test_a_missing_file_names_the_path(tmp_path):
         ("[noise\nstd = 1\n", r"is not valid TOML: .*line 1"),
         ("[noise]\nstd = 0.1\nsdt = 0.2\n", r"unknown key\(s\) 'sdt' in noise; valid: std, relative"),
         ("colour = 1\n", r"unknown key\(s\) 'colour' in the top level; valid: name, description, min_step"),
-        ("[noise]\nstd = -0.1\n", r"noise\.std must be a finite number >= 0, got -0\.1"),
-        ("[noise]\nstd = [0.1, -1]\n", r"noise\.std must be a finite number >= 0, got -1"),
+        ("[noise]\nstd = -0.1\n", r"noise\.std must be a finite number in \[0, 1000000\], got -0\.1"),
+        ("[noise]\nstd = [0.1, -1]\n", r"noise\.std must be a finite number in \[0, 1000000\], got -1"),
         ("[noise]\nrelative = true\n", r"noise needs std"),
-        ("[process]\nstd = nan\n", r"process\.std must be a finite number >= 0, got nan"),
+        ("[process]\nstd = nan\n", r"process\.std must be a finite number in \[0, 1000000\], got nan"),
         (
             '[truth]\na = { distribution = "lognormal", spread = 0.1 }\n',
             r"truth\.a\.distribution must be one of fixed, uniform, normal",
@@ -344,7 +344,7 @@ def test_a_missing_file_names_the_path(tmp_path):
         ("[initial]\nspread = -0.5\n", r"initial\.spread must be a finite number >= 0"),
         ("[initial]\ncenter = 'one'\n", r"initial\.center must be a finite number, got 'one'"),
         ('[load]\nkind = "ramp"\nsize = 1\n', r"load\.kind must be one of step, impulse, white, got 'ramp'"),
-        ('[load]\nkind = "white"\nsize = -1\n', r"load\.size must be a finite number >= 0"),
+        ('[load]\nkind = "white"\nsize = -1\n', r"load\.size must be a finite number in \[0, 1000000\]"),
         ('[load]\nkind = "white"\nsize = 1\ntime = 2\n', r"load\.time applies to a step or impulse"),
         ('[load]\nkind = "step"\nsize = 1\ntime = -2\n', r"load\.time must be a finite number >= 0 \(s\)"),
         ('[load]\nkind = "step"\nsize = 1\nrelative = "maybe"\n', r"load\.relative must be true or false"),
@@ -356,9 +356,17 @@ def test_a_missing_file_names_the_path(tmp_path):
         ("[plants.pendulum]\ncolour = 1\n", r"unknown key\(s\) 'colour' in plants\.pendulum; valid: truth"),
         (
             "[plants.pendulum]\nnoise = { std = -1 }\n",
-            r"plants\.pendulum\.noise\.std must be a finite number >= 0",
+            r"plants\.pendulum\.noise\.std must be a finite number in \[0, 1000000\]",
         ),
-        ('description = ""\n', r"description must be non-empty text"),
+        # A std or size too large for float64's draws is refused with the range, not a RuntimeWarning.
+        ("[noise]\nstd = 1e308\n", r"noise\.std must be a finite number in \[0, 1000000\], got 1e\+308"),
+        ("[process]\nstd = [0, 1e308]\n", r"process\.std must be a finite number in \[0, 1000000\]"),
+        ('[load]\nkind = "white"\nsize = 1e308\n', r"load\.size must be a finite number in \[0, 1000000\]"),
+        (
+            '[load]\nkind = "step"\nsize = -1e9\n',
+            r"load\.size must be a finite number in \[-1000000, 1000000\]",
+        ),
+        ('description = " "\n', r"description must be non-empty text"),
     ],
 )
 def test_a_bad_file_names_the_file_the_key_and_what_is_valid(tmp_path, text, message):
