@@ -36,6 +36,7 @@ from plants import Plant
 from scenarios.disturbances import NO_DISTURBANCES, Disturbances
 
 __all__ = [
+    "CLIP_TOLERANCE",
     "DIVERGENCE_CEILING",
     "DIVERGENCE_FACTOR",
     "NO_DISTURBANCES",
@@ -52,6 +53,13 @@ of that scale: its transients are set by the initial state, the reference and wh
 can drive. Six orders of magnitude leave room for any lightly damped or slow loop, and still stop an
 unstable one (which grows geometrically) after a few dozen samples, long before float64 overflows and
 the metrics turn into infinities."""
+CLIP_TOLERANCE = 1e-9
+"""A command counts as clipped (:attr:`Trajectory.saturated`, the metric ``sat_frac``) where the
+saturation moved it by more than this, relative to ``max(1, |applied input|)``. An optimiser that
+plans on its bound (the MPC) returns the bound to a few float64 ulps, above or below it by chance of
+the machine's kernels (3e-15 seen), so an exact test counted float noise: 10 or 38 of the pendulum's
+400 MPC steps on two machines. Far above that noise and far below any deliberate excess of a
+command, 1e-9 counts a command beyond its bound, not one that sits on it."""
 DIVERGENCE_CEILING = 1e150
 """Upper cap on the divergence limit, whatever the scale (input bounds of 1e308 give a scale of
 1e308): below it, squares and sums of recorded values stay far inside float64 (``(1e150)**2 = 1e300``).
@@ -123,8 +131,11 @@ class Trajectory:
 
     @property
     def saturated(self) -> np.ndarray:
-        """Per row, whether any input channel was clipped (False where no input was applied), shape (n,)."""
-        return np.any(self.u != self.u_cmd, axis=1) & np.all(np.isfinite(self.u), axis=1)
+        """Per row, whether any input channel was clipped by more than :data:`CLIP_TOLERANCE` (relative)
+        (False where no input was applied), shape (n,)."""
+        with np.errstate(invalid="ignore"):  # a stop sample's NaN row, and 1e300 - (-1e300) overflows to inf
+            moved = np.abs(self.u_cmd - self.u) > CLIP_TOLERANCE * np.maximum(1.0, np.abs(self.u))
+        return np.any(moved, axis=1) & np.all(np.isfinite(self.u), axis=1)
 
     @property
     def failed_steps(self) -> int:

@@ -10,7 +10,7 @@ import control
 import numpy as np
 import pytest
 
-from bench.harness import simulate
+from bench.harness import CLIP_TOLERANCE, simulate
 from bench.metrics import evaluate
 from controllers import (
     CONTROLLERS,
@@ -132,13 +132,35 @@ def _two_inputs() -> Plant:
 def test_the_harness_applies_exactly_the_bound_to_a_command_beyond_it_and_records_the_command():
     plant = _two_inputs()  # box: a in [-1, 0], b in [2, 5], clipped per channel
     commands = np.array(
-        [[-5.0, 1.0], [-1.0, 2.0], [-0.25, 3.5], [0.0, 5.0], [1e-12, 5 + 1e-9], [1e300, -1e300]]
+        [
+            [-5.0, 1.0],
+            [-1.0, 2.0],
+            [-0.25, 3.5],
+            [0.0, 5.0],
+            [1e-12, 5 + 1e-9],
+            [1e300, -1e300],
+            [3e-15, 5 - 4e-15],  # an optimiser's bound: float noise, not a clipped command
+            [0.0, 5 + 1e-7],
+        ]
     )
-    applied = np.array([[-1.0, 2.0], [-1.0, 2.0], [-0.25, 3.5], [0.0, 5.0], [0.0, 5.0], [0.0, 2.0]])
+    applied = np.array(
+        [
+            [-1.0, 2.0],
+            [-1.0, 2.0],
+            [-0.25, 3.5],
+            [0.0, 5.0],
+            [0.0, 5.0],
+            [0.0, 2.0],
+            [0.0, 5 - 4e-15],
+            [0.0, 5.0],
+        ]
+    )
     traj = simulate(plant, _Scripted(commands), len(commands))
     np.testing.assert_array_equal(traj.u, applied)  # exactly the bound, not near it
     np.testing.assert_array_equal(traj.u_cmd, commands)  # the command as given, unclipped
-    np.testing.assert_array_equal(traj.saturated, [True, False, False, False, True, True])
+    # Clipped by more than CLIP_TOLERANCE of max(1, |u|): 5 + 1e-9 is 2e-10 over (noise), 5 + 1e-7 is not.
+    assert CLIP_TOLERANCE == 1e-9
+    np.testing.assert_array_equal(traj.saturated, [True, False, False, False, False, True, False, True])
     x = 0.0  # the plant advanced with the applied input, x' = a + 2 b
     for k in range(len(commands)):
         assert traj.x[k, 0] == x
