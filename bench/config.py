@@ -105,11 +105,23 @@ class RunConfig:
             "seed": self.seed,
             "threads": self.threads,
             "plant_overrides": dict(self.plant_overrides),
-            "controllers": {n: dataclasses.asdict(s) for n, s in self.settings.items()},
+            "controllers": {n: _recorded(dataclasses.asdict(s)) for n, s in self.settings.items()},
             "scenario": self.scenario.to_dict(),
             "episode": self.episode,
             "truth_overrides": dict(self.truth),
         }
+
+
+def _recorded(value: Any) -> Any:
+    """Settings as JSON data: a complex number (a pole of a conjugate pair) as its text ``a+bj``
+    (:func:`common.validate.pole_text`, which ``--set`` reads back), everything else as it is."""
+    if isinstance(value, complex):
+        return validate.pole_text(value)
+    if isinstance(value, dict):
+        return {k: _recorded(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_recorded(v) for v in value]
+    return value
 
 
 def apply_plant_overrides(plant: Plant, overrides: Mapping[str, Any]) -> Plant:
@@ -143,6 +155,8 @@ def _tuple(text: str, hint: Any, key: str) -> tuple[Any, ...]:
     (item, *_) = typing.get_args(hint) or (float,)
     if item is int:
         return validate.integer_list(text, key, low=None, high=None, distinct=False)
+    if item is complex:
+        return validate.poles(text, key)
     return validate.numbers(text, key)
 
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Iterable, Sequence
+from numbers import Complex
 from pathlib import Path
 
 from common.errors import ConfigError
@@ -219,3 +220,82 @@ def numbers(
         )
     bounds = {"low": low, "high": high, "low_open": low_open, "high_open": high_open, "unit": unit}
     return tuple(number(item, key, **bounds) for item in items)  # type: ignore[arg-type]
+
+
+def pole_text(pole: complex) -> str:
+    """A pole as :func:`poles` reads it back exactly: ``-2.0`` for a real one, ``-2.0+3.5j`` for a
+    complex one (the shortest digits that round-trip, for each part)."""
+    pole = complex(pole)
+    if pole.imag == 0:
+        return repr(pole.real)
+    return f"{pole.real!r}{pole.imag:+}j"
+
+
+def _shown_pole(pole: complex) -> str:
+    return f"{pole.real:g}{pole.imag:+g}j"
+
+
+def _complex(item: object, key: str) -> complex | None:
+    """``item`` as a complex number where it is a number or a complex one's text, else ``None`` (the
+    text of a real number, or something :func:`number` refuses)."""
+    if isinstance(item, str):
+        try:
+            float(item)
+            return None
+        except ValueError:
+            pass
+        try:
+            parsed = complex(item) if "j" in item.lower() else None
+        except ValueError:
+            parsed = None
+        if parsed is None:
+            raise ConfigError(
+                f"{key} takes real numbers and complex ones written a+bj, in conjugate pairs (e.g. -2 or "
+                f"-2+3j,-2-3j), got {_show(item)}"
+            )
+    elif isinstance(item, Complex) and not isinstance(item, bool):
+        parsed = complex(item)
+    else:
+        return None
+    return parsed
+
+
+def poles(
+    value: object,
+    key: str,
+    *,
+    high: float | None = None,
+    high_open: bool = False,
+    unit: str = "",
+) -> tuple[complex, ...]:
+    """Poles (roots of a polynomial with real coefficients) from ``"-1,-2+3j,-2-3j"`` (or a sequence).
+
+    A real pole is a number (returned as a float, checked as :func:`number`); a complex one is written
+    ``a+bj`` or ``a-bj`` (Python's syntax, without spaces), is returned as a complex, and must come
+    with its conjugate, as often as it appears. Every real part is at most ``high`` (below it if
+    ``high_open``). Returned in the given order.
+    """
+    parsed: list[complex] = []
+    for item in _items(value, key, MAX_VECTOR, "pole"):
+        pole = _complex(item, key)
+        if pole is None or pole.imag == 0:
+            real = item if pole is None else pole.real
+            parsed.append(number(real, key, high=high, high_open=high_open, unit=unit))
+            continue
+        if not (math.isfinite(pole.real) and math.isfinite(pole.imag)):
+            raise ConfigError(f"{key} must be finite, got {_show(item) if isinstance(item, str) else pole}")
+        if not _in_range(pole.real, None, high, False, high_open):
+            expected = _range_text(None, high, False, high_open, unit)
+            shown = _show(item) if isinstance(item, str) else _shown_pole(pole)
+            raise ConfigError(f"{key} must have real parts{expected}, got {shown}")
+        parsed.append(pole)
+    complex_ones = [p for p in parsed if isinstance(p, complex)]
+    for pole in dict.fromkeys(complex_ones):
+        conjugate = pole.conjugate()
+        if complex_ones.count(conjugate) != complex_ones.count(pole):
+            raise ConfigError(
+                f"{key} has {_shown_pole(pole)} without its conjugate {_shown_pole(conjugate)}: complex "
+                f"poles come in conjugate pairs (a real plant's closed loop has real coefficients); give "
+                f"both, e.g. {key}={_shown_pole(pole)},{_shown_pole(conjugate)}"
+            )
+    return tuple(parsed)

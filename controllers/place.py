@@ -8,6 +8,7 @@ from collections.abc import Sequence
 import control
 import numpy as np
 
+from common import validate
 from controllers.base import Specification
 from controllers.linear import DESIGN_ERRORS, StateFeedback, design_point, require_finite
 from controllers.settings import PlaceSettings
@@ -41,20 +42,32 @@ def make(plant: Plant, settings: PlaceSettings, spec: Specification) -> StateFee
         with np.errstate(all="ignore"):  # overflow shows up as the failure or as a non-finite gain
             gain = control.place(lin.A, lin.B, np.asarray(poles))
     except DESIGN_ERRORS as exc:
-        raise ConfigError(f"pole placement failed for {plant.name!r} at poles {list(poles)}: {exc}") from None
-    require_finite(f"pole placement at poles {list(poles)}", gain=gain)
-    return StateFeedback("place", plant, gain, {"poles": list(poles)})
+        raise ConfigError(
+            f"pole placement failed for {plant.name!r} at poles {_listing(poles)}: {exc}"
+        ) from None
+    require_finite(f"pole placement at poles {_listing(poles)}", gain=gain)
+    recorded = [p if isinstance(p, float) else validate.pole_text(p) for p in poles]
+    return StateFeedback("place", plant, gain, {"poles": recorded})
 
 
-def _require_placeable(plant: Plant, lin: Linearisation, poles: Sequence[float]) -> None:
+def _shown(pole: complex) -> str:
+    return f"{pole:g}" if isinstance(pole, float) else f"{pole.real:g}{pole.imag:+g}j"
+
+
+def _listing(poles: Sequence[complex]) -> str:
+    """``[-1e+308, -2+3j, -2-3j]``: real poles as Python prints a list of floats."""
+    return "[" + ", ".join(repr(p) if isinstance(p, float) else _shown(p) for p in poles) + "]"
+
+
+def _require_placeable(plant: Plant, lin: Linearisation, poles: Sequence[complex]) -> None:
     """``place`` (scipy's ``place_poles``) can give a pole at most ``rank(B)`` times."""
     rank = int(np.linalg.matrix_rank(lin.B))
     counts = Counter(poles)
     repeated = {pole: n for pole, n in counts.items() if n > rank}
     if repeated:
-        listing = ", ".join(f"{pole:g} ({n} times)" for pole, n in repeated.items())
+        listing = ", ".join(f"{_shown(pole)} ({n} times)" for pole, n in repeated.items())
         raise ConfigError(
             f"place.poles repeats {listing}, but with {rank} independent input(s) (rank of B) each pole "
             f"may appear at most {rank} time(s): give distinct poles, e.g. place.poles="
-            + ",".join(f"{p:g}" for p in default_poles(plant.n_x, -min(poles)))
+            + ",".join(f"{p:g}" for p in default_poles(plant.n_x, -min(p.real for p in poles)))
         )

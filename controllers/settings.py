@@ -24,15 +24,17 @@ def _weights(settings: object, field: str, key: str, *, strict: bool) -> None:
 class PlaceSettings:
     """Pole placement (python-control ``place``) on the linearisation at the reference."""
 
-    poles: tuple[float, ...] | None = None
-    """Closed-loop poles in continuous time (1/s, negative real). ``None``: from the specification's
-    ``K`` so that the nominal error obeys ``e' + K e = 0`` where the order allows, i.e. ``-K`` for a
-    first-order plant and ``(-K, -1.5 K, -2 K, ...)`` beyond (the extra poles faster than the
-    dominant one, and distinct, as ``place`` requires for a single input)."""
+    poles: tuple[complex, ...] | None = None
+    """Closed-loop poles in continuous time (1/s), one per state, each with a negative real part: real
+    ones (``-2``) and complex conjugate pairs written ``a+bj`` (``-2+3j,-2-3j``: a second-order mode of
+    natural frequency ``|s|`` and damping ``-Re(s) / |s|``). Real poles are kept as floats. ``None``:
+    from the specification's ``K`` so that the nominal error obeys ``e' + K e = 0`` where the order
+    allows, i.e. ``-K`` for a first-order plant and ``(-K, -1.5 K, -2 K, ...)`` beyond (the extra
+    poles faster than the dominant one, and distinct, as ``place`` requires for a single input)."""
 
     def __post_init__(self) -> None:
         if self.poles is not None:
-            poles = validate.numbers(
+            poles = validate.poles(
                 self.poles, "place.poles", high=0, high_open=True, unit="1/s; negative: stable"
             )
             object.__setattr__(self, "poles", poles)
