@@ -2,12 +2,28 @@
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+from typing import Any
+
 import numpy as np
 
 from controllers.base import Specification
 from controllers.linear import StateFeedback, design_point, lqr_design
+from controllers.search import LogUniform, SearchSpace
 from controllers.settings import LQRSettings
 from plants import ConfigError, Plant
+
+STATE_WEIGHTS = (1e-2, 1e4)
+"""Band of each searched diagonal state weight ``Q<i>`` (log-uniform). The shipped plants' states and
+inputs are of order one (inputs bounded by 1 or 2, states starting 1 or pi from their target), so
+Bryson's rule (``Q_i = 1 / x_i,max^2``, ``R = 1 / u_max^2``) puts the weights near 0.25 to 1; the
+bands hold that, the defaults (``Q`` 10 and 1, ``R`` 0.1) and the hand-tuned designs that meet the
+shipped specifications (issue 16: ``Q`` up to 224 with ``R = 1``), with a decade or more to spare."""
+INPUT_WEIGHTS = (1e-2, 1e2)
+"""Band of each searched diagonal input weight ``R<j>`` (log-uniform). Only the ratios ``Q_i / R``
+set the gain, from 1e-4 to 1e6 over both bands; searching ``R`` as well (as safe-control-gym does)
+adds a direction along which nothing changes, which TPE tolerates, and keeps the default ``R = 0.1``
+a point of the space."""
 
 
 def weights(
@@ -56,3 +72,36 @@ def make(plant: Plant, settings: LQRSettings, spec: Specification) -> StateFeedb
         float(p.real) if abs(p.imag) < 1e-12 else f"{p.real:.6g}{p.imag:+.6g}j" for p in cont
     ]
     return StateFeedback("lqr", plant, gain, summary)
+
+
+def weight_parameters(plant: Plant) -> dict[str, LogUniform]:
+    """``Q1 .. Q<n_x>`` and ``R1 .. R<n_u>`` (:data:`STATE_WEIGHTS`, :data:`INPUT_WEIGHTS`), in the
+    order of the plant's states and inputs."""
+    q = {f"Q{i + 1}": LogUniform(*STATE_WEIGHTS) for i in range(plant.n_x)}
+    return q | {f"R{j + 1}": LogUniform(*INPUT_WEIGHTS) for j in range(plant.n_u)}
+
+
+def weight_overrides(plant: Plant, values: Mapping[str, Any]) -> dict[str, tuple[float, ...]]:
+    """``{"Q": (...), "R": (...)}`` of a point's values of :func:`weight_parameters`."""
+    return {
+        "Q": tuple(float(values[f"Q{i + 1}"]) for i in range(plant.n_x)),
+        "R": tuple(float(values[f"R{j + 1}"]) for j in range(plant.n_u)),
+    }
+
+
+def default_weight_point(plant: Plant) -> dict[str, float]:
+    """The point of :func:`weight_parameters` at the default weights (:func:`weights`)."""
+    Q, R = weights(plant, None, None)
+    point = {f"Q{i + 1}": float(q) for i, q in enumerate(np.diag(Q))}
+    return point | {f"R{j + 1}": float(r) for j, r in enumerate(np.diag(R))}
+
+
+def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+    """Diagonal ``Q`` and ``R``, log-uniform (:func:`weight_parameters`); the default weights are its
+    default point where they lie in the bands. ``spec`` is not used: neither is it by the design."""
+    parameters = weight_parameters(plant)
+    default = default_weight_point(plant)
+    inside = all(parameters[name].contains(value) for name, value in default.items())
+    return SearchSpace(
+        parameters, lambda values: weight_overrides(plant, values), default if inside else None
+    )

@@ -36,6 +36,7 @@ the LQR law ``u_r - K (x - x_r)`` of the terminal design. A non-finite input is 
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from typing import Any
 
 import casadi as ca
@@ -44,7 +45,8 @@ import numpy as np
 from common.limits import MAX_NLP_HORIZON
 from controllers.base import STATUS_OK, Feedforward, Specification
 from controllers.linear import design_point, lqr_design
-from controllers.lqr import weights
+from controllers.lqr import default_weight_point, weight_overrides, weight_parameters, weights
+from controllers.search import Categorical, IntRange, SearchSpace
 from controllers.settings import MPCSettings
 from plants import ConfigError, Plant, SymbolicModel
 
@@ -56,6 +58,17 @@ SQP_MAX_ITER = 50
 """Iteration limit of one SQP solve; reaching it counts as a failed solve."""
 BOUND_TOL = 1e-9
 """How far (absolute) a plan may stray outside the input bounds before it is rejected."""
+
+HORIZONS = (5, 60)
+"""Band of the searched horizon in samples (log-uniform: as many short horizons as long ones). Below
+5 samples the plan barely sees the input bound; at 60 (1.5 times the default 40) a plan with the
+Riccati terminal cost already covers any transient that saturates the shipped plants (under 2 s at
+dt = 0.05 s), and the shooting NLP's set-up, which grows steeply with the horizon (13 s at 100),
+stays near 0.1 s, so that a tune of 64 trials spends its time on episodes."""
+TERMINALS = ("riccati", "none")
+"""The searched terminal costs. The choice matters wherever the horizon is shorter than the
+settling time: without the Riccati cost-to-go a short-horizon plan is a different, less aggressive
+law, while with it the first input is LQR's whenever the bounds are inactive."""
 
 _QRQP_QUIET = {"print_iter": False, "print_header": False, "print_info": False, "error_on_fail": False}
 
@@ -407,3 +420,24 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
             f"{_first_line(exc)}"
         ) from None
     return MPC(plant, backend, gain, design)
+
+
+def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+    """Diagonal ``Q`` and ``R`` as LQR's (:func:`controllers.lqr.weight_parameters`), the horizon
+    (:data:`HORIZONS`, at most :data:`~common.limits.MAX_NLP_HORIZON`) and the terminal cost
+    (:data:`TERMINALS`); the default settings are its default point where they lie in the bands.
+    ``spec`` is not used: neither is it by the design."""
+    parameters: dict[str, Any] = weight_parameters(plant)
+    parameters["horizon"] = IntRange(HORIZONS[0], min(HORIZONS[1], MAX_NLP_HORIZON), log=True)
+    parameters["terminal"] = Categorical(TERMINALS)
+
+    def compose(values: Mapping[str, Any]) -> dict[str, Any]:
+        return weight_overrides(plant, values) | {
+            "horizon": values["horizon"],
+            "terminal": values["terminal"],
+        }
+
+    defaults = MPCSettings()
+    default = default_weight_point(plant) | {"horizon": defaults.horizon, "terminal": defaults.terminal}
+    inside = all(parameters[name].contains(value) for name, value in default.items())
+    return SearchSpace(parameters, compose, default if inside else None)

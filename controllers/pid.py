@@ -75,8 +75,9 @@ import numpy as np
 
 from controllers.base import STATUS_OK, Specification
 from controllers.linear import design_point
-from controllers.place import default_poles
-from controllers.settings import PIDSettings
+from controllers.place import FASTEST_POLE, SLOWEST, default_poles
+from controllers.search import Categorical, LogUniform, SearchSpace
+from controllers.settings import PID_ANTIWINDUP, PIDSettings
 from plants import ConfigError, Plant
 
 MIN_DAMPING = 0.3
@@ -322,3 +323,61 @@ def make(plant: Plant, settings: PIDSettings, spec: Specification) -> PID:
         "plant_tf": tf_model,
     }
     return PID(plant, gains, tf, tt, settings.antiwindup, design)
+
+
+def gain_scale(plant: Plant) -> float:
+    """The gain that spends half the input range on the initial error: ``(u_high - u_low) / 2``
+    over ``|r - y(x0)|`` (input units per output unit; 1 per unit where the plant starts on its
+    reference). It scales the searched gains without reading the plant's model."""
+    _require_siso(plant)
+    span = (plant.u_high[0] - plant.u_low[0]) / 2
+    error = abs(float(plant.error(np.asarray(plant.y_ref), plant.output(np.asarray(plant.x0)))[0]))
+    return span / error if error > 0 else span
+
+
+def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+    """``kp``, ``ki``, ``kd`` and the derivative filter ``tf`` (log-uniform) and the anti-windup
+    scheme; the gains are all given, so the tuning rule is not used (nor is the model read).
+
+    With the gain scale ``g`` (:func:`gain_scale`) and the closed-loop rates ``w`` that the sampling
+    time allows (:data:`controllers.place.SLOWEST` to :data:`~controllers.place.FASTEST_POLE` over
+    ``dt``, as for pole placement), a loop of rate ``w`` has ``kp`` of order ``g``, ``ki`` of order
+    ``g w`` and ``kd`` of order ``g / w``; the bands reach two decades beyond ``g`` for ``kp`` and one
+    decade beyond the rates for ``ki`` and ``kd``, whose bottom decade is *off* (0: a PD, a PI or a
+    P). ``tf`` spans :data:`FILTER_RATIO` over the rates, which holds the default ``0.1 / K`` for
+    every K in the band. The default point is the default design at ``spec``'s K where it lies
+    inside the bands.
+
+    Raises
+    ------
+    ConfigError
+        If the plant is not single-input single-output.
+    """
+    g = gain_scale(plant)
+    slow, fast = SLOWEST / plant.dt, FASTEST_POLE / plant.dt
+    ki_low, kd_low = g * slow / 10, g / (10 * fast)
+    parameters: dict[str, Any] = {
+        "kp": LogUniform(g / 100, 100 * g),
+        "ki": LogUniform(ki_low, 10 * g * fast, off_below=10 * ki_low),
+        "kd": LogUniform(kd_low, 10 * g / slow, off_below=10 * kd_low),
+        "tf": LogUniform(FILTER_RATIO / fast, FILTER_RATIO / slow),
+        "antiwindup": Categorical(PID_ANTIWINDUP),
+    }
+
+    def compose(values: Mapping[str, Any]) -> dict[str, Any]:
+        return {name: values[name] for name in ("kp", "ki", "kd", "tf", "antiwindup")}
+
+    return SearchSpace(parameters, compose, _default_point(plant, spec, parameters))
+
+
+def _default_point(plant: Plant, spec: Specification, parameters: Mapping[str, Any]) -> dict[str, Any] | None:
+    """The point of the default design (:func:`make` with default settings), or ``None`` where it
+    has none: no rule derives its gains, or a value lies outside the bands."""
+    try:
+        design = make(plant, PIDSettings(), spec).design
+    except ConfigError:
+        return None
+    point: dict[str, Any] = {"antiwindup": design["antiwindup"]}
+    for name in ("kp", "ki", "kd", "tf"):
+        point[name] = parameters[name].drawn(float(design[name]))
+    return None if any(v is None for v in point.values()) else point

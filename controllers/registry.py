@@ -9,7 +9,8 @@ does not load CasADi or torch.
 A package adds controllers without editing this project in either of two ways:
 
 - at run time, ``register_controller("mine", make_mine, MineSettings, model_based=True,
-  description="...")``, with ``make_mine`` a callable or its import string ``"my_pkg.ctrl:make"``;
+  description="...")``, with ``make_mine`` a callable or its import string ``"my_pkg.ctrl:make"``
+  (and optionally ``search_space=``: what a tune may change of it, :mod:`controllers.search`);
 - at install time, an entry point in the group ``response_shaping_bench.controllers`` whose name is
   the controller's name and whose value is the import string of a :class:`ControllerEntry`, or of a
   function without arguments that returns one, e.g. in ``pyproject.toml``::
@@ -40,12 +41,27 @@ from typing import Any
 
 from common import validate
 from controllers.base import Controller, Specification
+from controllers.search import SearchSpace
 from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
 from plants import ConfigError, Plant
 
 ENTRY_POINT_GROUP = "response_shaping_bench.controllers"
 
 Factory = Callable[[Plant, Any, Specification], Controller]
+SpaceFactory = Callable[[Plant, Specification], SearchSpace]
+"""``space(plant, spec) -> SearchSpace``: a family's search space on a plant (its bands read the
+plant; its default point, the family's default design for ``spec``)."""
+
+
+def _imported(target: str, what: str) -> Any:
+    """The object an import string ``"module:name"`` names; ``what`` names it in messages."""
+    module, sep, attr = target.partition(":")
+    if not sep or not module or not attr:
+        raise ConfigError(f"{what} must be 'module:function', got {target!r}")
+    try:
+        return getattr(importlib.import_module(module), attr)
+    except (ImportError, AttributeError) as exc:
+        raise ConfigError(f"cannot load the {what} ({target!r}): {exc}") from None
 
 
 @dataclass(frozen=True)
@@ -67,6 +83,11 @@ class ControllerEntry:
     ``agent``, so ``td3@table1-1+mismatch`` is the stored agent of that label); ``None``: the value
     only names the variant (its settings are the defaults, changed with ``--set <name>@<value>.<field>``)."""
 
+    search_space: str | SearchSpace | SpaceFactory | None = None
+    """What a tune may change of it (:class:`~controllers.search.SearchSpace`): the space itself, a
+    factory ``space(plant, spec)`` of one, or the factory's import string (imported when first
+    read); ``None``: the controller declares no search space."""
+
     def load(self) -> Factory:
         """The factory, imported if it was given as an import string.
 
@@ -77,18 +98,31 @@ class ControllerEntry:
         """
         if not isinstance(self.factory, str):
             return self.factory
-        module, sep, attr = self.factory.partition(":")
-        if not sep or not module or not attr:
-            raise ConfigError(
-                f"factory of controller {self.name!r} must be 'module:function', got {self.factory!r}"
-            )
-        try:
-            factory: Factory = getattr(importlib.import_module(module), attr)
-        except (ImportError, AttributeError) as exc:
-            raise ConfigError(
-                f"cannot load the factory {self.factory!r} of controller {self.name!r}: {exc}"
-            ) from None
+        factory: Factory = _imported(self.factory, f"factory of controller {self.name!r}")
         return factory
+
+    def space(self, plant: Plant, spec: Specification | None = None) -> SearchSpace | None:
+        """The controller's search space on ``plant`` (``spec``: the default K if ``None``), or
+        ``None`` where it declares none.
+
+        Raises
+        ------
+        ConfigError
+            If the declaration cannot be imported, does not give a
+            :class:`~controllers.search.SearchSpace`, or refuses the plant (e.g. PID on a plant with
+            several inputs).
+        """
+        declared = self.search_space
+        if declared is None or isinstance(declared, SearchSpace):
+            return declared
+        what = f"search space of controller {self.name!r}"
+        factory = _imported(declared, what) if isinstance(declared, str) else declared
+        space = factory(plant, spec or Specification())
+        if not isinstance(space, SearchSpace):
+            raise ConfigError(
+                f"the {what} gives {type(space).__name__}, not a controllers.search.SearchSpace"
+            )
+        return space
 
 
 _BUILT_IN = (
@@ -98,6 +132,7 @@ _BUILT_IN = (
         PlaceSettings,
         True,
         "pole placement (python-control place), poles from K",
+        search_space="controllers.place:search_space",
     ),
     ControllerEntry(
         "lqr",
@@ -105,6 +140,7 @@ _BUILT_IN = (
         LQRSettings,
         True,
         "LQR (python-control dlqr/lqr) with reference feed-forward",
+        search_space="controllers.lqr:search_space",
     ),
     ControllerEntry(
         "mpc",
@@ -112,6 +148,7 @@ _BUILT_IN = (
         MPCSettings,
         True,
         "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
+        search_space="controllers.mpc:search_space",
     ),
     ControllerEntry(
         "pid",
@@ -119,6 +156,7 @@ _BUILT_IN = (
         PIDSettings,
         True,
         "PID with anti-windup; default gains from the model's linearisation and K (IMC or poles)",
+        search_space="controllers.pid:search_space",
     ),
     ControllerEntry(
         "td3",
@@ -188,6 +226,12 @@ def _check(entry: ControllerEntry) -> None:
     if not isinstance(entry.model_based, bool):
         raise ConfigError(f"model_based of controller {entry.name!r} must be True or False")
     validate.text(entry.description, f"description of controller {entry.name!r}")
+    space = entry.search_space
+    if not (space is None or isinstance(space, SearchSpace | str) or callable(space)):
+        raise ConfigError(
+            f"search_space of controller {entry.name!r} must be a SearchSpace, a factory "
+            f"space(plant, spec), its 'module:function' string or None, got {space!r}"
+        )
 
 
 def register_controller(
@@ -197,6 +241,7 @@ def register_controller(
     *,
     model_based: bool,
     description: str,
+    search_space: str | SearchSpace | SpaceFactory | None = None,
     overwrite: bool = False,
 ) -> ControllerEntry:
     """Make a controller available by ``name`` to :func:`make_controller`, the harness and ``bench``.
@@ -213,6 +258,10 @@ def register_controller(
         Whether the controller reads the plant's model.
     description : str
         One line for ``bench list``.
+    search_space : SearchSpace, callable, str or None
+        What a tune may change of it: a :class:`~controllers.search.SearchSpace`, a factory
+        ``space(plant, spec) -> SearchSpace`` (bands that depend on the plant), or the factory's
+        import string; ``None``: none (the controller cannot be tuned).
     overwrite : bool
         Replace an existing registration instead of raising.
 
@@ -221,7 +270,7 @@ def register_controller(
     ControllerEntry
         The registered entry.
     """
-    entry = ControllerEntry(name, factory, settings, model_based, description)
+    entry = ControllerEntry(name, factory, settings, model_based, description, search_space=search_space)
     _check(entry)
     _find_entry_points()
     if name in list_controllers() and not overwrite:
