@@ -10,7 +10,9 @@ K >= 6.6. The tables switch lambda1 and lambda2 off (0), which a log scale canno
 ranges have an *off decade* at the bottom: a value drawn below ``off_below`` is the weight 0. The
 space stays one box of five log-uniform numbers (no conditional parameter, which multivariate TPE
 would sample independently), and about a quarter of lambda1's and a third of lambda2's prior mass
-is "off". A drawn value is used to :data:`DIGITS` significant digits. A parameter given with
+is "off". A drawn value is used to :data:`controllers.td3.search.DIGITS` significant digits. The
+ranges are defined once, beside the TD3 code (:data:`controllers.td3.search.PARAMETERS`), where
+the TD3 family declares them as its search space. A parameter given with
 ``--set`` (``K=4``, ``lambda1=0``) is pinned: it is not searched.
 
 Study
@@ -47,6 +49,7 @@ import numpy as np
 from bench.tune_storage import open_storage, shown, sqlite_path, storage_errors
 from common.errors import ConfigError
 from controllers.td3.identity import differences, listed, show
+from controllers.td3.search import PARAMETERS, Parameter
 
 if TYPE_CHECKING:
     import optuna
@@ -63,38 +66,6 @@ MARGIN_CAP = 1000.0
 """Margins handed to Optuna (and summed into the total violation) are capped at this: an unsettled
 or diverged candidate has an infinite margin, which Optuna's constraint handling would turn into
 ``inf - inf``; a capped margin still ranks it behind every candidate that settles."""
-DIGITS = 4
-"""Significant digits of a candidate's K and weights: finer than any training resolves, and short
-enough that the ``--set K=...`` of a ``bench run`` or ``bench train`` command (printed with ``%g``)
-gives back exactly the value trained with."""
-
-
-@dataclass(frozen=True)
-class Parameter:
-    """One searched reward parameter: log-uniform in ``[low, high]``."""
-
-    name: str
-    low: float
-    high: float
-    off_below: float | None = None
-    """A drawn value below this is the weight 0 (the off decade); ``None``: always the drawn value."""
-
-    def effective(self, drawn: float) -> float:
-        """The weight a drawn value stands for: 0 in the off decade, else the value to
-        :data:`DIGITS` significant digits."""
-        if self.off_below is not None and drawn < self.off_below:
-            return 0.0
-        return float(f"{drawn:.{DIGITS}g}")
-
-
-PARAMETERS: Mapping[str, Parameter] = {
-    "K": Parameter("K", 0.01, 20.0),
-    "lambda1": Parameter("lambda1", 1e-3, 10.0, off_below=1e-2),
-    "lambda2": Parameter("lambda2", 1e-3, 1.0, off_below=1e-2),
-    "w1": Parameter("w1", 0.01, 10.0),
-    "w2": Parameter("w2", 1e-5, 0.1),
-}
-"""The searched parameters of eq. (5) and their ranges (see the module docstring)."""
 
 
 @dataclass(frozen=True)

@@ -165,6 +165,7 @@ _BUILT_IN = (
         False,
         "the paper's TD3 response-shaping agent, from the model store",
         "agent",
+        search_space="controllers.td3.search:search_space",
     ),
 )
 
