@@ -16,7 +16,7 @@ from plants import ConfigError, Plant
 STATE_WEIGHTS = (1e-2, 1e4)
 """Band of each searched diagonal state weight ``Q<i>`` (log-uniform). The shipped plants' states and
 inputs are of order one (inputs bounded by 1 or 2, states starting 1 or pi from their target), so
-Bryson's rule (``Q_i = 1 / x_i,max^2``, ``R = 1 / u_max^2``) puts the weights near 0.25 to 1; the
+Bryson's rule (``Q_i = 1 / x_i,max^2``, ``R = 1 / u_max^2``) puts the weights near 0.1 to 1; the
 bands hold that, the defaults (``Q`` 10 and 1, ``R`` 0.1) and the hand-tuned designs that meet the
 shipped specifications (issue 16: ``Q`` up to 224 with ``R = 1``), with a decade or more to spare."""
 INPUT_WEIGHTS = (1e-2, 1e2)

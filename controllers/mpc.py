@@ -61,10 +61,9 @@ BOUND_TOL = 1e-9
 
 HORIZONS = (5, 60)
 """Band of the searched horizon in samples (log-uniform: as many short horizons as long ones). Below
-5 samples the plan barely sees the input bound; at 60 (1.5 times the default 40) a plan with the
-Riccati terminal cost already covers any transient that saturates the shipped plants (under 2 s at
-dt = 0.05 s), and the shooting NLP's set-up, which grows steeply with the horizon (13 s at 100),
-stays near 0.1 s, so that a tune of 64 trials spends its time on episodes."""
+5 samples the plan barely sees the input bound; 60 samples (1.5 times the default 40; 3 s at dt =
+0.05 s) span the settling time that the shipped tune specifications ask for (Ts <= 3 s at most). The
+shooting NLP's set-up grows steeply with the horizon (13 s at 100); up to 60 it stays near 0.1 s."""
 TERMINALS = ("riccati", "none")
 """The searched terminal costs. The choice matters wherever the horizon is shorter than the
 settling time: without the Riccati cost-to-go a short-horizon plan is a different, less aggressive

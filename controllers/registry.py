@@ -102,8 +102,9 @@ class ControllerEntry:
         return factory
 
     def space(self, plant: Plant, spec: Specification | None = None) -> SearchSpace | None:
-        """The controller's search space on ``plant`` (``spec``: the default K if ``None``), or
-        ``None`` where it declares none.
+        """The controller's search space on ``plant`` (``spec``: ``Specification()``, K = 1, if
+        ``None``; it places the default point of a family whose default design reads K), or ``None``
+        where it declares none.
 
         Raises
         ------

@@ -7,17 +7,21 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+from importlib.metadata import EntryPoint
 
 import numpy as np
 import optuna
 import pytest
 
+import controllers.registry as registry
 from bench.cli import main
 from bench.config import default_k, resolve
 from bench.tune_study import SearchSpace as RewardSpace
 from common import validate
 from common.errors import ConfigError
 from controllers import (
+    ENTRY_POINT_GROUP,
+    ControllerEntry,
     Specification,
     get_controller,
     list_controllers,
@@ -139,9 +143,12 @@ def _points_of_reward_space(reward: RewardSpace, seed: int, n: int) -> list[dict
     return points
 
 
-def test_every_built_in_family_declares_a_space():
-    for name in ("place", "lqr", "mpc", "pid", "td3"):
-        assert get_controller(name).search_space is not None
+@pytest.mark.parametrize("plant_name", PLANTS)
+def test_every_built_in_family_declares_a_space_whose_identity_is_json(plant_name):
+    for name in (*CLASSICAL, "td3"):
+        space, _ = _space(name, plant_name)
+        data = space.to_dict()
+        assert json.loads(json.dumps(data)) == data and list(data["parameters"]) == list(space.parameters)
     assert set(CLASSICAL) | {"td3"} <= set(list_controllers())
 
 
@@ -304,6 +311,23 @@ def test_a_registered_controller_s_declared_space_is_read_back_and_builds(user_c
         overwrite=True,
     )
     assert get_controller(user_controller).space(plant).default == {"gain": 1.0}
+
+
+ENTRY = ControllerEntry(
+    "ignored", make_proportional, GainSettings, False, "entry-point P", search_space=f"{__name__}:_gain_space"
+)
+"""An installed package's entry, with its search space as an import string."""
+
+
+def test_an_entry_point_s_space_is_read_back(monkeypatch):
+    ep = EntryPoint(name="ep_space", value=f"{__name__}:ENTRY", group=ENTRY_POINT_GROUP)
+    monkeypatch.setattr(registry, "entry_points", lambda group: [ep] if group == ENTRY_POINT_GROUP else [])
+    monkeypatch.setattr(registry, "_entry_points_loaded", False)
+    try:
+        space = get_controller("ep_space").space(make_plant("pendulum"))
+        assert space is not None and space.parameters["gain"] == LogUniform(0.01, 20.0)
+    finally:
+        unregister_controller("ep_space")
 
 
 def test_a_controller_without_a_space_and_bad_declarations_are_told_apart():
