@@ -25,8 +25,8 @@ from plants import ConfigError, Linearisation, Plant
 SLOWEST = 0.02
 """Slowest searched pole rate (a real pole's ``|s|``, a mode's natural frequency) times ``dt``: a time
 constant of 50 samples, whose 2 % settling (4 time constants) takes the 200 samples of the shortest
-shipped episode. A slower design cannot settle within an episode; the band's low end gives room
-below every design that can."""
+shipped episode. A slower design cannot settle within an episode, so the band starts there (the
+slow pole of a well-damped real pair, ``wn (zeta - sqrt(zeta^2 - 1))``, lies below it)."""
 FASTEST_POLE = 1.0
 """Fastest searched real pole of a first-order mode (``n_x`` odd) times ``dt``. On the plant's Euler
 update the sampled closed loop's eigenvalue is exactly ``1 + s dt`` (the design is continuous, the
@@ -140,7 +140,8 @@ def search_space(plant: Plant, spec: Specification) -> SearchSpace:
     ones that it would sample independently. Rates are log-uniform between :data:`SLOWEST` and
     :data:`FASTEST_MODE` (:data:`FASTEST_POLE` for the real pole) over ``dt``, damping uniform in
     :data:`DAMPING`. The default (``spec``'s :func:`default_poles`) is the point whose modes pair
-    the default poles in order (``-K, -1.5 K``: ``wn = 1.22 K``, ``zeta = 1.02``).
+    the default poles in order (``-K, -1.5 K``: ``wn = 1.22 K``, ``zeta = 1.02``). Only ``zeta``
+    exactly 1 (a repeated pole, which ``place`` refuses for a single input) is not a design.
     """
     dt = plant.dt
     parameters: dict[str, LogUniform | Uniform] = {}
