@@ -12,6 +12,7 @@ from importlib.metadata import EntryPoint
 import numpy as np
 import optuna
 import pytest
+from test_registry import GainSettings, make_proportional
 
 import controllers.registry as registry
 from bench.cli import main
@@ -35,7 +36,6 @@ from controllers.search import TRAINING, Categorical, IntRange, LogUniform, Sear
 from controllers.settings import PlaceSettings
 from controllers.td3.reward import RewardWeights
 from plants import linearise, make_plant
-from tests.test_registry import GainSettings, make_proportional
 
 PLANTS = ("first_order", "second_order", "pendulum")
 CLASSICAL = ("place", "lqr", "mpc", "pid")
