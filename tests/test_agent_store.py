@@ -353,16 +353,16 @@ def test_a_label_holds_one_design_in_the_user_store_and_other_seeds_of_it(tmp_pa
         "train",
         "--plant",
         "first_order",
-        "--set",
-        "K=2",
         *TINY,
         "--label",
         "mine",
         "--store",
         str(store),
     ]
-    assert main([*train, "--no-progress"]) == 0
-    assert main([*train, "--seed", "1", "--no-progress"]) == 0  # the same design: another seed of it
+    assert main([*train, "--set", "K=2", "--no-progress"]) == 0
+    assert (
+        main([*train, "--set", "K=2", "--seed", "1", "--no-progress"]) == 0
+    )  # the same design: another seed
     capsys.readouterr()
     assert main([*train, "--seed", "2", "--set", "K=3", "--no-progress"]) == 2
     err = capsys.readouterr().err
