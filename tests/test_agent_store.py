@@ -376,9 +376,11 @@ def test_a_label_holds_one_design_in_the_user_store_and_other_seeds_of_it(tmp_pa
     ]
 
 
-def test_a_user_scenario_of_a_shipped_scenarios_name_is_refused_under_its_design_name(tmp_path, capsys):
-    """The design name ``table1-1+combined`` of a scenario named ``combined`` that is noise only: the
-    whole training-scenario record is compared, not its name."""
+def test_a_user_scenario_of_a_shipped_scenarios_name_is_its_own_design(tmp_path, capsys):
+    """A scenario named ``combined`` that is noise only is not the library's ``combined``: trained
+    with the preset it is stored under ``table1-1+combined-<digest>`` (its content's identity), and
+    given the shipped design name ``table1-1+combined`` as a label it is refused, the whole
+    training-scenario record compared, not its name."""
     noise = 'name = "combined"\ndescription = "noise only"\n\n[noise]\nstd = 0.02\nrelative = false\n'
     (tmp_path / "mine.toml").write_text(noise)
     args = [
@@ -390,12 +392,16 @@ def test_a_user_scenario_of_a_shipped_scenarios_name_is_refused_under_its_design
         "--scenario",
         str(tmp_path / "mine.toml"),
     ]
-    assert main([*args, "--no-progress"]) == 2
+    assert main([*args, "--steps", "1200", "--no-progress"]) == 0
+    (stored,) = (user_root() / "first_order").iterdir()
+    assert stored.name.startswith("table1-1+combined-") and len(stored.name) == len("table1-1+combined-") + 8
+    capsys.readouterr()
+    assert main([*args, "--steps", "1200", "--label", "table1-1+combined", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "the design name 'table1-1+combined' of plant first_order is taken" in err
-    assert "scenario.description (stored: mismatch + sensor-noise" in err and "new: noise only)" in err
     assert "scenario.load (stored: {kind, relative, size, time}, new: null)" in err
-    assert err.count("\n") == 1 and not user_root().exists()
+    assert err.count("\n") == 1
+    assert [p.name for p in (user_root() / "first_order").iterdir()] == [stored.name]  # nothing more written
 
 
 def test_a_preset_with_other_hyperparameters_is_named_as_its_own_design(tmp_path):
