@@ -149,10 +149,14 @@ def format_agents(table: pd.DataFrame) -> list[str]:
 
 def _agents(plant: str | None, root: Path | None) -> int:
     from common.errors import ConfigError
+    from common.paths import require
     from controllers.td3.store import ModelStore
     from plants import list_plants
 
-    store = ModelStore() if root is None else ModelStore(root)
+    # A store named to be listed must be there: an empty listing would read as "no agents stored"
+    store = (
+        ModelStore() if root is None else ModelStore(require(root, "model store (--store)", kind="folder"))
+    )
     stored = store.plants()
     if plant is not None and plant not in {*stored, *list_plants()}:
         known = sorted({*stored, *list_plants()})

@@ -413,3 +413,15 @@ def test_a_preset_with_other_hyperparameters_is_named_as_its_own_design(tmp_path
     assert design_name(plain, preset="table1-1") == "table1-1"
     name = design_name(changed, preset="table1-1")
     assert name == f"k{changed.K:g}-{changed.design_hash()[:8]}" and name != "table1-1"
+
+
+@pytest.mark.parametrize("make", ["missing", "file"])
+def test_list_agents_of_a_store_that_is_not_a_folder_says_what_it_is(tmp_path, capsys, make):
+    root = tmp_path / "store"
+    if make == "file":
+        root.write_text("not a store")
+    assert main(["list", "agents", "--store", str(root)]) == 2
+    err = capsys.readouterr().err
+    said = "is missing" if make == "missing" else "is a file; a folder is needed"
+    assert err.count("\n") == 1 and f"model store (--store) {root} {said}" in err
+    assert root.exists() == (make == "file")  # nothing created
