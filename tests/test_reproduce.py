@@ -120,7 +120,7 @@ def test_bench_report_renders_a_run_folder_again(tmp_path):
         (["reproduce", "--table", "IV"], "unknown table"),
         (["reproduce", "--table", "I", "--seeds", "x"], "--seeds must be an integer"),
         (["reproduce", "--table", "I", "--trainer", "ppo"], "unknown trainer"),
-        (["report", "no-such-folder"], "is not a directory"),
+        (["report", "no-such-folder"], "folder no-such-folder is missing"),
     ],
 )
 def test_bad_reproduce_and_report_input_exits_2(args, message, capsys):

@@ -245,14 +245,17 @@ def test_an_agent_trained_on_another_plant_is_refused_by_run(tmp_path, capsys):
     plant = ["--set", "plant.a=5", "--set", "plant.dt=0.2"]
     assert main([*args, *plant, "--store", str(store), "--no-progress"]) == 0
     capsys.readouterr()
-    assert _run_td3(store, tmp_path / "wrong", "--set", "td3.steps=300") == 2
+    # Another learning_starts than the preset's: its own design name (k<K>-<hash>), named to the run
+    (design,) = (store / "first_order").iterdir()
+    agent = f"td3.agent={design.name}/sb3-seed0-steps300"
+    assert _run_td3(store, tmp_path / "wrong", "--set", agent) == 2
     err = capsys.readouterr().err
-    where = store / "first_order" / "table1-1" / "sb3-seed0-steps300"
+    where = design / "sb3-seed0-steps300"
     assert f"model in {where} was trained on a different plant" in err
     assert "dt = 0.2 (the run: 0.05)" in err and "params.a = 5 (the run: 2)" in err
     assert "--set plant.a=5" in err and "Traceback" not in err and not (tmp_path / "wrong").exists()
     # On its own plant it runs, from another initial state too: x0 is the test condition, not identity.
-    on_its_plant = [*plant, "--set", "plant.x0=0.5", "--set", "td3.steps=300"]
+    on_its_plant = [*plant, "--set", "plant.x0=0.5", "--set", agent]
     assert _run_td3(store, tmp_path / "right", *on_its_plant) == 0
 
 
