@@ -8,7 +8,7 @@ and without leaving a partial output directory.
 
 Each subcommand's options and handler live in a module of its own: :mod:`bench.list_cli`,
 :mod:`bench.run_cli` (``run``, ``robust``), :mod:`bench.train_cli` (``train``, ``sweep``,
-``reproduce``, ``perf``), :mod:`bench.report_cli` (``report``, ``check``), :mod:`bench.tune_cli`;
+``reproduce``, ``perf``), :mod:`bench.report_cli` (``report``, ``check``), :mod:`bench.tune.cli`;
 this module assembles them (:func:`main`, :func:`console`).
 """
 
@@ -21,8 +21,9 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
-from bench import list_cli, report_cli, run_cli, train_cli, tune_cli
+from bench import list_cli, report_cli, run_cli, train_cli
 from bench.run_cli import format_table
+from bench.tune import cli as tune_cli
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_PIPE", "console", "format_table", "main"]
 

@@ -27,8 +27,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-import bench.tune
-import bench.tune_loop
+import bench.tune.loop
+import bench.tune.run
 import controllers.td3.population
 from bench.tune import TuneResult, resolve_tune, run_tune
 
@@ -91,12 +91,12 @@ def test_tune_one_batch(benchmark, tmp_path, monkeypatch):
     """One batch at the paper's budget; also the process's CPU time, which a shared machine's load
     inflates less than the wall time (with 1 thread it is about the wall time on an idle core)."""
     training = Timed(controllers.td3.population.train_population)
-    evaluation = Timed(bench.tune_loop.evaluate_agent)
-    finishing = Timed(bench.tune.finish)
+    evaluation = Timed(bench.tune.loop.evaluate_agent)
+    finishing = Timed(bench.tune.run.finish)
     whole = Timed(OneBatch(tmp_path, STEPS))
     monkeypatch.setattr(controllers.td3.population, "train_population", training)
-    monkeypatch.setattr(bench.tune_loop, "evaluate_agent", evaluation)
-    monkeypatch.setattr(bench.tune, "finish", finishing)
+    monkeypatch.setattr(bench.tune.loop, "evaluate_agent", evaluation)
+    monkeypatch.setattr(bench.tune.run, "finish", finishing)
     load = os.getloadavg()[0]
     result = benchmark.pedantic(whole, args=(THREADS,), rounds=1, iterations=1)
     if benchmark.stats is not None:  # None under --benchmark-disable

@@ -35,7 +35,7 @@ TRIAL_COLUMNS = ("number", "state", *PARAMETERS, *TRIAL_METRICS, "notes", "viola
 COMPLETE = "COMPLETE"
 _FILES = f"{TUNE_FILE}, {TRIALS_FILE} (and {BEST_FILE} once a candidate completed)"
 _TUNE_ONLY = (TRIALS_FILE, BEST_FILE, "study.db")
-"""Files only a tune folder holds besides ``tune.json`` (``study.db``: ``bench.tune_study.DB_FILE``,
+"""Files only a tune folder holds besides ``tune.json`` (``study.db``: ``bench.tune.study.DB_FILE``,
 named here because ``reports`` imports nothing of ``bench``)."""
 
 

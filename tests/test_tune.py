@@ -15,11 +15,12 @@ import optuna
 import pandas as pd
 import pytest
 
-from bench import tune_cli, tune_loop
 from bench.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, MAX_BUDGET, TRIALS_FILE, TUNE_FILE, tune, write_outputs
-from bench.tune_storage import DB_FILE, storage_url
-from bench.tune_study import STUDY_NAME
+from bench.tune import cli as tune_cli
+from bench.tune import loop as tune_loop
+from bench.tune.storage import DB_FILE, storage_url
+from bench.tune.study import STUDY_NAME
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION, MAX_THREADS
 from common.signals import Terminated
@@ -293,7 +294,7 @@ def test_a_folder_that_is_not_a_tune_is_refused(tmp_path):
 
 
 def test_off_decade_and_pinned_parameters():
-    from bench.tune_study import PARAMETERS, SearchSpace
+    from bench.tune.study import PARAMETERS, SearchSpace
 
     space = SearchSpace({"K": 4.0, "lambda1": 0.0})
     assert [p.name for p in space.free] == ["lambda2", "w1", "w2"]

@@ -1,4 +1,4 @@
-"""One ``bench tune`` driver at a time on a study (:mod:`bench.tune_lease`).
+"""One ``bench tune`` driver at a time on a study (:mod:`bench.tune.lease`).
 
 Two real ``bench tune`` processes on one SQLite study, started at the same moment and one while the
 other trains: one drives, the other is refused (exit 2, one line naming the storage and the driver,
@@ -25,11 +25,11 @@ import optuna
 import pytest
 from optuna.trial import TrialState
 
-from bench import tune_lease
+from bench.tune import lease as tune_lease
 from bench.tune import resolve_tune, tune
-from bench.tune_lease import StudyLease
-from bench.tune_storage import LEASE_TABLE, open_storage
-from bench.tune_study import STUDY_NAME, held_study
+from bench.tune.lease import StudyLease
+from bench.tune.storage import LEASE_TABLE, open_storage
+from bench.tune.study import STUDY_NAME, held_study
 from common.errors import ConfigError
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
@@ -238,7 +238,7 @@ def test_a_held_lease_is_renewed_in_the_background(tmp_path, monkeypatch):
 
 
 def test_a_driver_whose_lease_was_taken_stops_without_touching_the_study(tmp_path, monkeypatch):
-    from bench import tune_loop
+    from bench.tune import loop as tune_loop
 
     db = tmp_path / "study.db"
     url = f"sqlite:///{db}"

@@ -13,7 +13,7 @@ import sys
 import pandas as pd
 import pytest
 
-import bench.tune
+import bench.tune.run
 from bench.cli import main
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, tune
 from controllers.td3.store import ModelStore, parse_label
@@ -41,7 +41,7 @@ def _tune(tmp, name, budget, plant="first_order", finish=False, **kw):
     args = {"spec": SPEC, "batch": 2, "out": tmp / name, "store": tmp / f"{name}-store", **TINY} | kw
     with pytest.MonkeyPatch.context() as patch:
         if not finish:
-            patch.setattr(bench.tune, "finish", lambda *a: None)
+            patch.setattr(bench.tune.run, "finish", lambda *a: None)
         return tune(plant, budget=budget, **args)
 
 
@@ -73,7 +73,7 @@ def test_one_worker_gives_the_trials_of_the_local_tune(both):
 
 def test_two_batches_in_flight_resume_the_tune_and_give_each_candidate_its_local_bits(both):
     from bench.tune import resolve_tune
-    from bench.tune_loop import train_and_evaluate
+    from bench.tune.loop import train_and_evaluate
     from controllers.td3.agent import from_dict
 
     tmp, _, _ = both
@@ -128,8 +128,8 @@ def test_a_plant_registered_only_here_is_trained_on_the_workers(ray_up, tmp_path
 def _trials(out):
     import optuna
 
-    from bench.tune_storage import storage_url
-    from bench.tune_study import STUDY_NAME
+    from bench.tune.storage import storage_url
+    from bench.tune.study import STUDY_NAME
 
     study = optuna.load_study(study_name=STUDY_NAME, storage=storage_url(None, out))
     return study.trials
@@ -177,10 +177,10 @@ def test_an_interrupt_cancels_the_batches_in_flight_and_asks_them_again(ray_up, 
 
 
 def test_a_ray_tune_stopped_in_its_second_batch_keeps_the_outputs_of_its_first(ray_up, tmp_path, monkeypatch):
-    import bench.tune_ray
+    import bench.tune.ray_batches
     from common.signals import Terminated
 
-    real, calls = bench.tune_ray.tell_batch, []
+    real, calls = bench.tune.ray_batches.tell_batch, []
 
     def stopped_second(*args, **kwargs):
         calls.append(1)
@@ -188,7 +188,7 @@ def test_a_ray_tune_stopped_in_its_second_batch_keeps_the_outputs_of_its_first(r
             raise Terminated("signal SIGTERM")  # what SIGTERM raises in bench (common.signals)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(bench.tune_ray, "tell_batch", stopped_second)
+    monkeypatch.setattr(bench.tune.ray_batches, "tell_batch", stopped_second)
     with pytest.raises(Terminated):
         _tune(tmp_path, "stopped", 4, executor="ray", workers=1)
     out = tmp_path / "stopped"

@@ -18,7 +18,7 @@ import pytest
 from bench.cli import main
 from bench.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, resolve_tune, tune
-from bench.tune_scenario import SUCCESS, judge_episodes, quantile_margin, required_count, scenario_margins
+from bench.tune.scenario import SUCCESS, judge_episodes, quantile_margin, required_count, scenario_margins
 from common.errors import ConfigError
 from common.limits import MAX_EPISODES
 

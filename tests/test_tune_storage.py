@@ -13,7 +13,7 @@ import optuna
 import pytest
 
 from bench.cli import main
-from bench.tune_storage import LEASE_TABLE, check_storage, storage_errors
+from bench.tune.storage import LEASE_TABLE, check_storage, storage_errors
 from common.errors import ConfigError
 
 SPEC = "Tr<=2,O<=5,SSE<=20"

@@ -1,6 +1,6 @@
 """TD3's search space: K and the reward weights of eq. (5), the parameters ``bench tune`` searches.
 
-:data:`PARAMETERS` is the one definition of their ranges; :mod:`bench.tune_study` draws from it (its
+:data:`PARAMETERS` is the one definition of their ranges; :mod:`bench.tune.study` draws from it (its
 module docstring says why each range is what it is), and :func:`search_space` declares the same
 draws as the controller family's :class:`~controllers.search.SearchSpace`, whose overrides are the
 fields of the agent's :class:`~controllers.td3.reward.RewardWeights` (a training configuration, not
@@ -51,7 +51,7 @@ PARAMETERS: Mapping[str, Parameter] = {
     "w1": Parameter("w1", 0.01, 10.0),
     "w2": Parameter("w2", 1e-5, 0.1),
 }
-"""The searched parameters of eq. (5) and their ranges (see :mod:`bench.tune_study`)."""
+"""The searched parameters of eq. (5) and their ranges (see :mod:`bench.tune.study`)."""
 
 
 def search_space(plant: Plant, spec: Specification) -> SearchSpace:

@@ -1,7 +1,7 @@
 """One driver at a time on a tune's study: a lease held in the study's database.
 
 Why: a tune marks the trials a killed driver left ``RUNNING`` as failed and asks their candidates
-again (:func:`bench.tune_study.recover`), which is right only for trials whose driver is gone. A
+again (:func:`bench.tune.study.recover`), which is right only for trials whose driver is gone. A
 second driver on the same storage (another ``--out``, or another machine on a server database) would
 take the first's running trials for abandoned ones, and two drivers asking at once would evaluate the
 same candidates twice. So one driver at a time drives a study: the first takes its lease, a second
@@ -9,7 +9,7 @@ is refused (exit 2, naming the storage and the holder) while the holder lives, a
 recovers what the holder left running, once it is gone. Drivers started one after another thus share
 a study exactly.
 
-The lease is one row per study of the table :data:`~bench.tune_storage.LEASE_TABLE`: the holder's
+The lease is one row per study of the table :data:`~bench.tune.storage.LEASE_TABLE`: the holder's
 random id, host, process id and output folder, and when it was last renewed, in the database's
 clock (``now()``, as Optuna's trial heartbeats), so that drivers on machines whose clocks differ
 agree. The holder renews it every :data:`RENEW_S` seconds from a background thread (a batch trains
@@ -42,7 +42,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import TYPE_CHECKING
 
-from bench.tune_storage import LEASE_TABLE, shown
+from bench.tune.storage import LEASE_TABLE, shown
 from common.atomic import process_alive
 from common.errors import ConfigError
 from common.signals import shielded

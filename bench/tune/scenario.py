@@ -245,7 +245,7 @@ def write_best_robust(out: Path, best: Mapping[str, Any] | None) -> None:
     on the tune's scenario, episodes and seed), a robust folder written atomically (replacing the
     previous one); nothing for a nominal tune or where no agent is stored."""
     from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
-    from bench.tune_outputs import replace_folder, run_arguments
+    from bench.tune.outputs import replace_folder, run_arguments
 
     if best is None or not best.get("robust_command"):
         return

@@ -14,23 +14,15 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from bench.spec import SETTLED
-from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan
-from bench.tune_loop import _completed, _value
-from bench.tune_study import PARAMETERS, violation
+from bench.tune.judge import OBJECTIVE, RESULT_METRICS, finite
+from bench.tune.plan import BEST_FILE, TRIALS_FILE, TunePlan
+from bench.tune.study import PARAMETERS, completed, trial_value, violation
+from common.atomic import write_atomic, write_json
 
 if TYPE_CHECKING:
     import optuna
 
     from controllers.td3.agent import AgentConfig
-
-
-def _finite(value: Any) -> Any:
-    """JSON has no infinity or NaN: ``None`` in their place."""
-    if isinstance(value, float) and not math.isfinite(value):
-        return None
-    if isinstance(value, Mapping):
-        return {k: _finite(v) for k, v in value.items()}
-    return value
 
 
 def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
@@ -39,11 +31,11 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
     ``violation``, ``feasible`` (every margin <= 0), ``agent_hash`` and ``label`` (of a stored agent).
 
     A scenario tune's metrics are the means over its judged episodes, its margins the F-quantiles and
-    ``margin_success`` (:mod:`bench.tune_scenario`); it adds ``success_fraction`` and
+    ``margin_success`` (:mod:`bench.tune.scenario`); it adds ``success_fraction`` and
     ``episodes_judged`` before the margins."""
     from optuna.trial import TrialState
 
-    from bench.tune_scenario import SUCCESS
+    from bench.tune.scenario import SUCCESS
 
     margin_names = [SETTLED, *(str(c) for c in plan.spec.constraints)]
     scenario_columns = []
@@ -112,17 +104,17 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
     """``best.json``: the best completed candidate (see :mod:`bench.tune`), or ``None`` if none."""
     from controllers.td3.agent import from_dict
 
-    done = _completed(study)
+    done = completed(study)
     if not done:
         return None
-    best = min(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t)))
+    best = min(done, key=lambda t: (violation(t.user_attrs["margins"]), trial_value(t)))
     attrs = best.user_attrs
     met = violation(attrs["margins"]) == 0
     label = attrs.get("label")
     config = from_dict(attrs["agent"])
     feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
     run_command = _run_command(plan, config, label)
-    return _finite(
+    return finite(
         {
             "met": met,
             "verdict": _verdict(plan, met),
@@ -160,7 +152,7 @@ def _verdict(plan: TunePlan, met: bool) -> str:
 def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str | None) -> dict[str, Any]:
     """best.json's keys of a scenario tune: the scenario, episodes, fraction, the best candidate's
     success, and the ``bench robust`` of its stored agent on the same episodes (none for a nominal tune)."""
-    from bench.tune_scenario import robust_command
+    from bench.tune.scenario import robust_command
 
     if plan.scenario is None:
         return {}
@@ -199,9 +191,7 @@ def write_importances(plan: TunePlan, study: optuna.Study) -> None:
 
     import optuna
 
-    from common.atomic import write_atomic
-
-    done = _completed(study)
+    done = completed(study)
     reason = ""
     table = None
     if len(done) < 2:
@@ -209,7 +199,7 @@ def write_importances(plan: TunePlan, study: optuna.Study) -> None:
     elif len(plan.space.free) < 2:
         reason = "one searched parameter: its importance is 1 by definition"
     else:
-        order = sorted(done, key=lambda t: (violation(t.user_attrs["margins"]), _value(t), t.number))
+        order = sorted(done, key=lambda t: (violation(t.user_attrs["margins"]), trial_value(t), t.number))
         place = {t.number: float(i) for i, t in enumerate(order)}
         evaluator = optuna.importance.PedAnovaImportanceEvaluator(target_quantile=_RANK_TARGET_QUANTILE)
         try:
@@ -287,3 +277,15 @@ def replace_folder(target: Path, write: Callable[[Path], Path]) -> None:
     if staged.exists():
         shutil.rmtree(staged)
     replace_directory(write(staged), target)
+
+
+def write_outputs(plan: TunePlan, study: optuna.Study) -> tuple[pd.DataFrame, dict[str, Any] | None]:
+    """Write ``trials.csv`` and ``best.json`` (atomically) from the study."""
+    from bench.tune.outputs import best_record, trials_table
+
+    table = trials_table(plan, study)
+    write_atomic(plan.out / TRIALS_FILE, table.to_csv(index=False))
+    best = best_record(plan, study)
+    if best is not None:
+        write_json(plan.out / BEST_FILE, best)
+    return table, best

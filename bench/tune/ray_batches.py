@@ -1,16 +1,16 @@
 """``bench tune --executor ray``: batches trained on Ray workers, one population per worker.
 
 The driver (this process) holds the study and does everything that touches it or the model store:
-it asks a batch (:func:`~bench.tune_loop.ask_batch`), sends its configurations to a Ray task that
+it asks a batch (:func:`~bench.tune.loop.ask_batch`), sends its configurations to a Ray task that
 trains them as one population and evaluates every agent
-(:func:`~bench.tune_loop.train_and_evaluate`, which touches neither study nor store), keeps up to
+(:func:`~bench.tune.loop.train_and_evaluate`, which touches neither study nor store), keeps up to
 ``workers`` batches in flight, and tells each batch as it finishes
-(:func:`~bench.tune_loop.tell_batch`, which also stores a new best agent), then asks the next, until
+(:func:`~bench.tune.loop.tell_batch`, which also stores a new best agent), then asks the next, until
 the completed and in-flight candidates reach the budget. TPE's ``constant_liar`` keeps the
 candidates of the batches in flight apart. Every worker thus shares the one study storage through
 the driver; on a cluster, give an RDB URL (``--storage postgresql://...``) so that the study lives
 apart from the driver's machine. The driver holds the study's lease as a local one does
-(:mod:`bench.tune_lease`): several drivers work on one study one after another, never at once.
+(:mod:`bench.tune.lease`): several drivers work on one study one after another, never at once.
 
 A candidate's agent and metrics depend only on its configuration and its batch's composition, not on
 where it was trained: the Ray task runs the same function with the same thread count (the template's,
@@ -29,22 +29,22 @@ import time
 from typing import TYPE_CHECKING, Any
 
 from bench.executors import TuneExecutor, cancel, ray_session
-from bench.tune_loop import (
+from bench.tune.loop import (
     BatchResult,
     Work,
     _Bar,
-    _completed,
     abandon_untold,
     ask_batch,
     tell_batch,
     train_and_evaluate,
 )
+from bench.tune.study import completed
 
 if TYPE_CHECKING:
     import optuna
 
-    from bench.tune import TunePlan
-    from bench.tune_lease import StudyLease
+    from bench.tune.lease import StudyLease
+    from bench.tune.plan import TunePlan
     from controllers.td3.agent import AgentConfig
     from plants import Plant
 
@@ -62,7 +62,7 @@ def _install_plant(plant: Plant) -> None:
 
 
 def train_on_worker(plan: TunePlan, configs: list[AgentConfig], plant: Plant) -> BatchResult:
-    """A Ray task: :func:`~bench.tune_loop.train_and_evaluate` with the driver's registered ``plant``
+    """A Ray task: :func:`~bench.tune.loop.train_and_evaluate` with the driver's registered ``plant``
     installed. The agents come back without their replay buffers (the store never saves one, and
     each is preallocated at ``buffer_size``: megabytes per agent to ship for nothing)."""
     _install_plant(plant)
@@ -79,7 +79,7 @@ def run_ray_batches(
 
     An interrupt (Ctrl-C, SIGTERM) or a failed task cancels the tasks in flight (their workers are
     killed), marks their trials FAIL and enqueues their candidates again
-    (:func:`~bench.tune_loop.abandon_untold`), shuts down a Ray instance started here, and raises.
+    (:func:`~bench.tune.loop.abandon_untold`), shuts down a Ray instance started here, and raises.
     """
     from plants import make_plant
 
@@ -145,7 +145,7 @@ def _fill(
 ) -> None:
     """Ask and submit batches until ``workers`` are in flight or completed plus in-flight candidates
     reach the budget."""
-    done = len(_completed(study))
+    done = len(completed(study))
     while len(flying) < workers:
         left = plan.budget - done - sum(len(t) for t in flying.values())
         if left <= 0:

@@ -25,13 +25,13 @@ number of candidates (``--budget``) and the batch size are not part of it: a rer
 budget goes on where the study stopped.
 
 One driver at a time drives a study (:func:`held_study`): it holds the study's lease
-(:mod:`bench.tune_lease`) while it runs, and a second driver on the same storage is refused until the
+(:mod:`bench.tune.lease`) while it runs, and a second driver on the same storage is refused until the
 first has ended. A trial that was not finished (the process was killed, or a batch was interrupted or
 failed) is marked ``FAIL`` and its parameters are enqueued: the next batch asks that candidate again,
 under a new trial number (:func:`recover`, by the driver itself or by the next one to take the lease).
 Only ``COMPLETE`` trials count toward the budget.
 
-The storage itself (its URL, its checks, its opening) is :mod:`bench.tune_storage`'s.
+The storage itself (its URL, its checks, its opening) is :mod:`bench.tune.storage`'s.
 """
 
 from __future__ import annotations
@@ -46,7 +46,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.tune_storage import open_storage, shown, sqlite_path, storage_errors
+from bench.tune.storage import open_storage, shown, sqlite_path, storage_errors
 from common.errors import ConfigError
 from controllers.td3.identity import differences, listed, show
 from controllers.td3.search import PARAMETERS, Parameter
@@ -54,7 +54,7 @@ from controllers.td3.search import PARAMETERS, Parameter
 if TYPE_CHECKING:
     import optuna
 
-    from bench.tune_lease import StudyLease
+    from bench.tune.lease import StudyLease
 
 STUDY_NAME = "bench-tune"
 """The name of the study in its storage."""
@@ -109,28 +109,28 @@ class SearchSpace:
         }
 
 
-def refusal(url: str, stored: Any, identity: Mapping[str, Any]) -> ConfigError:
+def refusal(url: str, stored: Any, identity: Mapping[str, Any], name: str = STUDY_NAME) -> ConfigError:
     """The error for a storage (or tune folder) whose study has another identity than ``identity``."""
     if not isinstance(stored, dict) or stored.get("format") != FORMAT:
         return ConfigError(
-            f"the storage {shown(url)} holds a study {STUDY_NAME!r} that bench tune did not create (or of "
+            f"the storage {shown(url)} holds a study {name!r} that bench tune did not create (or of "
             "another format); give another --storage or --out"
         )
     said = [f"{k} (stored: {show(a)}, now: {show(b)})" for k, a, b in differences(stored, dict(identity))]
     return ConfigError(
-        f"the study in {shown(url)} was created for another tune: {listed(said)}. Rerun the command that "
-        "created it to resume it, or give another --out (or --storage) for this one"
+        f"the study {name!r} in {shown(url)} was created for another tune: {listed(said)}. Rerun the "
+        "command that created it to resume it, or give another --out (or --storage) for this one"
     )
 
 
 @contextlib.contextmanager
 def held_study(
-    url: str, out: Path, identity: Mapping[str, Any], seed: int
+    url: str, out: Path, identity: Mapping[str, Any], seed: int, name: str = STUDY_NAME
 ) -> Iterator[tuple[optuna.Study, StudyLease]]:
     """The study of ``identity`` in the storage at ``url`` (:func:`open_study`), driven by this process
-    alone for the block: its lease (:class:`bench.tune_lease.StudyLease`) is held, and renewed, until
+    alone for the block: its lease (:class:`bench.tune.lease.StudyLease`) is held, and renewed, until
     the block ends. A failure of the storage in the block is a :class:`~common.errors.ConfigError` that
-    names it (:func:`bench.tune_storage.storage_errors`).
+    names it (:func:`bench.tune.storage.storage_errors`).
 
     Raises
     ------
@@ -138,12 +138,12 @@ def held_study(
         If another driver holds the study, the storage holds a study of another identity, or the
         storage cannot be opened or fails.
     """
-    from bench.tune_lease import StudyLease
+    from bench.tune.lease import StudyLease
 
     with storage_errors(url):
         storage = open_storage(url)
-        with StudyLease(storage, url, out, STUDY_NAME) as lease:
-            sampler = make_sampler(seed, trial_count(storage))
+        with StudyLease(storage, url, out, name) as lease:
+            sampler = make_sampler(seed, trial_count(storage, name))
             yield open_study(lease, identity, sampler), lease
 
 
@@ -163,7 +163,7 @@ def open_study(
     study = optuna.create_study(
         storage=lease.storage,
         sampler=sampler,
-        study_name=STUDY_NAME,
+        study_name=lease.study_name,
         direction="minimize",
         load_if_exists=True,
     )
@@ -171,7 +171,7 @@ def open_study(
     if stored is None and not study.trials:
         study.set_user_attr(IDENTITY_KEY, dict(identity))
     elif stored != identity:
-        raise refusal(lease.url, stored, identity)
+        raise refusal(lease.url, stored, identity, lease.study_name)
     recover(study)
     return study
 
@@ -226,10 +226,10 @@ def make_sampler(seed: int, history: int) -> optuna.samplers.TPESampler:
     return optuna.samplers.TPESampler(seed=state, multivariate=True, constant_liar=True)
 
 
-def trial_count(storage: optuna.storages.RDBStorage) -> int:
-    """Trials of the tune's study in ``storage`` (0 where there is none yet)."""
+def trial_count(storage: optuna.storages.RDBStorage, name: str = STUDY_NAME) -> int:
+    """Trials of the study ``name`` in ``storage`` (0 where there is none yet)."""
     try:
-        study_id = storage.get_study_id_from_name(STUDY_NAME)
+        study_id = storage.get_study_id_from_name(name)
     except KeyError:
         return 0
     return len(storage.get_all_trials(study_id, deepcopy=False))
@@ -262,3 +262,15 @@ def quiet_optuna() -> None:
     import optuna
 
     optuna.logging.set_verbosity(optuna.logging.WARNING)
+
+
+def trial_value(trial: optuna.trial.FrozenTrial) -> float:
+    """A completed trial's objective value (``inf`` stands for an undefined effort)."""
+    return math.inf if trial.value is None else float(trial.value)
+
+
+def completed(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
+    """The study's COMPLETE trials (those that count toward the budget)."""
+    from optuna.trial import TrialState
+
+    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))

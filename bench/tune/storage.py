@@ -31,7 +31,7 @@ if TYPE_CHECKING:
 DB_FILE = "study.db"
 """The default storage: a SQLite file in the output folder."""
 LEASE_TABLE = "bench_tune_lease"
-"""The one table a tune adds to an Optuna study's database (:mod:`bench.tune_lease`)."""
+"""The one table a tune adds to an Optuna study's database (:mod:`bench.tune.lease`)."""
 _SCHEMES = ("sqlite", "postgresql", "mysql", "oracle", "mssql")
 _OPEN_TRIES = 3
 """Tries to open a storage (:func:`open_storage`): two tunes opening a new database at once race in

@@ -1,27 +1,26 @@
 """The batches of ``bench tune``: ask B candidates, train them as one population, evaluate, tell.
 
 Each told trial keeps its weights, metrics, margins and configuration in its user attributes, from
-which :mod:`bench.tune_outputs` writes the tables.
+which :mod:`bench.tune.outputs` writes the tables.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import sys
 import time
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
-from bench.harness import simulate
-from bench.metrics import evaluate
 from bench.training import store_agent
-from bench.tune import OBJECTIVE, RESULT_METRICS, TunePlan, write_outputs
-from bench.tune_study import abandon, set_constraints, violation
+from bench.tune.judge import RESULT_METRICS, Evaluation
+from bench.tune.outputs import write_outputs
+from bench.tune.plan import TunePlan
+from bench.tune.study import abandon, completed, set_constraints, trial_value, violation
 from common.signals import shielded
 from controllers.td3.store import key_of
 
@@ -30,7 +29,7 @@ if TYPE_CHECKING:
 
     from bench.executors import TuneExecutor
     from bench.grid import Loop
-    from bench.tune_lease import StudyLease
+    from bench.tune.lease import StudyLease
     from controllers import Controller
     from controllers.td3.agent import AgentConfig
     from controllers.td3.population import PopulationAgent
@@ -39,54 +38,15 @@ _RATE_EVERY = 1.0
 """Seconds between updates of the progress bar's rate during a training."""
 
 
-@dataclass(frozen=True)
-class Evaluation:
-    """One candidate's result on the nominal test condition, or on a scenario's episodes."""
-
-    metrics: dict[str, Any]
-    """The row of :func:`bench.metrics.evaluate` (``metrics.csv``'s columns); under a scenario the
-    means over the judged episodes (:class:`bench.tune_scenario.Judged`)."""
-    margins: dict[str, float]
-    """:meth:`bench.spec.Spec.margins` of that row; under a scenario
-    :func:`bench.tune_scenario.scenario_margins`."""
-    scenario: dict[str, Any] | None = None
-    """Under a scenario: ``success`` (share of the judged episodes meeting the spec), ``judged``
-    (episodes judged) and ``verdicts`` (per episode 1, 0 or ``None``); ``None`` for a nominal tune."""
-
-    @property
-    def value(self) -> float:
-        """The objective: ``CE_abs``, or ``inf`` where it is undefined (a stopped episode)."""
-        ce = float(self.metrics[OBJECTIVE])
-        return ce if math.isfinite(ce) else math.inf
-
-    @property
-    def rank(self) -> tuple[float, float]:
-        """Sort key of "better": less total violation, then less effort."""
-        return violation(self.margins), self.value
-
-
 def evaluate_agent(plan: TunePlan, agent: PopulationAgent, loops: Sequence[Loop] | None = None) -> Evaluation:
-    """Run a trained agent through the harness on the nominal plant at its test condition, or, in a
-    scenario tune, on the scenario's episodes ``loops`` (:func:`bench.tune_scenario.scenario_loops`,
-    drawn here if not given) through the robust runner, judged there.
+    """Judge a trained agent (:meth:`bench.tune.judge.Judge.judge` of the plan's judge): on the nominal
+    plant at its test condition, or, in a scenario tune, on the scenario's episodes ``loops`` (drawn
+    there if not given).
 
     The controller is :class:`controllers.td3.controller.TD3Controller` on the trained model, as
     ``bench run`` and ``bench robust`` evaluate a stored one, without the round trip through the store.
     """
-    controller = _controller(plan, agent)
-    if plan.scenario is not None:
-        from bench.tune_scenario import episode_rows, judge_episodes, scenario_loops
-
-        if loops is None:
-            loops = scenario_loops(plan.scenario, plan.plant, plan.horizon, plan.template.seed)
-        rows = episode_rows(controller, loops, plan.plant, plan.horizon, plan.min_step)
-        judged = judge_episodes(plan.spec, rows, plan.scenario.fraction, RESULT_METRICS)
-        found = {"success": judged.success, "judged": judged.judged, "verdicts": list(judged.verdicts)}
-        return Evaluation(judged.metrics, judged.margins, found)
-    traj = simulate(plan.plant, controller, plan.horizon)
-    angle = plan.plant.angle_outputs[0]
-    row = dataclasses.asdict(evaluate(traj, plan.plant.name, angle=angle, min_step=plan.min_step))
-    return Evaluation(row, plan.spec.margins(row))
+    return plan.judge.judge(_controller(plan, agent), loops)
 
 
 def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
@@ -109,7 +69,7 @@ class _Bar:
     """The progress bar: trials done, feasible so far, best CE so far, agent-steps/s."""
 
     def __init__(self, plan: TunePlan, study: optuna.Study, enabled: bool) -> None:
-        done = _completed(study)
+        done = completed(study)
         self.bar = tqdm(
             total=plan.budget,
             initial=min(len(done), plan.budget),
@@ -119,7 +79,7 @@ class _Bar:
             file=sys.stderr,
         )
         self.feasible = sum(1 for t in done if violation(t.user_attrs["margins"]) == 0)
-        values = [_value(t) for t in done if violation(t.user_attrs["margins"]) == 0]
+        values = [trial_value(t) for t in done if violation(t.user_attrs["margins"]) == 0]
         self.best = min(values, default=math.nan)
         self.steps, self.since, self.shown = 0, time.perf_counter(), 0.0
         self.rate = math.nan
@@ -154,19 +114,8 @@ class _Bar:
         self.bar.set_postfix_str(f"feasible {self.feasible}, best CE {best}, {rate} agent-steps/s")
 
 
-def _value(trial: optuna.trial.FrozenTrial) -> float:
-    """A completed trial's objective value (``inf`` stands for an undefined effort)."""
-    return math.inf if trial.value is None else float(trial.value)
-
-
-def _completed(study: optuna.Study) -> list[optuna.trial.FrozenTrial]:
-    from optuna.trial import TrialState
-
-    return study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
-
-
 def _best_so_far(study: optuna.Study) -> tuple[float, float]:
-    ranks = [(violation(t.user_attrs["margins"]), _value(t)) for t in _completed(study)]
+    ranks = [(violation(t.user_attrs["margins"]), trial_value(t)) for t in completed(study)]
     return min(ranks, default=(math.inf, math.inf))
 
 
@@ -181,7 +130,7 @@ class Work:
     training_seconds: float
     """Wall time of the :func:`~controllers.td3.population.train_population` calls (building the
     models, training, exporting them); with Ray, of the whole loop, whose batches overlap
-    (:func:`bench.tune_ray.run_ray_batches`)."""
+    (:func:`bench.tune.ray_batches.run_ray_batches`)."""
 
 
 def run_batches(
@@ -194,11 +143,11 @@ def run_batches(
     executor: TuneExecutor | None = None,
 ) -> Work:
     """Run batches until the study holds ``plan.budget`` completed trials: one after another here, or
-    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune_ray.run_ray_batches`), with
+    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune.ray_batches.run_ray_batches`), with
     the study's ``lease`` held (renewed before every ask and tell)."""
     bar = _Bar(plan, study, progress)
     if executor is not None and executor.kind == "ray":
-        from bench.tune_ray import run_ray_batches
+        from bench.tune.ray_batches import run_ray_batches
 
         try:
             return run_ray_batches(plan, study, lease, bar, command, executor)
@@ -206,7 +155,7 @@ def run_batches(
             bar.bar.close()
     work = Work(0, 0, 0.0)
     try:
-        while (done := len(_completed(study))) < plan.budget:
+        while (done := len(completed(study))) < plan.budget:
             size = min(plan.batch, plan.budget - done)
             seconds = _batch(plan, study, lease, size, bar, command)
             work = Work(
@@ -250,11 +199,7 @@ def train_and_evaluate(
         agents = train_population(list(configs), on_steps=on_steps)
         training = time.perf_counter() - start
         torch.set_num_threads(plan.template.threads)
-        loops = None
-        if plan.scenario is not None:  # drawn once: every candidate runs the same episodes
-            from bench.tune_scenario import scenario_loops
-
-            loops = scenario_loops(plan.scenario, plan.plant, plan.horizon, plan.template.seed)
+        loops = plan.judge.loops()  # drawn once: every candidate runs the same episodes
         results = [evaluate_agent(plan, agent, loops) for agent in agents]
     finally:
         torch.set_num_threads(threads)
@@ -266,7 +211,7 @@ def ask_batch(
 ) -> tuple[list[optuna.Trial], list[AgentConfig]]:
     """Ask the study for ``size`` trials and suggest their parameters; returns the trials and the
     candidates' configurations. On failure the trials asked so far are abandoned (see :func:`tell_batch`).
-    The lease is renewed first (:meth:`~bench.tune_lease.StudyLease.require`)."""
+    The lease is renewed first (:meth:`~bench.tune.lease.StudyLease.require`)."""
     lease.require()
     trials: list[optuna.Trial] = []
     try:
@@ -291,7 +236,7 @@ def tell_batch(
     told: set[int],
 ) -> None:
     """Store a new best, record and tell every trial of a trained batch (adding each to ``told``), the
-    lease renewed first (:meth:`~bench.tune_lease.StudyLease.require`), then rewrite ``trials.csv``
+    lease renewed first (:meth:`~bench.tune.lease.StudyLease.require`), then rewrite ``trials.csv``
     and ``best.json`` (:func:`bench.tune.write_outputs`, atomically), so that an interrupted tune
     leaves the outputs of every batch it told."""
     lease.require()
