@@ -1,10 +1,12 @@
 """Interval estimates across seeds or episodes: median, mean and interquartile mean with bootstrap
-confidence intervals, and the tail statistics of a robustness evaluation (90th percentile, worst,
-CVaR).
+confidence intervals, success rates with binomial (Wilson score) intervals, and the tail statistics
+of a robustness evaluation (90th percentile, worst, CVaR).
 
-rliable's stratified bootstrap is the model, but it does not import beside pandas 3 and ignores its
-seed, so the intervals come from :func:`scipy.stats.bootstrap` with a seeded generator: the same
-results table always gives the same summary.
+rliable's stratified bootstrap is the model for the continuous metrics, but it does not import beside
+pandas 3 and ignores its seed, so their intervals come from :func:`scipy.stats.bootstrap` with a
+seeded generator: the same results table always gives the same summary. A rate (k successes of n) is
+not bootstrapped: the percentile bootstrap of 0 of 100 is [0, 0], a certainty nobody has, so a rate's
+interval is :func:`rate_interval`'s.
 """
 
 from __future__ import annotations
@@ -20,7 +22,15 @@ from scipy import stats
 from common import validate
 
 CONFIDENCE = 0.95
+"""The confidence level of every interval here."""
 RESAMPLES = 2000
+"""Resamples of a bootstrap interval."""
+BOOTSTRAP = "bootstrap-percentile"
+"""The method of :func:`interval`, as ``summary.csv``'s :data:`INTERVAL_COLUMN` names it."""
+WILSON = "wilson"
+"""The method of :func:`rate_interval`, as ``summary.csv``'s :data:`INTERVAL_COLUMN` names it."""
+INTERVAL_COLUMN = "interval"
+"""The column of :func:`summarise_episodes` that names the method of each row's intervals."""
 
 
 def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -82,6 +92,72 @@ def interval(
             rng=np.random.default_rng(seed),
         )
     return estimate, float(res.confidence_interval.low), float(res.confidence_interval.high)
+
+
+def rate_interval(
+    successes: int, trials: int, *, confidence: float = CONFIDENCE
+) -> tuple[float, float, float]:
+    """``(rate, low, high)`` of ``successes`` of ``trials``: the rate ``k / n`` and its Wilson score
+    interval at ``confidence``.
+
+    Parameters
+    ----------
+    successes : int
+        ``k``, in ``[0, trials]``.
+    trials : int
+        ``n``, at least 0. With ``n = 0`` nothing is claimed: every value is NaN.
+    confidence : float
+        The confidence level, in (0, 1).
+
+    Returns
+    -------
+    (float, float, float)
+        The rate and the bounds of its interval, in [0, 1]; ``low > 0`` for ``k > 0`` and
+        ``high < 1`` for ``k < n``, so neither 0 of n nor n of n is reported as certain.
+
+    Raises
+    ------
+    ConfigError
+        If ``successes`` or ``trials`` is not a whole number in range, or ``confidence`` is outside
+        (0, 1).
+
+    Notes
+    -----
+    The interval is the Wilson score interval, ``scipy.stats.binomtest(k, n).proportion_ci(method=
+    "wilson")``: the set of rates ``p`` that a two-sided score test of ``k`` against ``Binomial(n, p)``
+    does not reject. It never leaves [0, 1] and is never of zero width, unlike the Wald interval
+    ``p ± z sqrt(p (1 - p) / n)`` or a bootstrap, which both give [0, 0] at 0 of n; there its upper
+    bound is ``z² / (n + z²)`` (0.0370 at n = 100 and 95 %).
+
+    Wilson rather than Clopper-Pearson ("exact", which inverts the binomial tail probabilities): the
+    exact interval guarantees at least the nominal coverage for every true rate and pays for it by
+    covering more than it says, while Wilson's coverage is close to the nominal level on average
+    over the rate (Brown, Cai and DasGupta 2001) and dips below it for rates very near 0 or 1. At
+    n = 100 and 95 %, over true rates 0.005 to 0.995, the exact coverage is 96.4 % on average (at
+    least 95.0 %), Wilson's 95.1 % (91.0 % at a rate of 0.005). The rates here are read against one
+    another, where an interval too wide hides differences as one too narrow invents them, and no
+    decision here needs a guaranteed bound. The two differ by about one percentage point of width
+    at mid rates (83 of 100: [74.5, 89.1] % against [74.2, 89.8] %) and by less near 0 and 1 (0 of
+    100: [0, 3.70] % against [0, 3.62] %).
+
+    The interval is of one rate. A difference of two rates measured on the same episodes (common
+    random numbers: two controllers, or a scenario and its nominal re-runs) is paired, and its
+    interval is not a combination of two of these: it needs a paired method (Newcombe's method 10,
+    or a paired bootstrap over the episodes).
+
+    References
+    ----------
+    E. B. Wilson, "Probable inference, the law of succession, and statistical inference", J. Am.
+    Stat. Assoc. 22 (1927) 209-212. L. D. Brown, T. T. Cai, A. DasGupta, "Interval estimation for a
+    binomial proportion", Statist. Sci. 16 (2001) 101-133.
+    """
+    n = validate.integer(trials, "trials", low=0)
+    k = validate.integer(successes, "successes", low=0, high=n)
+    level = validate.number(confidence, "confidence", low=0, high=1, low_open=True, high_open=True)
+    if n == 0:
+        return math.nan, math.nan, math.nan
+    ci = stats.binomtest(k, n).proportion_ci(confidence_level=level, method="wilson")
+    return k / n, float(ci.low), float(ci.high)
 
 
 def summarise(
@@ -161,11 +237,12 @@ SUMMARY_COLUMNS = (
     "cvar10",
     "nominal_median",
     "degradation",
+    INTERVAL_COLUMN,
 )
 """The columns of :func:`summarise_episodes` after the grouping columns and ``metric``."""
 
 
-def _metric_row(values: np.ndarray, nominal_median: float, seed: int) -> dict[str, float]:
+def _metric_row(values: np.ndarray, nominal_median: float, seed: int) -> dict[str, float | str]:
     x = _finite(values)
     mean, med = interval(x, "mean", seed=seed), interval(x, "median", seed=seed)
     return {
@@ -181,12 +258,15 @@ def _metric_row(values: np.ndarray, nominal_median: float, seed: int) -> dict[st
         "cvar10": cvar(x, CVAR_FRACTION),
         "nominal_median": nominal_median,
         "degradation": med[0] - nominal_median,
+        INTERVAL_COLUMN: BOOTSTRAP,
     }
 
 
-def _success_row(values: np.ndarray, nominal_rate: float, seed: int) -> dict[str, float]:
+def _success_row(values: np.ndarray, nominal_rate: float) -> dict[str, float | str]:
     x = _finite(values)
-    rate = interval(x, "mean", seed=seed)
+    if not np.isin(x, (0.0, 1.0)).all():
+        raise ValueError(f"success verdicts must be 1, 0 or NaN, got {sorted(set(x.tolist()) - {0.0, 1.0})}")
+    rate = rate_interval(int(x.sum()), x.size)
     return {
         "n": x.size,
         "mean": rate[0],
@@ -200,6 +280,7 @@ def _success_row(values: np.ndarray, nominal_rate: float, seed: int) -> dict[str
         "cvar10": math.nan,
         "nominal_median": nominal_rate,
         "degradation": rate[0] - nominal_rate,
+        INTERVAL_COLUMN: WILSON,
     }
 
 
@@ -257,13 +338,27 @@ def summarise_episodes(
     -------
     DataFrame
         One row per group and metric, in the order met: the ``by`` columns, ``metric``, ``n`` (finite
-        values), ``episodes`` (rows), ``mean``, ``median`` with their 95 % bootstrap intervals
-        (``*_low``, ``*_high``; :func:`interval`), ``p90``, ``worst`` (largest), ``cvar10``
-        (:func:`cvar` of the worst 10 %), ``nominal_median`` and ``degradation`` (``median -
-        nominal_median``). Where ``metrics`` has :data:`SUCCESS`, each group ends with a row of
-        ``metric = "success"`` over the judged episodes: ``mean`` is the success rate with its
-        interval, ``worst`` the minimum, ``nominal_median`` the nominal success *rate* and
-        ``degradation`` the rate's change from it; its median, p90 and cvar10 are NaN.
+        values), ``episodes`` (rows), ``mean``, ``median`` with their 95 % percentile-bootstrap
+        intervals (``*_low``, ``*_high``; :func:`interval`), ``p90``, ``worst`` (largest), ``cvar10``
+        (:func:`cvar` of the worst 10 %), ``nominal_median``, ``degradation`` (``median -
+        nominal_median``) and :data:`INTERVAL_COLUMN`, the method of the row's intervals
+        (:data:`BOOTSTRAP`). Where ``metrics`` has :data:`SUCCESS`, each group ends with a row of
+        ``metric = "success"`` over the judged episodes: ``mean`` is the success rate with its 95 %
+        Wilson score interval (:func:`rate_interval`; :data:`INTERVAL_COLUMN` is :data:`WILSON`),
+        ``worst`` the minimum, ``nominal_median`` the nominal success *rate* and ``degradation`` the
+        rate's change from it; its median, p90 and cvar10 are NaN.
+
+    Raises
+    ------
+    ValueError
+        If a :data:`SUCCESS` value is other than 1, 0 or NaN.
+
+    Notes
+    -----
+    ``degradation`` is a point estimate without an interval. Each nominal re-run starts from its
+    scenario episode's initial state toward its reference, so the change of a rate between them is a
+    paired difference: an interval for it would need a paired method (:func:`rate_interval`'s notes), not
+    the difference of two Wilson intervals.
     """
     by = list(by)
     columns = [*metrics_cols, *([SUCCESS] if SUCCESS in metrics.columns else [])]
@@ -276,9 +371,7 @@ def summarise_episodes(
         for column in columns:
             values = group[column].to_numpy(dtype=float)
             base = figures.get(column, math.nan)
-            summary = (
-                _success_row(values, base, seed) if column == SUCCESS else _metric_row(values, base, seed)
-            )
+            summary = _success_row(values, base) if column == SUCCESS else _metric_row(values, base, seed)
             rows.append({**labels, "metric": column, "episodes": len(group), **summary})
     order = [
         *by,

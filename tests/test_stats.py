@@ -1,4 +1,5 @@
-"""Episode statistics: CVaR, and the per-controller summary of a robustness run, against numpy."""
+"""Episode statistics: CVaR, the interval of a rate, and the per-controller summary of a robustness run,
+against numpy and closed forms."""
 
 from __future__ import annotations
 
@@ -10,7 +11,16 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from bench.stats import SUMMARY_COLUMNS, cvar, interval, summarise_episodes
+from bench.stats import (
+    BOOTSTRAP,
+    INTERVAL_COLUMN,
+    SUMMARY_COLUMNS,
+    WILSON,
+    cvar,
+    interval,
+    rate_interval,
+    summarise_episodes,
+)
 from plants import ConfigError
 
 METRICS = ["IAE", "Ts", "O"]
@@ -40,6 +50,76 @@ def test_the_mean_interval_agrees_with_the_t_interval_of_a_normal_sample():
     assert estimate == pytest.approx(x.mean())
     t_low, t_high = sps.t.interval(0.95, len(x) - 1, loc=x.mean(), scale=sps.sem(x))
     assert low == pytest.approx(t_low, abs=0.05) and high == pytest.approx(t_high, abs=0.05)
+
+
+def _wilson(k: int, n: int, confidence: float) -> tuple[float, float]:
+    """The Wilson score interval in closed form (Wilson 1927; Brown, Cai and DasGupta 2001, eq. 4)."""
+    z = sps.norm.ppf(1 - (1 - confidence) / 2)
+    p = k / n
+    centre = (p + z**2 / (2 * n)) / (1 + z**2 / n)
+    half = z / (1 + z**2 / n) * math.sqrt(p * (1 - p) / n + z**2 / (4 * n**2))
+    return centre - half, centre + half
+
+
+def test_the_rate_interval_at_0_and_at_n_of_100_is_not_a_certainty():
+    # 0 of n: the upper bound is z^2 / (n + z^2), 1.96^2 / 103.84 = 0.03699 at 95 %
+    rate, low, high = rate_interval(0, 100)
+    z = sps.norm.ppf(0.975)
+    assert rate == 0.0 and low == 0.0
+    assert round(high, 4) == 0.0370 and high == pytest.approx(z**2 / (100 + z**2), abs=1e-12)
+    rate, low, high = rate_interval(100, 100)
+    assert rate == 1.0 and high == 1.0
+    assert round(low, 4) == 0.9630 and low == pytest.approx(100 / (100 + z**2), abs=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "confidence"),
+    [
+        (1, 1, 0.95),
+        (3, 7, 0.95),
+        (17, 100, 0.95),
+        (50, 100, 0.95),
+        (83, 100, 0.9),
+        (99, 100, 0.99),
+        (5, 2000, 0.95),
+    ],
+)
+def test_the_rate_interval_is_the_closed_form_wilson_interval(k, n, confidence):
+    rate, low, high = rate_interval(k, n, confidence=confidence)
+    assert rate == k / n
+    expected = _wilson(k, n, confidence)
+    assert low == pytest.approx(expected[0], abs=1e-12) and high == pytest.approx(expected[1], abs=1e-12)
+
+
+@pytest.mark.parametrize("n", [1, 2, 10, 100])
+def test_the_rate_interval_is_inside_0_1_open_where_it_must_be_and_monotone_in_k(n):
+    bounds = np.array([rate_interval(k, n)[1:] for k in range(n + 1)])
+    low, high = bounds[:, 0], bounds[:, 1]
+    assert (low[1:] > 0).all() and (high[:-1] < 1).all()  # k > 0: not 0; k < n: not 1
+    assert (low <= np.arange(n + 1) / n).all() and (np.arange(n + 1) / n <= high).all()
+    assert (np.diff(low) > 0).all() and (np.diff(high) > 0).all()
+    wider = np.array([rate_interval(k, n, confidence=0.99)[1:] for k in range(n + 1)])
+    assert (wider[:, 0] <= low).all() and (wider[:, 1] >= high).all()
+
+
+def test_the_rate_interval_of_no_trials_claims_nothing():
+    assert all(math.isnan(v) for v in rate_interval(0, 0))
+
+
+@pytest.mark.parametrize(
+    ("k", "n", "confidence", "message"),
+    [
+        (3, 2, 0.95, r"successes must be an integer in \[0, 2\], got 3"),
+        (-1, 2, 0.95, r"successes must be an integer"),
+        (1.5, 2, 0.95, r"successes must be an integer"),
+        (0, -1, 0.95, r"trials must be an integer >= 0, got -1"),
+        (1, 2, 1.0, r"confidence must be a finite number in \(0, 1\)"),
+        (1, 2, 0.0, r"confidence must be a finite number in \(0, 1\)"),
+    ],
+)
+def test_the_rate_interval_refuses_what_is_not_a_count_or_a_level(k, n, confidence, message):
+    with pytest.raises(ConfigError, match=message):
+        rate_interval(k, n, confidence=confidence)
 
 
 def _episodes(seed: int, n: int = 60) -> pd.DataFrame:
@@ -79,11 +159,15 @@ def test_summarise_episodes_agrees_with_numpy():
         assert row.mean_low < row.mean < row.mean_high
         if row.metric == "success":
             assert row.n == 58 and row.worst == 0.0
+            assert getattr(row, INTERVAL_COLUMN) == WILSON
+            wilson = _wilson(int(finite.sum()), finite.size, 0.95)
+            assert row.mean_low == pytest.approx(wilson[0], abs=1e-12)
+            assert row.mean_high == pytest.approx(wilson[1], abs=1e-12)
             assert row.nominal_median == pytest.approx(np.nanmean(base))
             assert row.degradation == pytest.approx(finite.mean() - np.nanmean(base))
             assert all(math.isnan(v) for v in (row.median, row.p90, row.cvar10))
             continue
-        assert row.n == 55
+        assert row.n == 55 and getattr(row, INTERVAL_COLUMN) == BOOTSTRAP
         assert row.median == pytest.approx(np.median(finite))
         assert row.median_low < row.median < row.median_high
         assert row.p90 == pytest.approx(np.percentile(finite, 90))
@@ -106,6 +190,25 @@ def test_nan_never_enters_a_statistic():
         and row.episodes == 60
         and all(math.isnan(row[c]) for c in ("mean", "median", "worst", "cvar10"))
     )
+
+
+def test_a_success_rate_of_0_or_all_or_none_judged_has_an_honest_interval():
+    metrics = _episodes(0)
+    metrics.loc[metrics["controller"] == "lqr", "success"] = 0.0
+    metrics.loc[metrics["controller"] == "pid", "success"] = math.nan  # no episode judged
+    table = summarise_episodes(metrics, None, METRICS).set_index(["controller", "metric"])
+    lqr, pid = table.loc[("lqr", "success")], table.loc[("pid", "success")]
+    assert (lqr["n"], lqr["mean"], lqr["mean_low"]) == (60, 0.0, 0.0)
+    assert lqr["mean_high"] == pytest.approx(_wilson(0, 60, 0.95)[1], abs=1e-12) and lqr["mean_high"] > 0.05
+    assert pid["n"] == 0 and all(math.isnan(pid[c]) for c in ("mean", "mean_low", "mean_high"))
+    everything = summarise_episodes(_episodes(0).assign(success=1.0), None, METRICS)
+    rows = everything[everything["metric"] == "success"]
+    assert (rows["mean_high"] == 1.0).all() and (rows["mean_low"] < 0.95).all()
+
+
+def test_a_success_verdict_other_than_1_0_or_nan_is_refused():
+    with pytest.raises(ValueError, match=r"success verdicts must be 1, 0 or NaN, got \[0.5\]"):
+        summarise_episodes(_episodes(0).assign(success=0.5), None, METRICS)
 
 
 def test_the_nominal_rows_are_matched_on_the_grouping_columns_they_have():
@@ -155,4 +258,4 @@ def test_the_reports_schema_requires_the_summary_columns_the_statistics_write():
     written = ("controller", "metric", *SUMMARY_COLUMNS)
     assert set(REQUIRED) <= set(written)
     assert [c for c in written if c in REQUIRED] == list(REQUIRED)  # in the same order
-    assert set(written) - set(REQUIRED) == {"episodes"}  # the one optional column
+    assert set(written) - set(REQUIRED) == {"episodes", "interval"}  # the optional columns
