@@ -20,7 +20,14 @@ from reports.errors import ReportError
 from reports.figures import FigureFile
 from reports.replay import replay_command
 from reports.robust_reading import Robust, drawn_columns
-from reports.schema import CONFIG_FILE, METRICS_FILE, SUCCESS, SUMMARY_TEXT, VARY_COLUMN
+from reports.schema import (
+    CONFIG_FILE,
+    METRICS_FILE,
+    SUCCESS,
+    SUMMARY_PROVENANCE,
+    SUMMARY_TEXT,
+    VARY_COLUMN,
+)
 from reports.table import MISSING, format_value, sort_key
 
 _SCENARIO_TEXT = ("name", "description", "plants")
@@ -62,7 +69,7 @@ class SuccessRow:
 
 SUCCESS_HEADERS: tuple[str, ...] = (
     "success rate [%]",
-    "95 % interval [%]",
+    "{method} 95 % interval [%]",
     "judged",
     "failures",
     "not judged",
@@ -70,7 +77,8 @@ SUCCESS_HEADERS: tuple[str, ...] = (
     "median IAE [e·s]",
     "Δ IAE vs nominal",
 )
-"""The numeric columns of the success-rate table."""
+"""The numeric columns of the success-rate table; ``{method}`` is the name of the method of the stored
+rate intervals (:meth:`~reports.robust_reading.Robust.interval_method`: ``Wilson``)."""
 
 
 @dataclass(frozen=True)
@@ -129,7 +137,11 @@ class RobustReport:
     parameter: str
     """The varied parameter, ``""`` without a grid."""
     success_headers: tuple[str, ...]
-    """:data:`SUCCESS_HEADERS`."""
+    """:data:`SUCCESS_HEADERS`, with the method of the rate intervals."""
+    rate_interval: str
+    """The method of the success rates' intervals as ``summary.csv`` names it (``Wilson``)."""
+    metric_interval: str
+    """The method of the metrics' intervals as ``summary.csv`` names it (``percentile bootstrap``)."""
     success: tuple[SuccessRow, ...]
     """The success-rate table."""
     worst: tuple[WorstRow, ...]
@@ -170,7 +182,9 @@ def build_robust_report(robust: Robust, figures: tuple[FigureFile, ...], title: 
         requires=str(config["spec"].get("requires") or REQUIRES),
         grid=VARY_COLUMN in robust.keys,
         parameter=str(vary["parameter"]) if vary is not None else "",
-        success_headers=SUCCESS_HEADERS,
+        success_headers=tuple(h.format(method=robust.interval_method(rates=True)) for h in SUCCESS_HEADERS),
+        rate_interval=robust.interval_method(rates=True),
+        metric_interval=robust.interval_method(rates=False),
         success=success_rows(robust),
         worst=tuple(worst_row(robust, name) for name in robust.controllers),
         metric_figures=tuple(f for f in figures if f.name.startswith("metric-")),
@@ -183,10 +197,19 @@ def build_robust_report(robust: Robust, figures: tuple[FigureFile, ...], title: 
             for name in robust.controllers
             if name in (config.get("designs") or {})
         ),
-        provenance=tuple(Item(key, _text(provenance[key])) for key in fields),
+        provenance=(*(Item(key, _text(provenance[key])) for key in fields), *_resummarised(config)),
         command=str(provenance["command"]),
         packages=tuple(Item(n, _text(provenance["packages"][n])) for n in sorted(provenance["packages"])),
     )
+
+
+def _resummarised(config: dict[str, Any]) -> tuple[Item, ...]:
+    """The line that says when and how ``summary.csv`` was computed again, where ``config.json`` says so."""
+    record = config.get(SUMMARY_PROVENANCE)
+    if not isinstance(record, dict):
+        return ()
+    when = ", ".join(f"{key} {_text(record.get(key))}" for key in ("created", "git_revision"))
+    return (Item("summary.csv", f"computed again from metrics.csv ({when}): {_text(record.get('command'))}"),)
 
 
 def _summary(robust: Robust) -> tuple[Item, ...]:

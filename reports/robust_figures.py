@@ -170,7 +170,8 @@ def draw_robust_figures(robust: Robust) -> tuple[FigureFile, ...]:
         caption = (
             f"Robustness grid: {', '.join(p.label for p in panels)} against the truth's {parameter} "
             "(the controllers keep their nominal design), one line per controller, from summary.csv; the "
-            "bands are the 95 % bootstrap intervals."
+            f"bands are the 95 % intervals ({robust.interval_method(rates=True)} for the success rate, "
+            f"{robust.interval_method(rates=False)} for the medians)."
         )
         figures.append(
             FigureFile("grid", caption, draw_grid(panels, parameter, robust.controllers, robust.shown))

@@ -21,6 +21,8 @@ from reports.schema import (
     CONFIG_FILE,
     EPISODE_COLUMNS,
     EPISODES_FILE,
+    INTERVAL_COLUMN,
+    INTERVAL_METHODS,
     LOAD_COLUMN,
     METRICS_FILE,
     ROBUST_CONFIG_TYPES,
@@ -35,6 +37,7 @@ from reports.schema import (
     SUMMARY_FILE,
     SUMMARY_OPTIONAL,
     SUMMARY_TEXT,
+    UNNAMED_INTERVAL,
     VARY_COLUMN,
     measured_columns,
     state_columns,
@@ -102,6 +105,15 @@ class Robust:
     def keys(self) -> tuple[str, ...]:
         """The columns naming one episode of one controller: ``episode``, and ``vary_value`` in a grid."""
         return ("episode", VARY_COLUMN) if VARY_COLUMN in self.metrics else ("episode",)
+
+    def interval_method(self, *, rates: bool) -> str:
+        """The name of the method of the stored intervals (:data:`~reports.schema.INTERVAL_METHODS`) of
+        the success rows (``rates``) or of the metric rows, as ``summary.csv`` records it; the methods
+        joined with ``" / "`` where its rows differ, ``"unnamed"`` for a row that names none."""
+        rows = self.summary[(self.summary["metric"] == SUCCESS) == rates]
+        stored = rows[INTERVAL_COLUMN] if INTERVAL_COLUMN in rows else [UNNAMED_INTERVAL] * len(rows)
+        methods = dict.fromkeys(INTERVAL_METHODS.get(m, m) if m else "unnamed" for m in stored)
+        return " / ".join(methods) or INTERVAL_METHODS[UNNAMED_INTERVAL]
 
     def scenario_metrics(self) -> pd.DataFrame:
         """The rows of ``metrics.csv`` of the scenario's own episodes (not the nominal re-runs)."""
@@ -220,7 +232,11 @@ def read_robust(folder: str | Path) -> Robust:
         ROBUST_FILES,
     )
     summary = read_table(
-        path / SUMMARY_FILE, SUMMARY_COLUMNS, SUMMARY_TEXT, (*optional, *SUMMARY_OPTIONAL), ROBUST_FILES
+        path / SUMMARY_FILE,
+        SUMMARY_COLUMNS,
+        SUMMARY_TEXT,
+        (*optional, *SUMMARY_OPTIONAL, INTERVAL_COLUMN),
+        ROBUST_FILES,
     )
     robust = Robust(path, config, episodes, metrics, trajectories, summary)
     _check_agreement(robust)

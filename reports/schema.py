@@ -63,7 +63,9 @@ Robust folder
     (the scenario as given on the command line: a name or a ``.toml`` path), ``episodes_drawn``, and
     ``worst_episodes``: ``{controller: {"episode": int, "vary_value": float | null, "command": str,
     ...}}``, ``bench robust``'s choice of each controller's worst episode and the ``bench run``
-    command that replays it (the report shows these; without them it chooses by the same rule).
+    command that replays it (the report shows these; without them it chooses by the same rule);
+    :data:`SUMMARY_PROVENANCE` (as ``provenance``) where ``summary.csv`` was computed again from
+    ``metrics.csv`` after the run (``python -m bench.resummarise``).
 
 ``episodes.csv``
     One row per episode (and grid value): :data:`EPISODE_COLUMNS`, optionally ``vary_value``, then
@@ -84,7 +86,10 @@ Robust folder
 
 ``summary.csv``
     One row per controller (and grid value) and metric, :data:`SUMMARY_COLUMNS`, optionally
-    ``vary_value``: the statistics over the episodes, with 95 % bootstrap intervals. The rows with
+    ``vary_value``: the statistics over the episodes, with 95 % intervals, and optionally
+    :data:`INTERVAL_COLUMN`, the method of the row's intervals (a key of :data:`INTERVAL_METHODS`:
+    ``bootstrap-percentile`` for the metrics, ``wilson`` for the success rate; a file without the
+    column has percentile-bootstrap intervals throughout, :data:`UNNAMED_INTERVAL`). The rows with
     ``metric`` ``"success"`` hold the success rate as ``mean`` (interval ``mean_low``,
     ``mean_high``) over the ``n`` judged episodes. The reader checks the file against
     ``config.json``: every controller it lists has one row per grid value and metric, the same
@@ -264,8 +269,23 @@ ROBUST_TRAJECTORY_COLUMNS: tuple[str, ...] = ("controller", "scenario", "episode
 EPISODE_COLUMNS: tuple[str, ...] = ("episode", "seed")
 """Every column ``episodes.csv`` must have (the drawn values follow as ``p_*``, ``x0_*``, ``r*``)."""
 
-SUMMARY_TEXT: tuple[str, ...] = ("controller", "metric")
-"""The text columns of ``summary.csv``."""
+SUMMARY_PROVENANCE = "summary_provenance"
+"""The optional key of a robust folder's ``config.json`` that records when, at which revision and by
+which command ``summary.csv`` was computed again from the stored ``metrics.csv``."""
+INTERVAL_COLUMN = "interval"
+"""The optional text column of ``summary.csv`` that names the method of each row's intervals."""
+INTERVAL_METHODS: Mapping[str, str] = MappingProxyType(
+    {"bootstrap-percentile": "percentile bootstrap", "wilson": "Wilson"}
+)
+"""The interval methods :data:`INTERVAL_COLUMN` names, and the name a report gives each: the percentile
+bootstrap over the episodes (``scipy.stats.bootstrap``) and the Wilson score interval of a binomial
+rate (``scipy.stats.binomtest(...).proportion_ci(method="wilson")``)."""
+UNNAMED_INTERVAL = "bootstrap-percentile"
+"""The method of every interval of a ``summary.csv`` without :data:`INTERVAL_COLUMN` (written before
+the column existed, when every interval was a percentile bootstrap)."""
+
+SUMMARY_TEXT: tuple[str, ...] = ("controller", "metric", INTERVAL_COLUMN)
+"""The text columns of ``summary.csv`` (:data:`INTERVAL_COLUMN` where it has one)."""
 
 SUMMARY_COLUMNS: tuple[str, ...] = (
     "controller",

@@ -152,11 +152,12 @@ def _scenario_verdict(best: dict[str, Any]) -> tuple[Item, ...]:
 
 def _robust_success(tune: Tune) -> tuple[Item, ...]:
     """Per controller of ``best-robust/``, its success on the scenario's episodes (``summary.csv``'s
-    success row: the share of the judged episodes and its 95 % bootstrap interval)."""
+    success row: the share of the judged episodes and its 95 % interval, by the method the file names)."""
     if tune.best_robust is None:
         return ()
     robust = tune.best_robust
     rows = robust.summary[robust.summary["metric"] == "success"]
+    method = robust.interval_method(rates=True)
     items = []
     for r in rows.to_dict("records"):
         name = robust.shown.get(str(r["controller"]), str(r["controller"]))
@@ -167,7 +168,7 @@ def _robust_success(tune: Tune) -> tuple[Item, ...]:
             Item(
                 name,
                 f"{float(r['mean']):.0%} of {int(r['n'])} judged episodes meet the spec "
-                f"(95 % interval {float(r['mean_low']):.0%} to {float(r['mean_high']):.0%})",
+                f"({method} 95 % interval {float(r['mean_low']):.0%} to {float(r['mean_high']):.0%})",
             )
         )
     return tuple(items)

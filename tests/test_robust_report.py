@@ -520,6 +520,55 @@ def test_grid_folder_draws_the_summary_against_the_parameter(
         )
 
 
+def _name_methods(folder: Path) -> None:
+    """Give the folder's summary.csv the interval column bench robust writes: Wilson for the rates."""
+    summary = pd.read_csv(folder / "summary.csv")
+    summary["interval"] = np.where(summary["metric"] == "success", "wilson", "bootstrap-percentile")
+    summary.to_csv(folder / "summary.csv", index=False)
+
+
+def test_the_reports_name_the_method_of_the_stored_intervals(tmp_path: Path) -> None:
+    """A summary.csv that names its methods is shown with them; one written before the column existed
+    (every interval a percentile bootstrap) is shown as that."""
+    named = write_robust(tmp_path / "named", grid=True)
+    _name_methods(named)
+    unnamed = write_robust(tmp_path / "unnamed")
+    for folder in (named, unnamed):
+        reports.render_robust(folder)
+    markdown = (named / "report.md").read_text(encoding="utf-8")
+    html = (named / "report.html").read_text(encoding="utf-8")
+    assert "| Wilson 95 % interval [%] |" in markdown and ">Wilson 95 % interval [%]</button>" in html
+    assert "Rates and their Wilson 95 % intervals are `summary.csv`'s `success` rows" in markdown
+    assert "Rates and their Wilson 95 % intervals are summary.csv's success rows" in html
+    for text in (markdown, html):
+        assert "(percentile bootstrap for the metrics, Wilson for the success rate)" in text
+        assert (
+            "bands are the 95 % intervals (Wilson for the success rate, percentile bootstrap for the" in text
+        )
+    rows = _facts(named).tables["summary-table"]
+    summary = pd.read_csv(named / "summary.csv")
+    assert [row[-1][0] for row in rows] == list(summary["interval"])  # the text column, as stored
+    old = (unnamed / "report.md").read_text(encoding="utf-8")
+    assert "| percentile bootstrap 95 % interval [%] |" in old and "Wilson" not in old
+
+
+def test_a_summary_computed_again_says_so_in_the_provenance(tmp_path: Path) -> None:
+    folder = write_robust(tmp_path / "robust")
+    config = json.loads((folder / "config.json").read_text())
+    config["summary_provenance"] = {
+        "created": "2030-01-02T03:04:05+00:00",
+        "git_revision": "4567def",
+        "command": "python -m bench.resummarise robust",
+    }
+    (folder / "config.json").write_text(json.dumps(config))
+    reports.render_robust(folder)
+    markdown = (folder / "report.md").read_text(encoding="utf-8")
+    assert (
+        "- **summary.csv**: computed again from metrics.csv (created 2030-01-02T03:04:05+00:00, "
+        "git_revision 4567def): python -m bench.resummarise robust\n"
+    ) in markdown
+
+
 @pytest.mark.parametrize(
     ("file", "damage", "message"),
     [
@@ -576,6 +625,10 @@ def test_a_real_bench_robust_folder_reports_what_its_files_hold(tmp_path: Path) 
     rows = facts.tables["success-rate"]
     assert [row[0][0] for row in rows] == ["place", "lqr"] == list(success["controller"])
     assert [float(row[1][1] or "nan") for row in rows] == list(success["mean"])
+    # The rates' intervals are Wilson's, and the report says so; the metrics' are bootstrapped.
+    assert set(success["interval"]) == {"wilson"}
+    assert set(summary.loc[summary["metric"] != "success", "interval"]) == {"bootstrap-percentile"}
+    assert "| Wilson 95 % interval [%] |" in (out / "report.md").read_text(encoding="utf-8")
     assert all(resource.startswith("data:") for resource in facts.resources)
     assert len(facts.images) == len(PLOTTED) + 2
     config = json.loads((out / "config.json").read_text())

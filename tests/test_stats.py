@@ -253,9 +253,13 @@ def test_summarising_five_controllers_of_100_episodes_is_fast():
 
 def test_the_reports_schema_requires_the_summary_columns_the_statistics_write():
     # reports/ may not import bench/, so summary.csv's columns are listed on both sides: keep them one.
+    from reports import schema
     from reports.schema import SUMMARY_COLUMNS as REQUIRED
 
     written = ("controller", "metric", *SUMMARY_COLUMNS)
     assert set(REQUIRED) <= set(written)
     assert [c for c in written if c in REQUIRED] == list(REQUIRED)  # in the same order
     assert set(written) - set(REQUIRED) == {"episodes", "interval"}  # the optional columns
+    # ...and so are the names of the interval methods the reports print.
+    assert INTERVAL_COLUMN == schema.INTERVAL_COLUMN and INTERVAL_COLUMN in schema.SUMMARY_TEXT
+    assert {BOOTSTRAP, WILSON} == set(schema.INTERVAL_METHODS) and schema.UNNAMED_INTERVAL == BOOTSTRAP
