@@ -268,16 +268,25 @@ def replay_command(config: RobustConfig, controller: str, episode: int, vary_val
 
 def summarise(result: RobustResult) -> pd.DataFrame:
     """``summary.csv``: per controller (and grid value) and metric, the distribution over the
-    episodes and its degradation from the nominal counterparts (:func:`bench.stats.summarise_episodes`)."""
+    episodes and its degradation from the nominal counterparts (:func:`summary_table`)."""
+    config = result.config
+    return summary_table(
+        result.metrics, scenario=config.scenario.name, grid=config.vary is not None, seed=config.seed
+    )
+
+
+def summary_table(metrics: pd.DataFrame, *, scenario: str, grid: bool, seed: int) -> pd.DataFrame:
+    """``summary.csv`` of the rows of ``metrics.csv`` (:func:`bench.stats.summarise_episodes`): the
+    rows of ``scenario`` per controller (and ``vary_value`` for a ``grid``), against the nominal
+    counterparts unless the scenario is :data:`NOMINAL`; ``seed`` is the seed of the bootstrap."""
     from bench.stats import summarise_episodes
 
-    config, metrics = result.config, result.metrics
-    nominal = metrics[metrics["scenario"] == NOMINAL] if config.scenario.name != NOMINAL else None
-    by = ("controller",) if config.vary is None else ("controller", "vary_value")
-    scored = scenario_rows(metrics, config).astype({"success": float})
+    nominal = metrics[metrics["scenario"] == NOMINAL] if scenario != NOMINAL else None
+    by = ("controller", "vary_value") if grid else ("controller",)
+    scored = metrics[metrics["scenario"] == scenario].astype({"success": float})
     if nominal is not None:  # one counterpart per episode, for every grid value: matched on controller
         nominal = nominal.drop(columns=["vary_value"], errors="ignore").astype({"success": float})
-    return summarise_episodes(scored, nominal, SUMMARY_METRICS, by, seed=config.seed)
+    return summarise_episodes(scored, nominal, SUMMARY_METRICS, by, seed=seed)
 
 
 def episodes_table(result: RobustResult) -> pd.DataFrame:

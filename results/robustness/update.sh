@@ -8,7 +8,9 @@
 # and keeps the default td3 too where it is another agent (SB3 for table1-1 and table3-3, see
 # models/defaults.json). Run it after an intended change of a plant, controller, metric, scenario or
 # shipped TD3 policy, and commit the folders with the change. BENCH overrides the command (default
-# .venv/bin/bench).
+# .venv/bin/bench). A change of the statistics alone needs no loop run: the summaries are computed again
+# from the stored metrics.csv, and the reports rendered again, by
+#   python -m bench.resummarise results/robustness/first_order results/robustness/second_order results/robustness/pendulum
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 

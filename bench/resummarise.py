@@ -1,0 +1,76 @@
+"""``summary.csv`` of robust folders computed again from their stored ``metrics.csv``, without
+running a loop.
+
+``python -m bench.resummarise FOLDER...`` reads each folder written by ``bench robust`` (checked by
+:func:`reports.robust_reading.read_robust`), recomputes its ``summary.csv`` from the stored
+per-episode metrics and verdicts with the current statistics (:func:`bench.robust.summary_table`,
+the function ``bench robust`` itself uses, with the folder's scenario, grid and seed), records when,
+at which revision, by which command and with which packages in ``config.json``
+(:data:`reports.schema.SUMMARY_PROVENANCE`), and renders the reports again. Every other file stays
+as it was.
+
+It is for a change of the statistics alone (issue 16: success rates got Wilson score intervals). The
+metrics are stored at full precision, so what depends only on them (the medians, the bootstrap
+intervals with the folder's seed) comes out as stored; a change of a plant, a controller or a
+metric needs the loops run again (``results/robustness/update.sh``).
+"""
+
+from __future__ import annotations
+
+import shlex
+import sys
+from pathlib import Path
+
+from bench import provenance
+from bench.robust import summary_table
+from common.atomic import write_atomic, write_json
+from common.errors import ConfigError
+
+
+def resummarise(folder: Path, *, command: str) -> list[Path]:
+    """Recompute ``summary.csv`` of the robust folder ``folder`` from its ``metrics.csv``, record
+    ``command`` in its ``config.json`` and render its reports again; returns the files written.
+
+    Raises
+    ------
+    ReportError
+        If the folder does not follow the schema of a robust folder (:mod:`reports.schema`); nothing
+        is written then.
+    """
+    import reports
+    from reports.robust_reading import read_robust
+    from reports.schema import CONFIG_FILE, SUMMARY_FILE, SUMMARY_PROVENANCE
+
+    robust = read_robust(folder)
+    config = robust.config
+    seed = int(config["seed"])
+    table = summary_table(
+        robust.metrics, scenario=robust.scenario, grid=config["vary"] is not None, seed=seed
+    )
+    record = config | {SUMMARY_PROVENANCE: provenance.collect(seed=seed, threads=1, command=command)}
+    written = [write_atomic(robust.path / SUMMARY_FILE, table.to_csv(index=False))]
+    written.append(write_json(robust.path / CONFIG_FILE, record))
+    return [*written, *reports.render_robust(robust.path)]
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Resummarise every folder named in ``argv``; returns the exit status (2: a folder is refused)."""
+    args = sys.argv[1:] if argv is None else argv
+    if not args:
+        print(
+            "usage: python -m bench.resummarise FOLDER...  (folders written by bench robust)", file=sys.stderr
+        )
+        return 2
+    command = shlex.join(["python", "-m", "bench.resummarise", *args])
+    for folder in args:
+        try:
+            written = resummarise(Path(folder), command=command)
+        except ConfigError as exc:
+            print(f"bench.resummarise: error: {exc}", file=sys.stderr)
+            return 2
+        print(f"{folder}: {len(written)} files written")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
