@@ -20,6 +20,7 @@ from __future__ import annotations
 import shlex
 import sys
 from pathlib import Path
+from typing import Any
 
 from bench import provenance
 from bench.robust import summary_table
@@ -27,9 +28,14 @@ from common.atomic import write_atomic, write_json
 from common.errors import ConfigError
 
 
-def resummarise(folder: Path, *, command: str) -> list[Path]:
-    """Recompute ``summary.csv`` of the robust folder ``folder`` from its ``metrics.csv``, record
-    ``command`` in its ``config.json`` and render its reports again; returns the files written.
+def resummarise(folder: Path, *, record: dict[str, Any]) -> list[Path]:
+    """Recompute ``summary.csv`` of the robust folder ``folder`` from its ``metrics.csv``, record how in
+    its ``config.json`` and render its reports again; returns the files written.
+
+    ``record`` is the provenance of the recomputation (:func:`bench.provenance.collect` with its
+    command; its ``seed`` is set to the folder's, the seed of the bootstrap). :func:`main` collects it
+    once, before the first folder is written, so that it names the revision the command ran at: one
+    collected later would find the work tree changed by the folders already written.
 
     Raises
     ------
@@ -47,9 +53,10 @@ def resummarise(folder: Path, *, command: str) -> list[Path]:
     table = summary_table(
         robust.metrics, scenario=robust.scenario, grid=config["vary"] is not None, seed=seed
     )
-    record = config | {SUMMARY_PROVENANCE: provenance.collect(seed=seed, threads=1, command=command)}
     written = [write_atomic(robust.path / SUMMARY_FILE, table.to_csv(index=False))]
-    written.append(write_json(robust.path / CONFIG_FILE, record))
+    written.append(
+        write_json(robust.path / CONFIG_FILE, config | {SUMMARY_PROVENANCE: record | {"seed": seed}})
+    )
     return [*written, *reports.render_robust(robust.path)]
 
 
@@ -62,9 +69,10 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     command = shlex.join(["python", "-m", "bench.resummarise", *args])
+    record = provenance.collect(seed=0, threads=1, command=command)
     for folder in args:
         try:
-            written = resummarise(Path(folder), command=command)
+            written = resummarise(Path(folder), record=record)
         except ConfigError as exc:
             print(f"bench.resummarise: error: {exc}", file=sys.stderr)
             return 2

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from bench import provenance
 from bench.resummarise import main, resummarise
 
 
@@ -28,12 +29,12 @@ def test_a_summary_computed_again_is_the_one_bench_robust_wrote(tmp_path: Path) 
     old.loc[rates, ["mean_low", "mean_high"]] = old.loc[rates, ["mean", "mean"]].to_numpy()
     old.to_csv(out / "summary.csv", index=False)
 
-    files = resummarise(out, command="python -m bench.resummarise robust")
+    record = provenance.collect(seed=0, threads=1, command="python -m bench.resummarise robust")
+    files = resummarise(out, record=record)
     assert (out / "summary.csv").read_bytes() == written
     assert {name: (out / name).read_bytes() for name in untouched} == untouched
-    record = json.loads((out / "config.json").read_text())
-    assert record.pop("summary_provenance")["command"] == "python -m bench.resummarise robust"
-    assert record == config
+    stored = config | {"summary_provenance": record | {"seed": config["seed"]}}
+    assert json.loads((out / "config.json").read_text()) == stored
     assert {out / "summary.csv", out / "config.json", out / "report.md", out / "report.html"} <= set(files)
     assert "computed again from metrics.csv" in (out / "report.md").read_text(encoding="utf-8")
 
