@@ -22,6 +22,13 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     tune.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     tune.add_argument(
+        "--controllers",
+        default=None,
+        help="tune each of these controllers to the spec with the same budget, judged alike, and compare "
+        "them (e.g. td3,pid,place,lqr,mpc: one study each in the same storage, one folder each in --out); "
+        "default: TD3 alone, in --out itself",
+    )
+    tune.add_argument(
         "--spec",
         required=True,
         help="the specification, e.g. 'Tr<=0.35,O<=2,SSE<=0.5' (metrics Tr, Tr_10_90, Ts, O, SSE, CE_abs, "
@@ -116,6 +123,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
 
 def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """Run ``bench tune`` for parsed ``args`` (``argv``: the command line, recorded); returns 0."""
+    if args.controllers is not None:
+        return _run_comparison(args, argv)
     from bench.tune import BEST_FILE, TRIALS_FILE, tune
     from controllers.td3.store import ModelStore
 
@@ -169,4 +178,36 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
     robust = ", best-robust/" if (result.out / "best-robust").is_dir() else ""
     finished = f", importances, best-run/{robust}, report.md, report.html" if done else ""
     print(f"wrote {result.out}/ ({TRIALS_FILE}, {BEST_FILE}{finished})")
+    return 0
+
+
+def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """``bench tune --controllers ...``: every controller's tune, then one line per controller."""
+    from bench.executors import tune_executor
+    from bench.tune.compare import compare
+
+    result = compare(
+        args.plant,
+        args.spec,
+        args.controllers,
+        budget=args.budget,
+        batch=args.batch,
+        storage=args.storage,
+        seed=args.seed,
+        out=args.out,
+        overrides=args.overrides,
+        steps_per_candidate=args.steps,
+        progress=not args.no_progress and sys.stderr.isatty(),
+        threads=args.threads,
+        store=args.store,
+        command=shlex.join(["bench", *argv]),
+        scenario=args.scenario,
+        episodes=args.episodes,
+        fraction=args.fraction,
+        train_scenario=args.train_scenario,
+        executor=tune_executor(args.executor, args.address, args.workers, threads=args.threads),
+    )
+    for line in result.summary():
+        print(line)
+    print(f"wrote {result.out}/")
     return 0

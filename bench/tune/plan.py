@@ -114,7 +114,7 @@ def spec_slug(spec: Spec) -> str:
     return "-".join(parts)
 
 
-def _parse_overrides(overrides: Sequence[str]) -> TrainingChanges:
+def parse_overrides(overrides: Sequence[str]) -> TrainingChanges:
     """``--set``: :func:`bench.training.parse_changes`, a pinned reward parameter in ``reward``."""
     return parse_changes(overrides, what="tune", episode_keys=("steps",))
 
@@ -217,7 +217,7 @@ def resolve_tune(
     threads = validate.threads(threads, "--threads")
     if steps_per_candidate is not None:
         steps_per_candidate = validate.integer(steps_per_candidate, "--steps", low=1, high=MAX_TRAIN_STEPS)
-    changes = _parse_overrides(overrides)
+    changes = parse_overrides(overrides)
     space = SearchSpace(changes.reward)
     if not space.free:
         raise ConfigError("every parameter is pinned with --set: nothing to search (bench train trains it)")

@@ -151,6 +151,8 @@ def run_tune(
             if not (plan.out / TUNE_FILE).exists():
                 record = {"identity": plan.identity(), "storage": plan.storage_option}
                 write_json(plan.out / TUNE_FILE, record)
+            if not study.trials:
+                enqueue_default(plan, study)
             work = run_batches(plan, study, lease, progress=progress, command=command, executor=where)
             trials, best = write_outputs(plan, study)
             finish(plan, study, best)
@@ -175,3 +177,17 @@ def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) 
 
         write_best_robust(plan.out, best)
     reports.render_tune(plan.out)
+
+
+def enqueue_default(plan: TunePlan, study: optuna.Study) -> None:
+    """Make the first trial of a new study TD3's default: the reward of the plant's paper preset
+    (:func:`controllers.td3.search.search_space`'s default point; its pinned parameters left out),
+    as every family's default is the first trial of its study (:mod:`bench.tune.designs`). Nothing
+    where the plant has no preset or its reward lies outside the space."""
+    from controllers.base import Specification
+    from controllers.td3.search import search_space
+
+    default = search_space(plan.plant, Specification()).default
+    if default is None:
+        return
+    study.enqueue_trial({name: value for name, value in default.items() if name not in plan.space.pinned})
