@@ -38,7 +38,11 @@ of the reference, as a transfer function (python-control ``ss2tf``), and the spe
 
 - ``imc`` (direct synthesis / IMC with lambda = 1/K, pole-zero cancellation), for a stable
   first-order linearisation ``b / (s + a)``: a PI with ``kp = K / b``, ``ki = K a / b``, so that the
-  loop gain is ``K / s`` and the error obeys exactly ``e' + K e = 0``; for a stable, damped (zeta >=
+  loop gain is ``K / s`` and the error of a reference step from equilibrium obeys exactly ``e' + K e
+  = 0``. From an initial state the cancelled plant pole is excited (the cancellation holds in the
+  transfer function, not in the state): at the paper's test condition (``x0 = 1`` to 0) the default
+  PID at K = 1 rises in 0.5 s and overshoots 13.4 %, where the target decay rises in 2.25 s without
+  overshoot. For a stable, damped (zeta >=
   0.3) second-order one without zeros ``beta / (s^2 + a1 s + a0)``: ``kd = K / beta``, ``kp = K a1 /
   beta``, ``ki = K a0 / beta``, whose characteristic polynomial is ``(s + K)(s^2 + a1 s + a0)``. With
   the derivative on the measurement the plant's own (damped) poles remain in the reference response

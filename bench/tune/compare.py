@@ -150,9 +150,15 @@ def parse_compared(text: object) -> tuple[str, ...]:
         those with one).
     """
     from bench.config import parse_controllers
-    from controllers.registry import get_controller, list_controllers
+    from controllers.registry import VARIANT, get_controller, list_controllers
 
     names = parse_controllers(validate.text(text, "--controllers"))
+    variants = [n for n in names if VARIANT in n]
+    if variants:
+        raise ConfigError(
+            f"--controllers names a family to tune, not a variant: {', '.join(variants)}; give "
+            f"{', '.join(sorted({n.partition(VARIANT)[0] for n in variants}))}"
+        )
     tunable = [n for n in list_controllers() if get_controller(n).search_space is not None]
     lacking = [n for n in names if n not in tunable]
     if lacking:
@@ -201,6 +207,7 @@ def resolve_comparison(
     from bench.tune.storage import storage_url
     from controllers.base import Specification
     from controllers.registry import get_controller
+    from controllers.search import SETTINGS
 
     names = parse_compared(controllers)
     parsed = parse_spec(spec)
@@ -224,6 +231,7 @@ def resolve_comparison(
         fraction=fraction,
         train_scenario=train_scenario,
         study_folder=folder,
+        check_state=TD3 in names,
     )
     option = td3.storage_option
     url = storage_url(option, folder)
@@ -236,6 +244,11 @@ def resolve_comparison(
             continue
         space = get_controller(name).space(judge.plant, Specification(K=K))
         assert space is not None  # parse_compared kept the controllers that declare one
+        if space.target != SETTINGS:
+            raise ConfigError(
+                f"controller {name!r} declares a search space of its {space.target}, which only td3's "
+                "tune can search; a tuned controller's space must set its settings (controllers.search)"
+            )
         design = DesignPlan(
             name, judge, space, K, td3.budget, td3.batch, url, option, folder / name, td3.template.seed
         )

@@ -164,6 +164,11 @@ def _check_out(out: Path, option: str | None, url: str, identity: Mapping[str, A
             f"{out} exists and is not a bench tune folder (no {TUNE_FILE}); choose another --out"
         )
     found = stored.read_json(record, what="tune record")
+    if "comparison" in found:
+        raise ConfigError(
+            f"{out} holds a comparison of several controllers (bench tune --controllers); resume it with "
+            "its --controllers, or give another --out"
+        )
     if found.get("storage") != option:
         where = found.get("storage") or f"{DB_FILE} in {out}"
         asked = option or f"{DB_FILE} in {out}"
@@ -193,10 +198,13 @@ def resolve_tune(
     fraction: object = None,
     train_scenario: str | None = None,
     study_folder: Path | None = None,
+    check_state: bool = True,
 ) -> TunePlan:
     """Validate a tune (see :func:`bench.tune.run.tune`); nothing is written. ``study_folder`` is
     where the default storage (``study.db``) lives: ``out`` unless the tune is one controller's of a
-    comparison, whose studies share the comparison's (:mod:`bench.tune.compare`).
+    comparison, whose studies share the comparison's (:mod:`bench.tune.compare`). With
+    ``check_state`` false, the output folder and the model store are not checked against what the
+    tune stored (for a comparison that resolves the TD3 tune for its judge only, without TD3).
 
     Raises
     ------
@@ -243,8 +251,9 @@ def resolve_tune(
     plan = TunePlan(
         nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step, judged_on
     )
-    _check_out(folder, option, url, plan.identity())
-    _check_store(plan)
+    if check_state:
+        _check_out(folder, option, url, plan.identity())
+        _check_store(plan)
     return plan
 
 
