@@ -7,13 +7,14 @@ from __future__ import annotations
 
 import os
 import sqlite3
+import sys
 from pathlib import Path
 
 import optuna
 import pytest
 
 from bench.cli import main
-from bench.tune.storage import LEASE_TABLE, check_storage, storage_errors
+from bench.tune.storage import LEASE_TABLE, check_storage, open_storage, storage_errors
 from common.errors import ConfigError
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
@@ -103,10 +104,28 @@ def test_an_empty_file_and_an_optuna_study_are_accepted(tmp_path):
     check_storage(f"sqlite:///{tmp_path / 'study.db'}")
 
 
-def test_a_server_url_names_the_missing_driver_and_hides_the_password():
-    with pytest.raises(ConfigError, match=r"postgresql://user:\*\*\*@host/db: its database driver") as caught:
-        check_storage("postgresql://user:secret@host/db")
-    assert "secret" not in str(caught.value)
+@pytest.mark.parametrize(
+    ("url", "message"),
+    [
+        (
+            "postgresql://user:secret@host/db",
+            r"^--storage postgresql://user:\*\*\*@host/db needs the PostgreSQL driver psycopg, which cannot "
+            r"be imported \(.*psycopg.*\): pip install -c constraints.txt -e '\.\[postgres\]'$",
+        ),
+        ("postgresql://user@host/db?password=secret", r"^--storage postgresql://user@host/db needs "),
+        (
+            "mysql://user:secret@host/db",
+            r"^cannot open the study storage mysql://user:\*\*\*@host/db: its database driver is not ",
+        ),
+    ],
+)
+def test_a_server_url_whose_driver_is_missing_names_it_and_hides_the_password(monkeypatch, url, message):
+    for driver in ("psycopg", "MySQLdb"):  # as where they are not installed
+        monkeypatch.setitem(sys.modules, driver, None)
+    for opening in (check_storage, open_storage):  # before anything is written, and where a study is read
+        with pytest.raises(ConfigError, match=message) as caught:
+            opening(url)
+        assert "secret" not in str(caught.value)
 
 
 def test_a_failure_of_the_storage_met_later_names_it(tmp_path):

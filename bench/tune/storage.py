@@ -32,6 +32,9 @@ DB_FILE = "study.db"
 """The default storage: a SQLite file in the output folder."""
 LEASE_TABLE = "bench_tune_lease"
 """The one table a tune adds to an Optuna study's database (:mod:`bench.tune.lease`)."""
+POSTGRES_INSTALL = "pip install -c constraints.txt -e '.[postgres]'"
+"""The command that installs the PostgreSQL driver at the pinned version: psycopg (3), which
+SQLAlchemy 2.1 uses for a ``postgresql://`` URL."""
 _SCHEMES = ("sqlite", "postgresql", "mysql", "oracle", "mssql")
 _OPEN_TRIES = 3
 """Tries to open a storage (:func:`open_storage`): two tunes opening a new database at once race in
@@ -75,14 +78,24 @@ def sqlite_path(url: str) -> Path | None:
 
 
 def shown(url: str) -> str:
-    """How messages name the storage at ``url``: its file for SQLite, else the URL without its password."""
+    """How messages name the storage at ``url``: its file for SQLite, else the URL without its password
+    (``***`` for one before the host, none for a ``password=`` in the query), its query as written
+    (``?host=/run/postgresql``, where SQLAlchemy would write ``%2Frun%2Fpostgresql``)."""
     path = sqlite_path(url)
     if path is not None:
         return str(path)
     try:
-        return _parsed(url).render_as_string(hide_password=True)
+        parsed = _parsed(url)
     except ConfigError:
         return url
+    query = [
+        f"{key}={value}"
+        for key, values in parsed.query.items()
+        if key != "password"
+        for value in ((values,) if isinstance(values, str) else values)
+    ]
+    bare = parsed.set(query={}).render_as_string(hide_password=True)
+    return f"{bare}?{'&'.join(query)}" if query else bare
 
 
 def check_storage(url: str) -> None:
@@ -142,11 +155,25 @@ def _engine(url: str) -> sqlalchemy.engine.Engine:
     try:
         return sqlalchemy.create_engine(url)
     except ImportError as exc:
-        raise ConfigError(
-            f"cannot open the study storage {shown(url)}: its database driver is not installed ({exc})"
-        ) from None
+        raise _no_driver(url, exc) from None
     except (sqlalchemy.exc.SQLAlchemyError, ValueError) as exc:
         raise ConfigError(f"cannot open the study storage {shown(url)}: {exc}") from None
+
+
+def _no_driver(url: str, exc: ImportError) -> ConfigError:
+    """The error for the storage at ``url`` whose database driver cannot be imported: for PostgreSQL's
+    default driver, with the command that installs it (the optional extra ``postgres``)."""
+    # Optuna re-raises SQLAlchemy's ImportError as its own, which says no more than "install one"
+    reason = exc.__cause__ if isinstance(exc.__cause__, ImportError) else exc
+    parsed = _parsed(url)
+    if parsed.get_backend_name() == "postgresql" and parsed.get_driver_name() == "psycopg":
+        return ConfigError(
+            f"--storage {shown(url)} needs the PostgreSQL driver psycopg, which cannot be imported "
+            f"({reason}): {POSTGRES_INSTALL}"
+        )
+    return ConfigError(
+        f"cannot open the study storage {shown(url)}: its database driver is not installed ({reason})"
+    )
 
 
 def _check_tables(engine: sqlalchemy.engine.Engine, where: str, error: type[ConfigError]) -> None:
@@ -219,7 +246,9 @@ def open_storage(url: str) -> optuna.storages.RDBStorage:
     while True:
         try:
             return optuna.storages.RDBStorage(url)
-        except (ImportError, ValueError) as exc:
+        except ImportError as exc:
+            raise _no_driver(url, exc) from None
+        except ValueError as exc:
             raise ConfigError(f"cannot open the study storage {shown(url)}: {exc}") from None
         except RuntimeError as exc:  # Optuna's refusal of a schema of another version
             raise ConfigError(f"cannot open the study storage {shown(url)}: {_reason(exc)}") from None
