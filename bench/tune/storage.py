@@ -103,14 +103,15 @@ def check_storage(url: str) -> None:
 
     A SQLite file must be a readable and writable SQLite database that passes ``PRAGMA quick_check``,
     or be creatable in a writable folder (which may be created); an in-memory one is refused. Another
-    URL must be one SQLAlchemy can connect to (its driver installed). Either database must be empty
-    or hold only an Optuna study's tables (and :data:`LEASE_TABLE`).
+    URL must be one SQLAlchemy can connect to: its driver installed (for ``postgresql://``, psycopg:
+    :data:`POSTGRES_INSTALL`), the server up, the credentials accepted, the database there. Either
+    database must be empty or hold only an Optuna study's tables (and :data:`LEASE_TABLE`).
 
     Raises
     ------
     ConfigError
         If not (a :class:`~common.errors.PathError` for a SQLite file); the message names the file
-        or the URL, and what is wrong.
+        or the URL (:func:`shown`: without its password), and what is wrong.
     """
     import sqlalchemy
 
