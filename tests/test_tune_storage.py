@@ -138,3 +138,12 @@ def test_a_failure_of_the_storage_met_later_names_it(tmp_path):
     with pytest.raises(ConfigError, match="failed: database disk image is malformed"):
         with storage_errors(url):
             raise sqlite3.DatabaseError("database disk image is malformed")
+
+
+def test_a_server_url_is_recorded_without_its_password():
+    from bench.tune.storage import recorded
+
+    assert recorded(None) is None
+    assert recorded("sqlite:///a/b.db") == "sqlite:///a/b.db"
+    shown = recorded("postgresql://user:secret@db.example/tunes")
+    assert shown is not None and "secret" not in shown and "user" in shown and "tunes" in shown

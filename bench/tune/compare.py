@@ -105,7 +105,9 @@ def _record(judge: Judge, K: float, option: str | None) -> dict[str, Any]:
         "K": K,
         "evaluation": judge.identity(),
     }
-    return {"comparison": json.loads(json.dumps(comparison)), "storage": option}
+    from bench.tune.storage import recorded
+
+    return {"comparison": json.loads(json.dumps(comparison)), "storage": recorded(option)}
 
 
 def _check_out(out: Path, record: dict[str, Any]) -> None:

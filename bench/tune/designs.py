@@ -39,6 +39,7 @@ from typing import TYPE_CHECKING, Any
 import pandas as pd
 
 from bench.tune.judge import OBJECTIVE, RESULT_METRICS, Evaluation, Judge, finite
+from bench.tune.storage import recorded
 from bench.tune.study import (
     FORMAT,
     abandon,
@@ -207,7 +208,9 @@ def run_design_tune(plan: DesignPlan, *, progress: bool = False) -> DesignResult
                 shutil.rmtree(plan.out, ignore_errors=True)
             raise
         if not (plan.out / TUNE_FILE).exists():
-            write_json(plan.out / TUNE_FILE, {"identity": plan.identity(), "storage": plan.storage_option})
+            write_json(
+                plan.out / TUNE_FILE, {"identity": plan.identity(), "storage": recorded(plan.storage_option)}
+            )
         if not study.trials and plan.space.default is not None:
             study.enqueue_trial(dict(plan.space.default))
         loops = plan.judge.loops()  # drawn once: every candidate runs the same episodes

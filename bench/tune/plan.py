@@ -17,7 +17,7 @@ from bench.spec import Spec, parse_spec
 from bench.training import TrainingChanges, parse_changes
 from bench.tune.judge import OBJECTIVE, Judge
 from bench.tune.scenario import TuneScenario, resolve_scenario
-from bench.tune.storage import DB_FILE, check_storage, storage_url
+from bench.tune.storage import DB_FILE, check_storage, recorded, storage_url
 from bench.tune.study import SearchSpace, refusal
 from common import stored, validate
 from common.atomic import require_fresh
@@ -169,9 +169,9 @@ def _check_out(out: Path, option: str | None, url: str, identity: Mapping[str, A
             f"{out} holds a comparison of several controllers (bench tune --controllers); resume it with "
             "its --controllers, or give another --out"
         )
-    if found.get("storage") != option:
+    if found.get("storage") != recorded(option):
         where = found.get("storage") or f"{DB_FILE} in {out}"
-        asked = option or f"{DB_FILE} in {out}"
+        asked = recorded(option) or f"{DB_FILE} in {out}"
         raise ConfigError(
             f"{out} holds the tune whose study is in {where}, not {asked}; give that --storage to resume "
             "it, or another --out"

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 from bench.executors import TuneExecutor, tune_executor
 from bench.tune.outputs import write_outputs
 from bench.tune.plan import API_COMMAND, TUNE_FILE, TunePlan, TuneResult, resolve_tune
+from bench.tune.storage import recorded
 from common.atomic import directory_lock, make_directories, write_json
 from common.errors import ConfigError
 
@@ -149,7 +150,7 @@ def run_tune(
                     shutil.rmtree(plan.out, ignore_errors=True)
                 raise
             if not (plan.out / TUNE_FILE).exists():
-                record = {"identity": plan.identity(), "storage": plan.storage_option}
+                record = {"identity": plan.identity(), "storage": recorded(plan.storage_option)}
                 write_json(plan.out / TUNE_FILE, record)
             if not study.trials:
                 enqueue_default(plan, study)

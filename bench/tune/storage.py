@@ -77,6 +77,15 @@ def sqlite_path(url: str) -> Path | None:
     return Path(str(parsed.database))
 
 
+def recorded(option: str | None) -> str | None:
+    """``--storage`` as a tune folder records it (``tune.json``) and compares it on resume: as given for
+    SQLite (a file's URL holds no secret), without its password for a server (:func:`shown`), so that
+    no password is written to a result file or shown from one."""
+    if option is None or sqlite_path(option) is not None:
+        return option
+    return shown(option)
+
+
 def shown(url: str) -> str:
     """How messages name the storage at ``url``: its file for SQLite, else the URL without its password
     (``***`` for one before the host, none for a ``password=`` in the query), its query as written
