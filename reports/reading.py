@@ -65,6 +65,27 @@ class Run:
         return rows.sort_values("k", kind="stable")
 
 
+def default_name(controller: str, K: float) -> str:
+    """The name of ``controller``'s untuned default design, made for ``e' + K e = 0``, wherever it is
+    shown beside tuned results: ``"pid, default (from K = 6.58)"``, never the bare family name."""
+    return f"{controller}, default (from K = {K:g})"
+
+
+def relabel(run: Run, names: Mapping[str, str]) -> Run:
+    """``run`` with its controllers shown under ``names`` (controller: shown name; others keep theirs)
+    in every table, so that the figures' legends and the metric table say what each one is."""
+    if not names:
+        return run
+
+    def renamed(frame: pd.DataFrame) -> pd.DataFrame:
+        copy = frame.copy()
+        copy["controller"] = copy["controller"].map(lambda name: names.get(name, name))
+        return copy
+
+    training = None if run.training is None else renamed(run.training)
+    return Run(run.path, run.config, renamed(run.metrics), renamed(run.trajectories), training)
+
+
 def read_run(run_dir: str | Path) -> Run:
     """Read and check the result files of one run.
 

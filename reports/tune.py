@@ -16,11 +16,12 @@ from typing import Any
 from common.atomic import write_atomic
 from reports.context import Item, _text
 from reports.figures import FigureFile
+from reports.reading import Run, default_name
 from reports.render import HTML_FILE, MARKDOWN_FILE, _environment
 from reports.schema import METRICS, Metric
 from reports.table import MISSING, MetricRow, metric_rows, sort_key
 from reports.tune_figures import draw_tune_figures, history, pareto_front
-from reports.tune_reading import PARAMETERS, Tune, is_tune, read_tune
+from reports.tune_reading import AGENT, PARAMETERS, Tune, is_tune, read_tune
 
 __all__ = ["history", "is_tune", "pareto_front", "render_tune"]
 
@@ -90,6 +91,10 @@ class TuneReport:
     figures: dict[str, FigureFile]
     """By name (``history``, ``front``, ``importances``, ``best-output``, ``best-input``)."""
     best_metrics: tuple[MetricRow, ...]
+    """``best-run/``'s metrics, the classical controllers named as defaults (``pid, default (from K =
+    6.58)``)."""
+    beside: str
+    """What ``best-run/`` sets the agent beside (the heading of its section)."""
     robust: tuple[Item, ...]
     """A scenario tune's ``best-robust/``: per controller its success on the episodes (none otherwise)."""
     metrics: tuple[Metric, ...]
@@ -158,9 +163,13 @@ def _robust_success(tune: Tune) -> tuple[Item, ...]:
     robust = tune.best_robust
     rows = robust.summary[robust.summary["metric"] == "success"]
     method = robust.interval_method(rates=True)
+    K = float(tune.best["weights"]["K"]) if tune.best is not None else math.nan
     items = []
     for r in rows.to_dict("records"):
-        name = robust.shown.get(str(r["controller"]), str(r["controller"]))
+        controller = str(r["controller"])
+        name = robust.shown.get(controller, controller)
+        if name == controller and not controller.startswith(AGENT):
+            name = default_name(controller, K)  # run with its defaults at the agent's K, as in best-run/
         if not r["n"] or math.isnan(float(r["mean"])):
             items.append(Item(name, "no episode judged"))
             continue
@@ -172,6 +181,13 @@ def _robust_success(tune: Tune) -> tuple[Item, ...]:
             )
         )
     return tuple(items)
+
+
+def _beside(run: Run | None) -> str:
+    """The heading of the best-run section: the agent beside the classical defaults at its K."""
+    if run is None:
+        return "Best agent beside the classical defaults"
+    return f"Best agent beside the classical defaults (from K = {float(run.config['spec']['K']):g})"
 
 
 def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:
@@ -214,6 +230,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
         )
         command = str(best.get("run_command") or "")
     front = pareto_front(tune)
+    shown = tune.best_run_shown()
     return TuneReport(
         title=title if title is not None else f"Tune report: {tune.plant}, {tune.spec}",
         evaluated=evaluated,
@@ -226,7 +243,8 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
         front_table=_trials_table(tune, front),
         importances_reason=tune.importances_reason,
         figures={f.name: f for f in figures},
-        best_metrics=metric_rows(tune.best_run.metrics) if tune.best_run is not None else (),
+        best_metrics=metric_rows(shown.metrics) if shown is not None else (),
+        beside=_beside(shown),
         robust=_robust_success(tune),
         metrics=METRICS,
         trials=_trials_table(tune),

@@ -101,18 +101,20 @@ def draw_tune_figures(tune: Tune) -> tuple[FigureFile, ...]:
                 _importances(tune.importances),
             )
         )
-    if tune.best_run is not None:
-        span = response_span(tune.best_run)
+    shown = tune.best_run_shown()
+    if shown is not None:
+        span = response_span(shown)
         figures.append(
             FigureFile(
                 "best-response",
-                "The best agent (td3) beside the classical designs, from best-run/: output y and reference "
-                f"r (dashed, top), applied input u (bottom), over the first {span:g} s (three times the "
-                "longest stored settling time Ts; the whole run is in the two figures below).",
-                _response(tune.best_run, span),
+                "The best agent (td3) beside the classical designs with their default settings for its K, "
+                "from best-run/: output y and reference r (dashed, top), applied input u (bottom), over "
+                f"the first {span:g} s (three times the longest stored settling time Ts; the whole run is "
+                "in the two figures below).",
+                _response(shown, span),
             )
         )
-        drawn = {f.name: f for f in draw_figures(tune.best_run)}
+        drawn = {f.name: f for f in draw_figures(shown)}
         for name in ("output", "input"):
             figure = drawn[name]
             figures.append(FigureFile(f"best-{name}", f"Whole run: {figure.caption}", figure.png))
@@ -226,7 +228,7 @@ def _response(run: Run, span: float) -> bytes:
     rows = run.trajectory(longest)
     rows = rows[rows["t"] <= span]
     top.plot(rows["t"], _clean(rows["r"]), color="black", linestyle="--", label="reference r")
-    top.set_title("Best agent beside pid, place, lqr and mpc")
+    top.set_title(f"Best agent beside the classical defaults at its K = {run.config['spec']['K']:g}")
     top.set_ylabel(f"output {run.config['plant']['output_names'][0]}")
     bottom.set_ylabel(f"input {run.config['plant']['input_names'][0]}")
     bottom.set_xlabel("time t [s]")

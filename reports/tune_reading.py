@@ -19,7 +19,7 @@ import pandas as pd
 from common import paths, stored
 from common.errors import PathError, StoredFileError
 from reports.errors import ReportError
-from reports.reading import Run, read_run
+from reports.reading import Run, default_name, read_run, relabel
 from reports.robust_reading import Robust, read_robust
 
 TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
@@ -33,6 +33,8 @@ TRIAL_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE", "
 TRIAL_TEXT = ("state", "notes", "feasible", "agent_hash", "label")
 TRIAL_COLUMNS = ("number", "state", *PARAMETERS, *TRIAL_METRICS, "notes", "violation", "feasible", "label")
 COMPLETE = "COMPLETE"
+AGENT = "td3"
+"""The tuned agent's name in ``best-run/``; the other controllers there are the classical defaults."""
 _FILES = f"{TUNE_FILE}, {TRIALS_FILE} (and {BEST_FILE} once a candidate completed)"
 _TUNE_ONLY = (TRIALS_FILE, BEST_FILE, "study.db")
 """Files only a tune folder holds besides ``tune.json`` (``study.db``: ``bench.tune.study.DB_FILE``,
@@ -71,6 +73,16 @@ class Tune:
     @property
     def plant(self) -> str:
         return str(self.identity["agent"]["plant"]["name"])
+
+    def best_run_shown(self) -> Run | None:
+        """``best-run/`` with each controller other than the agent named as what it is: its family's
+        default design at the agent's K (``"pid, default (from K = 6.58)"``, K from ``best-run/``'s
+        ``config.json``), as every table and legend of the report shows it."""
+        run = self.best_run
+        if run is None:
+            return None
+        K = float(run.config["spec"]["K"])
+        return relabel(run, {name: default_name(name, K) for name in run.controllers if name != AGENT})
 
     def completed(self) -> pd.DataFrame:
         """The rows of completed trials, by trial number."""

@@ -93,7 +93,9 @@ def test_the_report_names_the_hand_computed_front_and_the_cumulative_best(folder
     ce = np.where(done["violation"] == 0, done["CE_abs"], np.inf)
     expected = np.minimum.accumulate(ce)
     np.testing.assert_array_equal(history(tune)["best"], np.where(np.isinf(expected), np.nan, expected))
-    assert "| lqr |" in markdown and "| pid |" in markdown  # best-run/'s metrics table
+    # best-run/'s classical controllers are their defaults at the agent's K, and named so, never bare
+    assert "| lqr, default (from K = 4) |" in markdown and "| pid, default (from K = 4) |" in markdown
+    assert "| pid |" not in markdown and "| lqr |" not in markdown
 
 
 def test_the_html_is_self_contained(folder):
