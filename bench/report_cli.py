@@ -22,9 +22,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def _report_parser(sub: argparse._SubParsersAction) -> None:
     """``bench report``: the reports of a folder, rendered again."""
-    report = sub.add_parser("report", help="render the reports of a run, robust or reproduction folder again")
+    report = sub.add_parser(
+        "report", help="render the reports of a run, robust, tune, comparison or reproduction folder again"
+    )
     report.add_argument(
-        "dir", type=cli_common.path, help="a folder written by bench run, robust or reproduce"
+        "dir", type=cli_common.path, help="a folder written by bench run, robust, tune or reproduce"
     )
     report.add_argument("--title", default=None, help="report title (default: from the contents)")
 
@@ -55,6 +57,8 @@ def _report(args: argparse.Namespace) -> int:
         written = reports.render_reproduction(args.dir, title=args.title)
     elif reports.is_robust(args.dir):
         written = reports.render_robust(args.dir, title=args.title)
+    elif reports.is_comparison(args.dir):  # before is_tune: a comparison folder holds tune.json too
+        written = reports.render_comparison(args.dir, title=args.title)
     elif reports.is_tune(args.dir):
         written = reports.render_tune(args.dir, title=args.title)
     else:

@@ -2,11 +2,14 @@
 
 The package is a pure function of the files in a folder: a run directory (``config.json``,
 ``metrics.csv``, ``trajectories.csv``), a robust folder (``bench robust``: ``config.json`` with
-``"kind": "robust"``, ``episodes.csv``, ``metrics.csv``, ``trajectories.csv.gz``, ``summary.csv``)
+``"kind": "robust"``, ``episodes.csv``, ``metrics.csv``, ``trajectories.csv.gz``, ``summary.csv``),
 a tune folder (``bench tune``: ``tune.json``, ``trials.csv``, ``best.json``, ``importances.csv``,
-``best-run/``) or a reproduction folder; the schemas are documented in :mod:`reports.schema`. It
-recomputes nothing and imports nothing from ``bench``, ``plants`` or ``controllers``, so the command
-line can call it without an import cycle.
+``best-run/``), a comparison folder (``bench tune --controllers``: ``tune.json`` with a
+``"comparison"`` key, ``verdicts.csv``, ``comparison.json``, one tune folder per controller,
+``best-run/``, ``default-run/``; :mod:`reports.compare_reading`) or a reproduction folder; the
+schemas are documented in :mod:`reports.schema` and the readers' modules. It recomputes nothing and
+imports nothing from ``bench``, ``plants`` or ``controllers``, so the command line can call it without
+an import cycle.
 
 >>> import reports
 >>> run = reports.read_run("runs/example")  # doctest: +SKIP
@@ -21,6 +24,8 @@ Only single-input single-output runs are supported: the trajectory schema has on
 ``y`` and one input column ``u``, and :func:`read_run` rejects a configuration with more.
 """
 
+from reports.compare import is_comparison, render_comparison
+from reports.compare_reading import Comparison, read_comparison
 from reports.errors import ReportError
 from reports.reading import Run, read_run
 from reports.render import render
@@ -31,17 +36,21 @@ from reports.tune import is_tune, render_tune
 from reports.tune_reading import Tune, read_tune
 
 __all__ = [
+    "Comparison",
     "ReportError",
     "Robust",
     "Run",
     "Tune",
+    "is_comparison",
     "is_reproduction",
     "is_robust",
     "is_tune",
+    "read_comparison",
     "read_robust",
     "read_run",
     "read_tune",
     "render",
+    "render_comparison",
     "render_reproduction",
     "render_robust",
     "render_tune",

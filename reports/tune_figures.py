@@ -51,7 +51,13 @@ def pareto_front(tune: Tune) -> tuple[int, ...]:
     """The trial numbers of the non-dominated feasible candidates in (Tr, CE_abs), both minimised:
     none other is at most as large in both and smaller in one. Ordered by Tr (then CE)."""
     rows = tune.completed()
-    rows = rows[rows["feasible"]]
+    return non_dominated(rows[rows["feasible"]])
+
+
+def non_dominated(rows: pd.DataFrame) -> tuple[int, ...]:
+    """The ``number`` of each row of ``rows`` (columns ``number``, ``Tr``, ``CE_abs``) whose finite
+    (Tr, CE_abs) no other row's dominates (at most as large in both, smaller in one), by Tr (then CE);
+    rows without a finite Tr or CE_abs take no part."""
     points = [
         (float(r.Tr), float(r.CE_abs), int(r.number))
         for r in rows.itertuples()

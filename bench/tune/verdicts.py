@@ -15,7 +15,9 @@ command of a finished comparison does only this):
 * ``best-run/``: one ``bench run`` of every tuned winner at the comparison's test condition (built as a
   :class:`bench.config.RunConfig` with each winner's settings, not as a command line), whose y and u
   the report overlays;
-* ``default-run/``: the same run of the untuned defaults at the specification's K.
+* ``default-run/``: the same run of the untuned defaults at the specification's K;
+* ``report.md``, ``report.html``, ``figures/``: the comparison's report, rendered from these files
+  (:func:`reports.render_comparison`).
 """
 
 from __future__ import annotations
@@ -171,6 +173,8 @@ def finish_comparison(plan: ComparisonPlan, *, command: str) -> pd.DataFrame:
                 "spec": plan.judge.spec.text,
                 "K": plan.K,
                 "controllers": list(plan.controllers),
+                "budget": _budget(plan)[0],
+                "batch": _budget(plan)[1],
                 "default_label": DEFAULT_LABEL,
                 "evaluation": plan.judge.identity(),
                 "controllers_records": records,
@@ -179,7 +183,16 @@ def finish_comparison(plan: ComparisonPlan, *, command: str) -> pd.DataFrame:
         ),
     )
     _write_runs(plan, bests, command)
+    import reports
+
+    reports.render_comparison(plan.out)
     return table
+
+
+def _budget(plan: ComparisonPlan) -> tuple[int, int]:
+    """The budget and batch of every controller's study (one for all: see ``resolve_comparison``)."""
+    first = plan.td3 if plan.td3 is not None else plan.designs[0]
+    return first.budget, first.batch
 
 
 def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> RunConfig:
