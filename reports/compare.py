@@ -212,9 +212,13 @@ def _budget(comparison: Comparison) -> str:
 def _lead(comparison: Comparison, judged: str) -> str:
     data = comparison.data
     budget, batch = data.get("budget"), data.get("batch")
-    spent = (
-        f"{_text(budget)} trials asked in batches of {_text(batch)}" if budget is not None else "its trials"
-    )
+    if budget is not None:
+        spent = f"{_text(budget)} trials asked in batches of {_text(batch)}"
+    else:
+        spent = "trials: " + ", ".join(
+            f"{n} {int(t)}"
+            for n, t in zip(comparison.controllers, comparison.verdicts["trials"], strict=True)
+        )
     return (
         f"Compared: {_listed(comparison.controllers)}, each tuned to the specification {data['spec']} on "
         f"the plant {data['plant']} in its own study with the same budget ({spent}, from the same sampler, "
@@ -222,8 +226,8 @@ def _lead(comparison: Comparison, judged: str) -> str:
         "of least control effort CE_abs among those that meet the spec (the one that violates it least "
         "where none does), checked again on held-out seeds or episodes, and shown beside its untuned "
         f"default: the classical families' defaults are made for K = {comparison.default_k:g} 1/s (the "
-        "slowest decay e' + K e = 0 that meets the spec's bounds on Tr and Ts), TD3's is its plant's paper "
-        "preset."
+        "slowest decay e' + K e = 0 that meets the spec's bounds on Tr and Ts)"
+        + (", TD3's is its plant's paper preset." if AGENT in comparison.controllers else ".")
     )
 
 
@@ -246,7 +250,11 @@ def _summary(comparison: Comparison, judge: Item) -> tuple[Item, ...]:
         Item("objective", _text(best.get("objective", "minimise CE_abs among the feasible"))),
         Item("budget", _budget(comparison)),
         judge,
-        Item("defaults made for", f"K = {comparison.default_k:g} 1/s (TD3: its paper preset's K)"),
+        Item(
+            "defaults made for",
+            f"K = {comparison.default_k:g} 1/s"
+            + (" (TD3: its paper preset's K)" if AGENT in comparison.controllers else ""),
+        ),
         Item("storage", comparison.storage or "study.db in this folder"),
     )
 
@@ -265,7 +273,8 @@ def _heldout_items(comparison: Comparison) -> tuple[Item, ...]:
             ]
             said = (
                 f"{check['k']} of {check['n']} seeds meet the spec: the winner's configuration retrained on "
-                f"fresh seeds {seeds} (tuned on {_text(check.get('tuning_seeds'))}): " + "; ".join(results)
+                f"fresh seeds {seeds} (tuned on seed {_text(check.get('tuning_seeds'))}): "
+                + "; ".join(results)
             )
         elif kind == "episodes":
             said = (

@@ -103,6 +103,11 @@ def draw_comparison_figures(comparison: Comparison) -> tuple[FigureFile, ...]:
             "longest stored settling time Ts; the whole runs: best-run/report.html"
             + (", default-run/report.html)" if defaults else ")")
         )
+        if isinstance(comparison.record["evaluation"].get("scenario"), dict):
+            common += (
+                "; one run each at the nominal test condition, whereas the tune judged them on the "
+                "scenario's episodes"
+            )
         output = comparison.best_run.config["plant"]["output_names"][0]
         inputs = comparison.best_run.config["plant"]["input_names"][0]
         figures.append(
