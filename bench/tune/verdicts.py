@@ -10,8 +10,8 @@ command of a finished comparison does only this):
   episodes", or "none" for a deterministic nominal design), its metrics, the tuning cost (trials,
   wall and CPU seconds, summed over the calls that ran them: ``cost.json`` in its folder) and the
   untuned default (trial 0 of its study, "default (from K)") beside it;
-* ``comparison.json``: the same with every record in full, and the provenance (configuration, seeds,
-  threads, package versions, git revision);
+* ``comparison.json``: the same with every record in full, the budget and batch every study was given,
+  and the provenance (configuration, seeds, threads, package versions, git revision);
 * ``best-run/``: one ``bench run`` of every tuned winner at the comparison's test condition (built as a
   :class:`bench.config.RunConfig` with each winner's settings, not as a command line), whose y and u
   the report overlays;
