@@ -66,12 +66,16 @@ def make(plant: Plant, settings: LQRSettings, spec: Specification) -> StateFeedb
     gain, _, poles = lqr_design(plant, lin, Q, R)
     method = "dlqr on the discrete update" if settings.discrete else "lqr on the continuous linearisation"
     summary = {"method": method, "Q": np.diag(Q).tolist(), "R": np.diag(R).tolist()}
-    # dlqr's closed-loop eigenvalues are discrete; also give them as continuous poles ln(z) / dt.
-    cont = np.log(poles.astype(complex)) / plant.dt if settings.discrete else poles
-    summary["closed_loop_poles"] = [
-        float(p.real) if abs(p.imag) < 1e-12 else f"{p.real:.6g}{p.imag:+.6g}j" for p in cont
-    ]
+    summary["closed_loop_poles"] = pole_summary(poles, plant.dt if settings.discrete else None)
     return StateFeedback("lqr", plant, gain, summary)
+
+
+def pole_summary(poles: np.ndarray, dt: float | None) -> list[float | str]:
+    """Closed-loop eigenvalues as continuous poles (1/s) for a design record: real ones as floats,
+    complex ones as text ``"a+bj"``. ``dlqr``'s (``dt`` given) are discrete; they are given as
+    ``ln(z) / dt``."""
+    cont = np.log(poles.astype(complex)) / dt if dt is not None else poles
+    return [float(p.real) if abs(p.imag) < 1e-12 else f"{p.real:.6g}{p.imag:+.6g}j" for p in cont]
 
 
 def weight_parameters(plant: Plant) -> dict[str, LogUniform]:
