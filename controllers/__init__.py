@@ -1,4 +1,5 @@
-"""Controllers behind one interface: pole placement, LQR, MPC, PID and the learned TD3 agent."""
+"""Controllers behind one interface: pole placement, LQR, LQR with integral action, MPC, PID and the
+learned TD3 agent."""
 
 from controllers.base import STATUS_OK, Controller, Feedforward, Learned, Specification
 from controllers.registry import (
@@ -12,7 +13,14 @@ from controllers.registry import (
     register_controller,
     unregister_controller,
 )
-from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
+from controllers.settings import (
+    LQISettings,
+    LQRSettings,
+    MPCSettings,
+    PIDSettings,
+    PlaceSettings,
+    TD3Settings,
+)
 
 __all__ = [
     "CLASSICAL",
@@ -22,6 +30,7 @@ __all__ = [
     "Controller",
     "ControllerEntry",
     "Feedforward",
+    "LQISettings",
     "LQRSettings",
     "Learned",
     "MPCSettings",

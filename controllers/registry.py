@@ -42,7 +42,14 @@ from typing import Any
 from common import validate
 from controllers.base import Controller, Specification
 from controllers.search import SearchSpace
-from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
+from controllers.settings import (
+    LQISettings,
+    LQRSettings,
+    MPCSettings,
+    PIDSettings,
+    PlaceSettings,
+    TD3Settings,
+)
 from plants import ConfigError, Plant
 
 ENTRY_POINT_GROUP = "response_shaping_bench.controllers"
@@ -167,6 +174,14 @@ _BUILT_IN = (
         "the paper's TD3 response-shaping agent, from the model store",
         "agent",
         search_space="controllers.td3.search:search_space",
+    ),
+    ControllerEntry(
+        "lqi",
+        "controllers.lqi:make",
+        LQISettings,
+        True,
+        "LQR with integral action on the output error (python-control dlqr/lqr), anti-windup",
+        search_space="controllers.lqi:search_space",
     ),
 )
 

@@ -147,6 +147,50 @@ class PIDSettings:
             )
 
 
+@dataclass(frozen=True)
+class LQISettings:
+    """LQR with integral action (python-control ``dlqr`` or ``lqr`` on the plant augmented with the
+    integral of the output error), reference feed-forward and anti-windup (:mod:`controllers.lqi`)."""
+
+    Q: tuple[float, ...] | None = None
+    """Diagonal weights, one per state and then one per output's integrator (``n_x + n_y``); the
+    integrator weights must be > 0 (an unweighted integrator has no stabilising gain). ``None``: the
+    LQR default on the states (10 on the measured ones, 1 on the others) and 10 on each integrator
+    (see :func:`controllers.lqi.weights`)."""
+    R: tuple[float, ...] | None = None
+    """Diagonal input weights, one per input. ``None``: 0.1 each (as LQR)."""
+    discrete: bool = True
+    """Design with ``dlqr`` on the plant's own discrete update augmented with the sampled integrator
+    (what is simulated); ``False`` designs with ``lqr`` on the continuous-time augmentation."""
+    antiwindup: str = "conditional"
+    """What the integrator does while the input saturates: ``conditional`` (it holds while
+    integrating would push the predicted command further beyond the bound), ``back-calculation``
+    (the integral's share of the command tracks the saturated input with time constant ``tt``) or
+    ``none`` (it integrates regardless: windup)."""
+    tt: float | None = None
+    """Tracking time constant of ``back-calculation`` in s, > 0 (at least one sample is used); needed
+    by back-calculation and only by it: no rule of thumb sets it for a state feedback's integrator
+    (:mod:`controllers.lqi`)."""
+
+    def __post_init__(self) -> None:
+        _weights(self, "Q", "lqi.Q", strict=False)
+        _weights(self, "R", "lqi.R", strict=True)
+        object.__setattr__(self, "discrete", validate.boolean(self.discrete, "lqi.discrete"))
+        antiwindup = validate.choice(self.antiwindup, "lqi.antiwindup", PID_ANTIWINDUP)
+        object.__setattr__(self, "antiwindup", antiwindup)
+        _optional(self, "tt", "lqi.tt", unit="s", strict=True)
+        if self.tt is not None and antiwindup != "back-calculation":
+            raise ConfigError(
+                f"lqi.tt is the tracking time of antiwindup=back-calculation and has no effect with "
+                f"antiwindup={antiwindup}: leave lqi.tt unset (none) or choose back-calculation"
+            )
+        if self.tt is None and antiwindup == "back-calculation":
+            raise ConfigError(
+                "lqi.antiwindup=back-calculation needs its tracking time lqi.tt (s, > 0), e.g. "
+                "lqi.tt=0.2; or choose antiwindup=conditional (the default) or none"
+            )
+
+
 TD3_TRAINERS = ("population", "sb3")
 """The trainers whose policies the model store holds (``sb3`` is the reference)."""
 
