@@ -90,10 +90,10 @@ from plants import ConfigError, Linearisation, Plant
 INTEGRATOR_WEIGHT = 10.0
 """Default weight of each output's integrator in ``Q``, the default weight of a measured state. With
 ``lqr``'s default state weights it puts the integrator's closed-loop pole near -1 /s on the three
-shipped plants (-1.00, -1.04, -0.91), so a load at 5 s is taken up within the 10 s episodes of
-``first_order`` and the pendulum: at the end the error is 4.5e-4 and 1.3e-3 of 0.3 and 0.6 loads,
-where a weight of 1 (pole -0.3 /s) leaves 1.2e-2 and 3.0e-2; each decade more adds overshoot (a
-``first_order`` reference step: 1.9, 5.2, 8.3 % for 1, 10, 30)."""
+shipped plants (-1.00, -1.04, -0.91), so the ``load-step`` scenario's load (30 % of the input bound
+from 5 s) is taken up within the 10 s episodes of ``first_order`` and the pendulum: the error at the
+end is 4.5e-4 and 1.3e-3 rad, where a weight of 1 (pole -0.3 /s) leaves 1.2e-2 and 3.0e-2 rad. A
+heavier weight adds overshoot (a ``first_order`` reference step: 1.9, 5.2, 8.3 % for 1, 10, 30)."""
 INTEGRATOR_WEIGHTS = STATE_WEIGHTS
 """Band of each searched integrator weight (log-uniform): ``lqr``'s state band. The integrator holds
 an output error times seconds, and the shipped episodes last 10 to 20 s with errors of order one, so
@@ -115,23 +115,21 @@ def weights(
         For weights of the wrong size or an integrator weight of 0.
     """
     n = plant.n_x + plant.n_y
-    if Q is None:
-        q_x, r = lqr_weights(plant, None, R)
-        q = np.concatenate([np.diag(q_x), np.full(plant.n_y, INTEGRATOR_WEIGHT)])
-    else:
-        q = np.asarray(Q, dtype=float)
-        if q.shape != (n,):
-            raise ConfigError(
-                f"lqi.Q needs {n} diagonal entries for {plant.name!r} ({plant.n_x} states, then "
-                f"{plant.n_y} integrator(s)), got {q.size}"
-            )
-        _, r = lqr_weights(plant, tuple(q[: plant.n_x]), R)
+    q_state, r_default = lqr_weights(plant, None, None)
+    integrators = np.full(plant.n_y, INTEGRATOR_WEIGHT)
+    q = np.concatenate([np.diag(q_state), integrators]) if Q is None else np.asarray(Q, dtype=float)
+    r = np.diag(r_default) if R is None else np.asarray(R, dtype=float)
+    if q.shape != (n,) or r.shape != (plant.n_u,):
+        raise ConfigError(
+            f"lqi.Q needs {n} diagonal entries ({plant.n_x} states, then {plant.n_y} integrator(s)) and "
+            f"lqi.R {plant.n_u} for {plant.name!r}, got {q.size} and {r.size}"
+        )
     if np.any(q[plant.n_x :] <= 0):
         raise ConfigError(
             f"lqi.Q's integrator weight(s) (the last {plant.n_y}) must be > 0, got "
             f"{q[plant.n_x :].tolist()}: an unweighted integrator is not stabilised by LQR"
         )
-    return np.diag(q), r
+    return np.diag(q), np.diag(r)
 
 
 def augmented(plant: Plant, lin: Linearisation) -> Linearisation:
