@@ -107,27 +107,39 @@ class Judge:
         names = [SETTLED, *(str(c) for c in self.spec.constraints)]
         return [*names, SUCCESS] if self.scenario is not None else names
 
-    def judge(self, controller: Controller, loops: Sequence[Loop] | None = None) -> Evaluation:
-        """Run ``controller`` (designed on :attr:`plant`) and judge it: on the nominal plant at its test
-        condition, or on the scenario's episodes ``loops`` (drawn here if not given) through the
-        robust runner, as ``bench run`` and ``bench robust`` do."""
+    def rows(self, controller: Controller, loops: Sequence[Loop] | None = None) -> list[dict[str, Any]]:
+        """Run ``controller`` (designed on :attr:`plant`) and score it: the one metric row on the nominal
+        plant at its test condition, or one row per episode of ``loops`` (the scenario's, drawn here if
+        not given) through the robust runner, as ``bench run`` and ``bench robust`` do."""
         from bench.harness import simulate
         from bench.metrics import evaluate
 
         if self.scenario is not None:
-            from bench.tune.scenario import episode_rows, judge_episodes
+            from bench.tune.scenario import episode_rows
 
             if loops is None:
                 loops = self.loops()
             assert loops is not None
-            rows = episode_rows(controller, loops, self.plant, self.horizon, self.min_step)
+            return episode_rows(controller, loops, self.plant, self.horizon, self.min_step)
+        traj = simulate(self.plant, controller, self.horizon)
+        angle = self.plant.angle_outputs[0]
+        return [dataclasses.asdict(evaluate(traj, self.plant.name, angle=angle, min_step=self.min_step))]
+
+    def summarise(self, rows: Sequence[Mapping[str, Any]]) -> Evaluation:
+        """The evaluation of one controller's :meth:`rows`: the nominal row and its margins, or the
+        scenario's episodes judged (:func:`bench.tune.scenario.judge_episodes`)."""
+        if self.scenario is not None:
+            from bench.tune.scenario import judge_episodes
+
             judged = judge_episodes(self.spec, rows, self.scenario.fraction, RESULT_METRICS)
             found = {"success": judged.success, "judged": judged.judged, "verdicts": list(judged.verdicts)}
             return Evaluation(judged.metrics, judged.margins, found)
-        traj = simulate(self.plant, controller, self.horizon)
-        angle = self.plant.angle_outputs[0]
-        row = dataclasses.asdict(evaluate(traj, self.plant.name, angle=angle, min_step=self.min_step))
-        return Evaluation(row, self.spec.margins(row))
+        (row,) = rows
+        return Evaluation(dict(row), self.spec.margins(row))
+
+    def judge(self, controller: Controller, loops: Sequence[Loop] | None = None) -> Evaluation:
+        """Run ``controller`` and judge it: :meth:`summarise` of its :meth:`rows`."""
+        return self.summarise(self.rows(controller, loops))
 
     def refused(self, reason: str) -> Evaluation:
         """The evaluation of a candidate that is no design: every margin infinite (capped when told,
