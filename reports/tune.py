@@ -30,6 +30,8 @@ _FORMATS = {m.column: m.fmt for m in METRICS}
 _SCENARIO_COLUMNS = ("success_fraction", "episodes_judged")
 """The columns of a scenario tune's trials.csv shown in the table (after the metrics)."""
 _NOMINAL = "evaluated once on the nominal plant at the tune's test condition."
+_SEEDS_MET, _SEEDS_SD = "seeds_met", "CE_abs_sd"
+"""The spread columns of a tune of several seeds shown in the table (``seeds_met`` as "k of n")."""
 
 
 def _evaluation(identity: dict[str, Any]) -> tuple[str, Item]:
@@ -37,20 +39,57 @@ def _evaluation(identity: dict[str, Any]) -> tuple[str, Item]:
     evaluation = identity.get("evaluation", {})
     start = f"{_text(evaluation.get('horizon'))} samples"
     scenario = evaluation.get("scenario")
+    seeds = identity.get("seeds")
     if not isinstance(scenario, dict):
-        return _NOMINAL, Item("evaluation", f"{start} from x0 = {_text(evaluation.get('x0'))}")
+        item = Item("evaluation", f"{start} from x0 = {_text(evaluation.get('x0'))}")
+        if not isinstance(seeds, list):
+            return _NOMINAL, item
+        sentence = (
+            f"evaluated, on each of its {len(seeds)} training seeds {_text(seeds)}, once on the nominal "
+            "plant at the tune's test condition; the spec must hold on at least "
+            f"{_text(identity.get('fraction'))} of the seeds. Its metrics are the means over the seeds, "
+            "its margins the quantiles of the seeds' margins at that fraction."
+        )
+        return sentence, item
     seed = identity.get("agent", {}).get("seed")
+    runs = "judged episodes" if not isinstance(seeds, list) else f"judged runs of its {len(seeds)} seeds"
     said = (
         f"{_text(evaluation.get('episodes'))} episodes of the scenario {_text(scenario.get('name'))} "
         f"(drawn from seed {_text(seed)} as bench robust draws them, the same for every candidate), "
         f"{start} each; the spec must hold on at least {_text(evaluation.get('fraction'))} of the "
-        "judged episodes"
+        f"{runs}"
     )
+    pooled = "" if not isinstance(seeds, list) else " of every seed's agent, pooled"
     sentence = (
-        f"evaluated on {said}. Its metrics are the means over the judged episodes, its margins the "
-        "quantiles of the episodes' margins at that fraction."
+        f"evaluated on {said}. Its metrics are the means over the judged episodes{pooled}, its margins "
+        "the quantiles of the episodes' margins at that fraction."
     )
     return sentence, Item("evaluation", said)
+
+
+def _training(identity: dict[str, Any]) -> Item:
+    """The summary's item on a candidate's training: its steps and seed, or seeds."""
+    agent, seeds = identity["agent"], identity.get("seeds")
+    said = f"seed {_text(agent.get('seed'))}" if not isinstance(seeds, list) else f"seeds {_text(seeds)}"
+    return Item("training per candidate", f"{_text(agent.get('total_steps'))} steps, {said}")
+
+
+def _seeds_verdict(best: dict[str, Any]) -> tuple[Item, ...]:
+    """The verdict's items of a tune of several seeds: how many seeds' agents meet the spec alone, and
+    each seed's verdict and effort (best.json's ``per_seed``); none for one seed."""
+    seeds = best.get("seeds")
+    if not isinstance(seeds, list):
+        return ()
+    shown = []
+    for r in best.get("per_seed", []):
+        ce = r.get("metrics", {}).get("CE_abs")
+        effort = "CE_abs undefined" if ce is None else f"CE_abs = {format(float(ce), _FORMATS['CE_abs'])}"
+        shown.append(f"seed {_text(r['seed'])}: {'met' if r['met'] else 'not met'}, {effort}")
+    return (
+        Item("seeds", f"{_text(best.get('seeds_met'))} of {len(seeds)} agents meet the spec alone"),
+        Item("per seed", "; ".join(shown)),
+        Item("agents", ", ".join(best.get("labels") or ["not stored"])),
+    )
 
 
 @dataclass(frozen=True)
@@ -107,13 +146,20 @@ def _trials_table(tune: Tune, numbers: tuple[int, ...] | None = None) -> Table:
     if numbers is not None:
         rows = rows.set_index("number", drop=False).loc[list(numbers)]
     shown = (*_SHOWN_METRICS, *_SCENARIO_COLUMNS) if _SCENARIO_COLUMNS[0] in rows else _SHOWN_METRICS
-    headers = ("trial", "state", *PARAMETERS, *shown, "violation", "feasible", "label", "notes")
+    seeds = tune.identity.get("seeds")
+    n_seeds = len(seeds) if isinstance(seeds, list) else 1
+    spread = (_SEEDS_MET, _SEEDS_SD) if n_seeds > 1 and _SEEDS_MET in rows else ()
+    headers = ("trial", "state", *PARAMETERS, *shown, *spread, "violation", "feasible", "label", "notes")
     numeric = tuple(h not in ("state", "feasible", "label", "notes") for h in headers)
     table = []
     for r in rows.to_dict("records"):
         cells = [Cell(str(int(r["number"])), str(int(r["number"]))), Cell(r["state"], "")]
         cells += [_number(r[p], ".4g") for p in PARAMETERS]
         cells += [_number(r[m], _FORMATS.get(m, ".4g")) for m in shown]
+        if spread:
+            met = float(r[_SEEDS_MET])
+            text = MISSING if math.isnan(met) else f"{int(met)} of {n_seeds}"
+            cells += [Cell(text, sort_key(met)), _number(r[_SEEDS_SD], _FORMATS.get("CE_abs", ".4g"))]
         cells.append(_number(r["violation"], ".3g"))
         done = r["state"] == "COMPLETE"
         cells.append(Cell(("yes" if r["feasible"] else "no") if done else "", ""))
@@ -177,7 +223,6 @@ def _robust_success(tune: Tune) -> tuple[Item, ...]:
 def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:
     """Gather the printable content of ``tune``."""
     identity, best = tune.identity, tune.best
-    agent = identity["agent"]
     completed = tune.completed()
     evaluated, evaluation = _evaluation(identity)
     summary = (
@@ -186,10 +231,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
         Item("objective", f"minimise {identity.get('objective', 'CE_abs')} among the feasible candidates"),
         Item("candidates", f"{len(completed)} completed of {len(tune.trials)} trials"),
         Item("feasible", str(int(completed["feasible"].sum()))),
-        Item(
-            "training per candidate",
-            f"{_text(agent.get('total_steps'))} steps, seed {_text(agent.get('seed'))}",
-        ),
+        _training(identity),
         evaluation,
         Item("storage", _text(tune.record.get("storage") or "study.db in this folder")),
     )
@@ -211,6 +253,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
             ),
             Item("agent", _text(best.get("label") or "not stored")),
             *_scenario_verdict(best),
+            *_seeds_verdict(best),
         )
         command = str(best.get("run_command") or "")
     front = pareto_front(tune)
