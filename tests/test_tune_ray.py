@@ -98,6 +98,32 @@ def test_two_batches_in_flight_resume_the_tune_and_give_each_candidate_its_local
             assert json.dumps({k: result.metrics[k] for k in recorded}) == json.dumps(recorded)
 
 
+def test_a_tune_of_two_seeds_on_ray_gives_the_local_trials_and_counts_every_agents_steps(
+    ray_up, tmp_path, monkeypatch
+):
+    from bench.tune import loop
+
+    counted = {"on_steps": 0, "batch_done": 0}  # the local trainer's callbacks, a Ray batch's return
+
+    def counting(name):
+        real = getattr(loop._Bar, name)
+
+        def method(bar, n):
+            counted[name] += n
+            real(bar, n)
+
+        return method
+
+    for name in counted:
+        monkeypatch.setattr(loop._Bar, name, counting(name))
+    _tune(tmp_path, "local", 2, seeds=2)
+    _tune(tmp_path, "ray", 2, seeds=2, executor="ray", workers=1)
+    assert counted == {"on_steps": 2 * 2 * 1000, "batch_done": 2 * 2 * 1000}  # candidates x seeds x steps
+    here, there = (pd.read_csv(tmp_path / name / TRIALS_FILE) for name in ("local", "ray"))
+    pd.testing.assert_frame_equal(there, here, check_exact=True)
+    assert {"seeds_met", "met_seed0", "met_seed1", "CE_abs_seed1"} <= set(there)
+
+
 def _tank() -> Plant:
     """A plant only this process knows (lambdas, registered here, no entry point)."""
     return Plant(

@@ -13,6 +13,8 @@ mapping for one plant and one specification (:func:`bench.spec.parse_spec`, e.g.
    (:func:`~controllers.td3.agent.default_config`) that differs from the others in its reward only:
    the same episode rule (the plant's paper preset's where it has one), hyperparameters, training
    length and seed, so the batch is one group and its agents start from the same initial weights;
+   with ``--seeds N`` each candidate is trained on the seeds ``--seed`` to ``--seed + N - 1``, the
+   batch's B x N agents one population (:mod:`bench.tune.seeds`);
 3. each agent runs through the harness (:func:`bench.harness.simulate`) on the nominal plant at its
    test condition (``x0`` to ``y_ref``, one training episode long), is scored by
    :func:`bench.metrics.evaluate` and judged by the spec's margins (:meth:`bench.spec.Spec.margins`);
@@ -20,7 +22,10 @@ mapping for one plant and one specification (:func:`bench.spec.parse_spec`, e.g.
    ``--seed``, and is feasible when at least ``--fraction`` of them meet the spec
    (:mod:`bench.tune.scenario`: the constraints, the metrics and the objective of that case);
 4. the margins become the trial's Optuna constraints (feasible when every margin <= 0), the
-   objective is the control effort ``CE_abs``, and the trials are told.
+   objective is the control effort ``CE_abs``, and the trials are told. A candidate of several seeds
+   is judged on its runs pooled (its N agents, or its (seed, episode) runs under a scenario): feasible
+   when at least ``--fraction`` of them meet the spec, its constraints the F-quantiles of the margins
+   over the runs and a ``success`` margin, its objective the mean ``CE_abs`` (:mod:`bench.tune.seeds`).
 
 Why minimise ``CE_abs`` among the feasible: the specification says what the response must do, and
 of the agents that do it the one that spends least input is the better design (the paper reports CE
@@ -41,7 +46,7 @@ with ``"met": false``), both rewritten atomically after every batch. When the st
 tune ``best-robust/`` (the same on the scenario's episodes: best.json's ``bench robust``) and the report
 (``report.md``, ``report.html``); rerunning a finished tune's command does only these. Each candidate
 that is the best so far when its batch ends is put in the model store at once (``tune-<spec>-<id>-t<trial>/
-population-seed<S>``), so an interrupted tune loses at most its running batch.
+population-seed<S>``, one per training seed), so an interrupted tune loses at most its running batch.
 """
 
 from __future__ import annotations

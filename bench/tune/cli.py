@@ -53,7 +53,18 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "sqlite:///<out>/study.db); rerun to resume; one tune drives a study at a time",
     )
     tune.add_argument(
-        "--seed", type=cli_common.integer, default=0, help="training seed of every candidate and sampler seed"
+        "--seed",
+        type=cli_common.integer,
+        default=0,
+        help="training seed of every candidate (the first of --seeds), sampler seed and seed of the "
+        "--scenario episodes (default 0)",
+    )
+    tune.add_argument(
+        "--seeds",
+        type=cli_common.integer,
+        default=1,
+        help="training seeds per candidate, --seed to --seed + N - 1, 1 to 16 (default 1); a candidate "
+        "meets the spec on at least --fraction of them (of its seed x episode runs with --scenario)",
     )
     tune.add_argument(
         "--out",
@@ -71,7 +82,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     tune.add_argument(
         "--fraction",
         default=None,
-        help="share of the judged episodes of --scenario that must meet the spec, in (0, 1] (default 0.9)",
+        help="share of the judged episodes of --scenario (or, with --seeds N > 1, of the training seeds) "
+        "that must meet the spec, in (0, 1] (default 0.9; with 3 seeds that is ceil(2.7) = all 3)",
     )
     tune.add_argument(
         "--train-scenario",
@@ -146,6 +158,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
         episodes=args.episodes,
         fraction=args.fraction,
         train_scenario=args.train_scenario,
+        seeds=args.seeds,
         executor=args.executor,
         address=args.address,
         workers=args.workers,
@@ -171,9 +184,19 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
                 f"      on {best['scenario']}: {share} of {best['episodes_judged']} judged episodes meet the "
                 f"spec (required: {best['fraction']:g}); beside the others: {best['robust_command']}"
             )
+        if best.get("seeds") is not None:
+            ce = ", ".join(
+                "-" if r["metrics"]["CE_abs"] is None else f"{r['metrics']['CE_abs']:.4g}"
+                for r in best["per_seed"]
+            )
+            print(
+                f"      on its seeds {', '.join(map(str, best['seeds']))}: {best['seeds_met']} of "
+                f"{len(best['seeds'])} agents meet the spec alone; CE_abs per seed {ce}"
+            )
         if best["label"]:
             where = best["store"] or f"the default model store ({ModelStore().describe()})"
-            print(f"      stored as {best['label']} in {where}; evaluate with: {best['run_command']}")
+            stored = best["label"] if not best.get("labels") else ", ".join(best["labels"])
+            print(f"      stored as {stored} in {where}; evaluate with: {best['run_command']}")
     done = (result.out / "report.md").is_file()  # written once the budget is complete
     robust = ", best-robust/" if (result.out / "best-robust").is_dir() else ""
     finished = f", importances, best-run/{robust}, report.md, report.html" if done else ""

@@ -1,7 +1,9 @@
 """The batches of ``bench tune``: ask B candidates, train them as one population, evaluate, tell.
 
-Each told trial keeps its weights, metrics, margins and configuration in its user attributes, from
-which :mod:`bench.tune.outputs` writes the tables.
+With ``--seeds N`` the population holds each candidate on its N training seeds, B x N agents, and a
+candidate is judged on all of its agents (:mod:`bench.tune.seeds`). Each told trial keeps its weights,
+metrics, margins and configuration (and, for N > 1, its seeds and each seed's result) in its user
+attributes, from which :mod:`bench.tune.outputs` writes the tables.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ import time
 import typing
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
@@ -20,6 +22,7 @@ from bench.training import store_agent
 from bench.tune.judge import RESULT_METRICS, Evaluation
 from bench.tune.outputs import write_outputs
 from bench.tune.plan import TunePlan
+from bench.tune.seeds import per_seed, pool
 from bench.tune.study import abandon, completed, set_constraints, trial_value, violation
 from common.signals import shielded
 from controllers.td3.store import key_of
@@ -38,15 +41,17 @@ _RATE_EVERY = 1.0
 """Seconds between updates of the progress bar's rate during a training."""
 
 
-def evaluate_agent(plan: TunePlan, agent: PopulationAgent, loops: Sequence[Loop] | None = None) -> Evaluation:
-    """Judge a trained agent (:meth:`bench.tune.judge.Judge.judge` of the plan's judge): on the nominal
-    plant at its test condition, or, in a scenario tune, on the scenario's episodes ``loops`` (drawn
-    there if not given).
+def evaluate_agent(
+    plan: TunePlan, agent: PopulationAgent, loops: Sequence[Loop] | None = None
+) -> list[dict[str, Any]]:
+    """Run a trained agent and score it (:meth:`bench.tune.judge.Judge.rows` of the plan's judge): its
+    metric row on the nominal plant at its test condition, or, in a scenario tune, one per episode of
+    the scenario's ``loops`` (drawn there if not given); the judge's ``summarise`` judges them.
 
     The controller is :class:`controllers.td3.controller.TD3Controller` on the trained model, as
     ``bench run`` and ``bench robust`` evaluate a stored one, without the round trip through the store.
     """
-    return plan.judge.judge(_controller(plan, agent), loops)
+    return plan.judge.rows(_controller(plan, agent), loops)
 
 
 def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
@@ -160,7 +165,7 @@ def run_batches(
             seconds = _batch(plan, study, lease, size, bar, command)
             work = Work(
                 work.candidates + size,
-                work.agent_steps + size * plan.template.total_steps,
+                work.agent_steps + size * plan.seeds * plan.template.total_steps,
                 work.training_seconds + seconds,
             )
     finally:
@@ -173,17 +178,27 @@ class BatchResult:
     """What training and evaluating one batch gives (:func:`train_and_evaluate`)."""
 
     agents: list[PopulationAgent]
-    """The trained agents, in the order of the configurations."""
+    """The trained agents, in the order of the configurations: candidate-major, agent ``i N + j`` is
+    candidate ``i`` on its ``j``-th training seed (``N = plan.seeds``)."""
     results: list[Evaluation]
-    """Each agent's evaluation, in the same order."""
+    """Each candidate's evaluation (what is told): its agent's, or with several seeds its agents'
+    pooled (:func:`bench.tune.seeds.pool`)."""
     training_seconds: float
     """Wall time of the training (building the models, training, exporting them)."""
+    runs: list[Evaluation]
+    """Each agent's own evaluation, in the order of :attr:`agents`."""
+
+    def of(self, i: int) -> tuple[list[PopulationAgent], list[Evaluation]]:
+        """Candidate ``i``'s agents and their own evaluations, in seed order."""
+        n = len(self.agents) // len(self.results)
+        return self.agents[i * n : (i + 1) * n], self.runs[i * n : (i + 1) * n]
 
 
 def train_and_evaluate(
     plan: TunePlan, configs: Sequence[AgentConfig], on_steps: typing.Callable[[int], None] | None = None
 ) -> BatchResult:
-    """Train ``configs`` together as one population and evaluate every agent (:func:`evaluate_agent`).
+    """Train ``configs`` (candidate-major, ``plan.seeds`` per candidate: :func:`ask_batch`'s) together as
+    one population and evaluate every agent (:func:`evaluate_agent`), then every candidate on its seeds.
 
     Touches neither the study nor the store: the part of a batch that may run anywhere (a Ray worker).
     The thread count of the evaluation is the template's (it can change the bits); the caller's is
@@ -200,10 +215,16 @@ def train_and_evaluate(
         training = time.perf_counter() - start
         torch.set_num_threads(plan.template.threads)
         loops = plan.judge.loops()  # drawn once: every candidate runs the same episodes
-        results = [evaluate_agent(plan, agent, loops) for agent in agents]
+        rows = [evaluate_agent(plan, agent, loops) for agent in agents]
     finally:
         torch.set_num_threads(threads)
-    return BatchResult(agents, results, training)
+    runs = [plan.judge.summarise(r) for r in rows]
+    n = plan.seeds
+    if n == 1:
+        return BatchResult(agents, runs, training, runs)
+    seeds = plan.training_seeds
+    results = [pool(plan.judge, seeds, rows[i : i + n], plan.fraction) for i in range(0, len(rows), n)]
+    return BatchResult(agents, results, training, runs)
 
 
 def ask_batch(
@@ -218,7 +239,7 @@ def ask_batch(
         for _ in range(size):
             trials.append(study.ask())
             plan.space.suggest(trials[-1])
-        return trials, [plan.candidate(plan.space.weights(t.params)) for t in trials]
+        return trials, [c for t in trials for c in plan.candidates(plan.space.weights(t.params))]
     except BaseException:
         with shielded():
             abandon(study, [t.number for t in trials], [t.params for t in trials])
@@ -240,9 +261,9 @@ def tell_batch(
     and ``best.json`` (:func:`bench.tune.write_outputs`, atomically), so that an interrupted tune
     leaves the outputs of every batch it told."""
     lease.require()
-    _store_new_best(plan, study, trials, batch.agents, batch.results, command)
-    for trial, agent, result in zip(trials, batch.agents, batch.results, strict=True):
-        _record(trial, plan, agent, result)
+    labels = _store_new_best(plan, study, trials, batch, command)
+    for i, (trial, result) in enumerate(zip(trials, batch.results, strict=True)):
+        _record(trial, plan, *batch.of(i), result, labels.get(i, []))
         study.tell(trial, result.value)
         told.add(trial.number)
         bar.told(result)
@@ -279,7 +300,18 @@ def _batch(
     return batch.training_seconds
 
 
-def _record(trial: optuna.Trial, plan: TunePlan, agent: PopulationAgent, result: Evaluation) -> None:
+def _record(
+    trial: optuna.Trial,
+    plan: TunePlan,
+    agents: Sequence[PopulationAgent],
+    runs: Sequence[Evaluation],
+    result: Evaluation,
+    labels: Sequence[str],
+) -> None:
+    """Keep a trial's result in its user attributes: its weights, metrics, margins, its (first seed's)
+    agent, the ``label`` of its stored agent; with several seeds also ``seeds``, ``labels`` (one per
+    seed) and ``per_seed`` (:func:`bench.tune.seeds.per_seed`)."""
+    agent = agents[0]
     trial.set_user_attr("weights", plan.space.weights(trial.params))
     trial.set_user_attr("metrics", {k: result.metrics[k] for k in (*RESULT_METRICS, "notes")})
     trial.set_user_attr("margins", result.margins)
@@ -287,6 +319,13 @@ def _record(trial: optuna.Trial, plan: TunePlan, agent: PopulationAgent, result:
     trial.set_user_attr("agent", agent.config.to_dict())
     if result.scenario is not None:
         trial.set_user_attr("scenario", result.scenario)
+    if labels:
+        trial.set_user_attr("label", labels[0])
+    if plan.seeds > 1:
+        trial.set_user_attr("seeds", [a.config.seed for a in agents])
+        trial.set_user_attr("per_seed", per_seed(agents, runs))
+        if labels:
+            trial.set_user_attr("labels", list(labels))
     set_constraints(trial, result.margins)
 
 
@@ -294,15 +333,19 @@ def _store_new_best(
     plan: TunePlan,
     study: optuna.Study,
     trials: Sequence[optuna.Trial],
-    agents: Sequence[PopulationAgent],
-    results: Sequence[Evaluation],
+    batch: BatchResult,
     command: str,
-) -> None:
-    """Store the batch's best agent if it beats every completed trial (before the batch is told, so
-    that its trial records the label)."""
+) -> dict[int, list[str]]:
+    """Store the batch's best candidate if it beats every completed trial (before the batch is told,
+    so that its trial records the labels): its agent on every training seed, each under its label
+    ``<design name>/population-seed<S>``. Returns ``{candidate index: labels}`` (empty if none)."""
+    results = batch.results
     i = min(range(len(results)), key=lambda k: results[k].rank)
     if results[i].rank >= _best_so_far(study):
-        return
-    key = key_of(agents[i].config, plan.design_name(trials[i].number))
-    store_agent(plan.store, key, agents[i], command=command)
-    trials[i].set_user_attr("label", key.label)
+        return {}
+    labels = []
+    for agent in batch.of(i)[0]:
+        key = key_of(agent.config, plan.design_name(trials[i].number))
+        store_agent(plan.store, key, agent, command=command)
+        labels.append(key.label)
+    return {i: labels}

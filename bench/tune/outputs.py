@@ -32,16 +32,22 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
 
     A scenario tune's metrics are the means over its judged episodes, its margins the F-quantiles and
     ``margin_success`` (:mod:`bench.tune.scenario`); it adds ``success_fraction`` and
-    ``episodes_judged`` before the margins."""
+    ``episodes_judged`` before the margins. A tune of several seeds judges a candidate on its runs
+    pooled over the seeds (:mod:`bench.tune.seeds`: means, F-quantiles, ``margin_success``) and adds
+    the spread over the seeds after those (``seeds_met``, ``CE_abs_sd``, ``CE_abs_min``,
+    ``CE_abs_max``, per seed ``met_seed<S>``, ``CE_abs_seed<S>`` and, under a scenario,
+    ``success_seed<S>``: :func:`bench.tune.seeds.seed_cells`); ``label`` is then the first seed's."""
     from optuna.trial import TrialState
 
     from bench.tune.scenario import SUCCESS
+    from bench.tune.seeds import seed_cells, seed_columns
 
     margin_names = [SETTLED, *(str(c) for c in plan.spec.constraints)]
     scenario_columns = []
     if plan.scenario is not None:
-        margin_names.append(SUCCESS)
         scenario_columns = ["success_fraction", "episodes_judged"]
+    if plan.scenario is not None or plan.seeds > 1:
+        margin_names.append(SUCCESS)
     columns = [
         "number",
         "state",
@@ -49,6 +55,7 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
         *RESULT_METRICS,
         "notes",
         *scenario_columns,
+        *seed_columns(plan.training_seeds, plan.scenario is not None),
         *(f"margin_{m}" for m in margin_names),
         "violation",
         "feasible",
@@ -70,6 +77,8 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
                 "success_fraction": attrs["scenario"]["success"],
                 "episodes_judged": attrs["scenario"]["judged"],
             }
+        if "per_seed" in attrs:
+            row |= seed_cells(attrs["per_seed"])
         margins = attrs.get("margins")
         if margins is not None:
             row |= {f"margin_{k}": v for k, v in margins.items()}
@@ -136,17 +145,45 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
             "run_command": run_command,
         }
         | _scenario_record(plan, attrs, run_command)
+        | _seeds_record(plan, attrs, config)
     )
 
 
 def _verdict(plan: TunePlan, met: bool) -> str:
+    from bench.tune.scenario import required_count
+
     where = ""
+    n = plan.seeds
     if plan.scenario is not None:
         s = plan.scenario
-        where = f" on at least {s.fraction:.0%} of the judged episodes of {s.name} ({s.episodes} episodes)"
+        on = f"{s.episodes} episodes" if n == 1 else f"{n} training seeds x {s.episodes} episodes"
+        runs = "episodes" if n == 1 else "runs (seed, episode)"
+        where = f" on at least {s.fraction:.0%} of the judged {runs} of {s.name} ({on})"
+    elif n > 1:
+        k = required_count(plan.fraction, n)
+        where = f" on at least {plan.fraction:.0%} of the {n} training seeds ({k} of {n} required)"
     if met:
         return f"met{where}"
     return f"not met{where}: no candidate meets the spec; this one violates it least"
+
+
+def _seeds_record(plan: TunePlan, attrs: Mapping[str, Any], config: AgentConfig) -> dict[str, Any]:
+    """best.json's keys of a tune of several seeds: the seeds, the fraction (of a nominal tune; a
+    scenario tune's is ``fraction`` already), how many seeds' agents meet the spec alone, and per seed
+    its agent's hash, label, ``bench run`` command, verdict, metrics and margins (none for one seed)."""
+    import dataclasses
+
+    if plan.seeds == 1:
+        return {}
+    labels = attrs.get("labels") or [None] * plan.seeds
+    per_seed = []
+    for record, label in zip(attrs["per_seed"], labels, strict=True):
+        own = dataclasses.replace(config, seed=record["seed"])
+        per_seed.append(finite(record | {"label": label, "run_command": _run_command(plan, own, label)}))
+    found: dict[str, Any] = {"seeds": attrs["seeds"], "seeds_met": sum(1 for r in per_seed if r["met"])}
+    if plan.scenario is None:
+        found["fraction"] = plan.fraction
+    return found | {"labels": attrs.get("labels"), "per_seed": per_seed}
 
 
 def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str | None) -> dict[str, Any]:

@@ -16,7 +16,8 @@ from bench.config import apply_plant_overrides
 from bench.spec import Spec, parse_spec
 from bench.training import TrainingChanges, parse_changes
 from bench.tune.judge import OBJECTIVE, Judge
-from bench.tune.scenario import TuneScenario, resolve_scenario
+from bench.tune.scenario import TuneScenario, resolve_fraction, resolve_scenario
+from bench.tune.seeds import check_population, training_seeds
 from bench.tune.storage import DB_FILE, check_storage, recorded, storage_url
 from bench.tune.study import SearchSpace, refusal
 from common import stored, validate
@@ -65,6 +66,24 @@ class TunePlan:
     scenario: TuneScenario | None = None
     """``--scenario``: the candidates are judged on its episodes (:mod:`bench.tune.scenario`);
     ``None``: on the nominal plant at its test condition."""
+    seeds: int = 1
+    """``--seeds``: training seeds per candidate, ``template.seed`` the first (:mod:`bench.tune.seeds`)."""
+    seeds_fraction: float | None = None
+    """``--fraction`` of a nominal tune of several seeds: the share of its seeds on which a candidate
+    must meet the spec; ``None`` for a scenario tune (whose fraction is the scenario's) or one seed."""
+
+    @property
+    def training_seeds(self) -> tuple[int, ...]:
+        """The training seeds of every candidate: ``template.seed`` and the next ``seeds - 1``."""
+        return tuple(range(self.template.seed, self.template.seed + self.seeds))
+
+    @property
+    def fraction(self) -> float:
+        """The share of a candidate's runs that must meet the spec (:mod:`bench.tune.seeds`): of its
+        seeds in a nominal tune, of its (seed, episode) runs under a scenario (1 for one run)."""
+        if self.scenario is not None:
+            return self.scenario.fraction
+        return 1.0 if self.seeds_fraction is None else self.seeds_fraction
 
     @property
     def horizon(self) -> int:
@@ -83,6 +102,11 @@ class TunePlan:
 
         return dataclasses.replace(self.template, reward=RewardWeights(**weights))
 
+    def candidates(self, weights: Mapping[str, float]) -> list[AgentConfig]:
+        """The configurations of the candidate with these K and weights, one per training seed."""
+        first = self.candidate(weights)
+        return [dataclasses.replace(first, seed=s) for s in self.training_seeds]
+
     def identity(self) -> dict[str, Any]:
         """What the study's candidates are (compared on resume, :func:`bench.tune.study.open_study`)."""
         from bench.tune.study import FORMAT
@@ -90,7 +114,7 @@ class TunePlan:
         agent = self.template.to_dict()
         agent.pop("reward")
         evaluation = self.judge.identity()
-        return {
+        identity = {
             "format": FORMAT,
             "spec": self.spec.text,
             "objective": OBJECTIVE,
@@ -98,6 +122,11 @@ class TunePlan:
             "agent": agent,
             "evaluation": evaluation,
         }
+        if self.seeds > 1:  # a one-seed tune's identity is the one it always was
+            identity["seeds"] = list(self.training_seeds)
+            if self.seeds_fraction is not None:
+                identity["fraction"] = self.seeds_fraction
+        return identity
 
     def design_name(self, number: int) -> str:
         """The store name of trial ``number``'s agent: ``tune-<spec>-<8 hex of the identity>-t<N>``."""
@@ -197,6 +226,7 @@ def resolve_tune(
     episodes: object = None,
     fraction: object = None,
     train_scenario: str | None = None,
+    seeds: object = 1,
     study_folder: Path | None = None,
     check_state: bool = True,
 ) -> TunePlan:
@@ -214,7 +244,10 @@ def resolve_tune(
         training too short to learn, an output folder that is not this tune's, a storage or model
         store that cannot be written, or a model store without the agents the study stored
         (:func:`_check_store`); an unknown scenario (listing the valid ones), ``episodes``
-        outside ``[1, MAX_EPISODES]``, ``fraction`` outside ``(0, 1]``, or either without a scenario.
+        outside ``[1, MAX_EPISODES]``, ``fraction`` outside ``(0, 1]``, ``episodes`` without a
+        scenario, ``fraction`` without a scenario and with one seed; ``seeds`` outside
+        ``[1, MAX_SEEDS]`` or seeds beyond the largest, or ``batch x seeds`` agents above
+        ``MAX_POPULATION`` (:func:`bench.tune.seeds.check_population`).
     """
     from bench.scenario import load_scenario
 
@@ -222,6 +255,8 @@ def resolve_tune(
     budget = validate.integer(budget, "--budget", low=1, high=MAX_BUDGET)
     batch = validate.integer(batch, "--batch", low=1, high=MAX_POPULATION)
     seed = validate.seed(seed, "--seed")
+    count = len(training_seeds(seed, seeds))
+    check_population(batch, count)
     threads = validate.threads(threads, "--threads")
     if steps_per_candidate is not None:
         steps_per_candidate = validate.integer(steps_per_candidate, "--steps", low=1, high=MAX_TRAIN_STEPS)
@@ -233,10 +268,15 @@ def resolve_tune(
     template = _template(nominal, changes, steps_per_candidate, seed, threads)
     from controllers.td3.population import check_replay
 
-    check_replay(batch, template.hyper.buffer_size)  # before the folder and the study exist
+    check_replay(batch * count, template.hyper.buffer_size)  # before the folder and the study exist
     if train_scenario is not None:
         template = _trained_under(template, nominal, train_scenario)
-    judged_on = resolve_scenario(scenario, episodes, fraction, nominal, template.episode.episode_steps, seed)
+    # a nominal tune of several seeds takes --fraction of its seeds; of one seed, it has none to take
+    of_seeds = scenario is None and count > 1
+    judged_on = resolve_scenario(
+        scenario, episodes, None if of_seeds else fraction, nominal, template.episode.episode_steps, seed
+    )
+    seeds_fraction = resolve_fraction(fraction) if of_seeds else None
     folder = (
         validate.path(out, "--out") if out is not None else Path("runs", "tune", plant, spec_slug(parsed))
     )
@@ -249,7 +289,20 @@ def resolve_tune(
     if judged_on is not None:
         min_step = judged_on.min_step
     plan = TunePlan(
-        nominal, parsed, budget, batch, url, option, folder, space, template, models, min_step, judged_on
+        nominal,
+        parsed,
+        budget,
+        batch,
+        url,
+        option,
+        folder,
+        space,
+        template,
+        models,
+        min_step,
+        judged_on,
+        count,
+        seeds_fraction,
     )
     if check_state:
         _check_out(folder, option, url, plan.identity())

@@ -1,8 +1,8 @@
 """``bench tune --executor ray``: batches trained on Ray workers, one population per worker.
 
 The driver (this process) holds the study and does everything that touches it or the model store:
-it asks a batch (:func:`~bench.tune.loop.ask_batch`), sends its configurations to a Ray task that
-trains them as one population and evaluates every agent
+it asks a batch (:func:`~bench.tune.loop.ask_batch`), sends its configurations (each candidate on
+every training seed of ``--seeds``) to a Ray task that trains them as one population and evaluates every agent
 (:func:`~bench.tune.loop.train_and_evaluate`, which touches neither study nor store), keeps up to
 ``workers`` batches in flight, and tells each batch as it finishes
 (:func:`~bench.tune.loop.tell_batch`, which also stores a new best agent), then asks the next, until
@@ -106,14 +106,13 @@ def run_ray_batches(
                 [ref], _ = ray.wait(list(flying), num_returns=1)
                 batch = _result(ray, ref)  # a failed task raises here
                 trials = flying[ref]
-                bar.batch_done(len(trials) * plan.template.total_steps)
+                agent_steps = len(batch.agents) * plan.template.total_steps  # candidates x seeds
+                bar.batch_done(agent_steps)
                 tell_batch(plan, study, lease, trials, batch, bar, command, told)
                 del flying[ref]
                 # the batches overlap: the training time of the call is the loop's wall time
                 work = Work(
-                    work.candidates + len(trials),
-                    work.agent_steps + len(trials) * plan.template.total_steps,
-                    time.perf_counter() - start,
+                    work.candidates + len(trials), work.agent_steps + agent_steps, time.perf_counter() - start
                 )
         except BaseException:
             cancel(ray, flying)

@@ -45,6 +45,7 @@ def tune(
     episodes: object = None,
     fraction: object = None,
     train_scenario: str | None = None,
+    seeds: int = 1,
 ) -> TuneResult:
     """Search K and the reward weights of eq. (5) for agents that meet ``spec`` on ``plant``.
 
@@ -61,7 +62,8 @@ def tune(
         SQLAlchemy URL of the study's database (``sqlite:///...``, ``postgresql://...``); default a
         SQLite file ``study.db`` in ``out``.
     seed : int
-        Training seed of every candidate, and the sampler's seed.
+        Training seed of every candidate (the first of ``seeds``), the sampler's seed and that of a
+        scenario's episodes.
     out : path, optional
         Output folder (default ``runs/tune/<plant>/<spec>``); rerunning into it resumes.
     overrides : sequence of str
@@ -89,9 +91,16 @@ def tune(
     episodes : int, optional
         Episodes of ``scenario`` per candidate (default 20).
     fraction : float, optional
-        Share of the judged episodes that must meet the spec, in ``(0, 1]`` (default 0.9).
+        Share of a candidate's runs that must meet the spec, in ``(0, 1]`` (default 0.9): of its judged
+        episodes under ``scenario`` (pooled over its seeds), of its seeds in a nominal tune of several
+        seeds; refused for a nominal tune of one seed.
     train_scenario : str, optional
         Train the candidates under this scenario (``bench train --scenario``); default the nominal plant.
+    seeds : int
+        Training seeds per candidate, ``seed`` to ``seed + seeds - 1``, in ``[1, MAX_SEEDS]`` (16): every
+        candidate is trained on each, the batch's candidates on all their seeds as one population of
+        ``batch * seeds`` agents (at most ``MAX_POPULATION``), and judged on all its agents
+        (:mod:`bench.tune.seeds`).
 
     Raises
     ------
@@ -115,6 +124,7 @@ def tune(
         episodes=episodes,
         fraction=fraction,
         train_scenario=train_scenario,
+        seeds=seeds,
     )
     return run_tune(plan, progress=progress, command=command, executor=where)
 

@@ -32,6 +32,10 @@ If ``s >= k`` then every constraint holds on at least ``k`` episodes, so every q
 constraints <= 0 is exactly ``s >= k``, while TPE still sees how far each constraint is. If no episode
 is judged, every margin is ``+inf`` (the candidate is infeasible) and the success fraction is NaN.
 
+With ``--seeds N`` the episodes of the candidate's N agents (the same episodes for each) are judged
+pooled, as ``N x`` the episodes of one agent (:func:`bench.tune.seeds.pool`): ``n`` counts the
+judged (seed, episode) runs, and every statistic here is over them.
+
 Objective and metrics
 ---------------------
 The metric columns of a scenario tune (``trials.csv``, ``best.json``) are the **means over the
@@ -123,7 +127,10 @@ def resolve_scenario(
 
     if scenario is None:
         if episodes is not None or fraction is not None:
-            raise ConfigError("--episodes and --fraction apply to a tune with --scenario; give --scenario S")
+            raise ConfigError(
+                "--episodes and --fraction apply to a tune with --scenario (--fraction also to one with "
+                "--seeds 2 or more); give --scenario S"
+            )
         return None
     arg = validate.text(scenario, "--scenario")
     resolved = identified(load_scenario(arg), plant.name)  # a user's "combined" is not the library's
@@ -132,12 +139,16 @@ def resolve_scenario(
     count = validate.integer(
         DEFAULT_EPISODES if episodes is None else episodes, "--episodes", low=1, high=MAX_EPISODES
     )
-    share = DEFAULT_FRACTION if fraction is None else fraction
-    share = validate.number(share, "--fraction", low=0, low_open=True, high=1)
-    chosen = TuneScenario(arg, json.loads(json.dumps(data)), count, share)
+    chosen = TuneScenario(arg, json.loads(json.dumps(data)), count, resolve_fraction(fraction))
     chosen.model()  # the form every batch reads back, so that nothing fails after work
     draw_grid(resolved, plant, horizon, seed=seed, episodes=count)  # its messages name file and key
     return chosen
+
+
+def resolve_fraction(fraction: object) -> float:
+    """``--fraction``, in ``(0, 1]``; :data:`DEFAULT_FRACTION` where it is not given."""
+    share = DEFAULT_FRACTION if fraction is None else fraction
+    return validate.number(share, "--fraction", low=0, low_open=True, high=1)
 
 
 def required_count(fraction: float, n: int) -> int:
@@ -182,19 +193,30 @@ class Judged:
 
 
 def judge_episodes(
-    spec: Spec, rows: Sequence[Mapping[str, Any]], fraction: float, metrics: Sequence[str]
+    spec: Spec,
+    rows: Sequence[Mapping[str, Any]],
+    fraction: float,
+    metrics: Sequence[str],
+    *,
+    runs: str = "episodes",
+    names: Sequence[str] | None = None,
 ) -> Judged:
-    """Judge every episode's metric row; summarise the judged ones (means of ``metrics``)."""
+    """Judge every episode's metric row; summarise the judged ones (means of ``metrics``).
+
+    ``runs`` names the rows in the notes (``"2 of 3 judged episodes meet the spec"``), ``names`` each
+    row in the note of the first failure (default ``episode <i>``): a tune of several training seeds
+    judges its agents' rows pooled (:func:`bench.tune.seeds.pool`)."""
     verdicts = [spec.judge(row) for row in rows]
     judged = [row for row, (ok, _) in zip(rows, verdicts, strict=True) if ok is not None]
     n, successes = len(judged), sum(1 for ok, _ in verdicts if ok)
     means = {m: float(np.mean([float(r[m]) for r in judged])) if n else math.nan for m in metrics}
-    notes = [f"{successes} of {n} judged episodes meet the spec"]
+    notes = [f"{successes} of {n} judged {runs} meet the spec"]
     if n < len(rows):
         notes.append(f"{len(rows) - n} not judged")
     failed = [(i, why) for i, (ok, why) in enumerate(verdicts) if ok is False]
     if failed:
-        notes.append(f"episode {failed[0][0]}: {failed[0][1]}")
+        first = f"episode {failed[0][0]}" if names is None else names[failed[0][0]]
+        notes.append(f"{first}: {failed[0][1]}")
     return Judged(
         metrics=means | {"notes": "; ".join(notes)},
         margins=scenario_margins(spec, judged, fraction),

@@ -238,8 +238,9 @@ def trial_count(storage: optuna.storages.RDBStorage, name: str = STUDY_NAME) -> 
 def stored_agents(url: str) -> list[tuple[int, str, dict[str, Any]]]:
     """The agents the tune's study in the storage at ``url`` put in its model store: ``(trial number,
     label, configuration)`` of each completed trial that records a label (the candidates that were the
-    best when their batch ended). Empty where there is no study; a SQLite file that does not exist is
-    not created."""
+    best when their batch ended), one per training seed where the tune has several (its ``labels``,
+    the configuration of each seed's agent). Empty where there is no study; a SQLite file that does
+    not exist is not created."""
     from optuna.trial import TrialState
 
     path = sqlite_path(url)
@@ -252,9 +253,26 @@ def stored_agents(url: str) -> list[tuple[int, str, dict[str, Any]]]:
         except KeyError:
             return []
         trials = storage.get_all_trials(study_id, deepcopy=False, states=(TrialState.COMPLETE,))
-    return [
-        (t.number, t.user_attrs["label"], t.user_attrs["agent"]) for t in trials if "label" in t.user_attrs
-    ]
+    found = []
+    for t in trials:
+        attrs = t.user_attrs
+        if "labels" in attrs:
+            found += [
+                (t.number, label, agent)
+                for label, agent in zip(attrs["labels"], _seed_agents(attrs), strict=True)
+            ]
+        elif "label" in attrs:
+            found.append((t.number, attrs["label"], attrs["agent"]))
+    return found
+
+
+def _seed_agents(attrs: Mapping[str, Any]) -> list[dict[str, Any]]:
+    """The configuration of each seed's agent of a trial of several seeds: its recorded (first seed's)
+    configuration with the seed of each of its ``seeds``."""
+    from controllers.td3.agent import from_dict
+
+    first = from_dict(attrs["agent"])
+    return [dataclasses.replace(first, seed=s).to_dict() for s in attrs["seeds"]]
 
 
 def quiet_optuna() -> None:
