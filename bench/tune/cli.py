@@ -205,9 +205,22 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    """``bench tune --controllers ...``: every controller's tune, then one line per controller."""
+    """``bench tune --controllers ...``: every controller's tune, then one line per controller.
+
+    Raises
+    ------
+    ConfigError
+        For ``--seeds`` other than 1: a comparison trains each TD3 candidate on ``--seed`` alone.
+    """
     from bench.executors import tune_executor
     from bench.tune.compare import compare
+    from common.errors import ConfigError
+
+    if args.seeds != 1:
+        raise ConfigError(
+            f"--seeds {args.seeds} applies to a TD3 tune alone (bench tune without --controllers): a "
+            "comparison trains each TD3 candidate on --seed only; leave --seeds out"
+        )
 
     result = compare(
         args.plant,
