@@ -121,7 +121,7 @@ def test_a_resumed_comparison_evaluates_nothing_that_completed(place_tune, monke
 
 @pytest.fixture(scope="module")
 def scenario_tune(tmp_path_factory):
-    """TD3 (tiny), place and lqr judged on 4 episodes of mismatch."""
+    """TD3 (tiny, 2 training seeds per candidate), place and lqr judged on 4 episodes of mismatch."""
     tmp = tmp_path_factory.mktemp("scenario")
     out = tmp / "cmp"
     result = compare(
@@ -136,6 +136,7 @@ def scenario_tune(tmp_path_factory):
         scenario="mismatch",
         episodes=4,
         fraction=0.5,
+        seeds=2,
         **TINY_TD3,
     )
     return result, out
@@ -146,7 +147,8 @@ def test_held_out_checks_use_seeds_and_episodes_the_tune_did_not(scenario_tune):
     checks = json.loads((out / HELDOUT_FILE).read_text())
     td3 = checks["td3"]
     best = json.loads((out / "td3" / "best.json").read_text())
-    tuning_seeds = {best["agent"]["seed"]}
+    tuning_seeds = set(best["seeds"])
+    assert tuning_seeds == {3, 4}  # --seed 3, --seeds 2
     trials = pd.read_csv(out / "td3" / "trials.csv")
     assert len(trials) == 4
     assert td3["kind"] == "seeds" and len(td3["seeds"]) == 3 and td3["n"] == 3

@@ -225,9 +225,9 @@ def test_seeds_0_on_the_command_line_exits_2_with_nothing_written(tmp_path, caps
     assert done.returncode == 2 and "--seeds must be an integer in [1, 16], got 0" in done.stderr
     assert main([*argv, "--seeds", "2", "--batch", str(MAX_POPULATION)]) == 2
     assert main([*argv, "--fraction", "0.5"]) == 2  # one seed, no scenario: no fraction to take
-    assert main([*argv, "--controllers", "td3,place", "--seeds", "2"]) == 2  # a comparison's td3: one seed
+    assert main([*argv, "--controllers", "td3,place", "--seeds", "17"]) == 2  # a comparison's too
     err = capsys.readouterr().err
-    assert err.count("\n") == 3 and "--seeds 2 applies to a TD3 tune alone" in err
+    assert err.count("\n") == 3 and "--seeds must be an integer in [1, 16], got 17" in err
     assert not (tmp_path / "out").exists() and not (tmp_path / "s").exists()
 
 

@@ -205,22 +205,9 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    """``bench tune --controllers ...``: every controller's tune, then one line per controller.
-
-    Raises
-    ------
-    ConfigError
-        For ``--seeds`` other than 1: a comparison trains each TD3 candidate on ``--seed`` alone.
-    """
+    """``bench tune --controllers ...``: every controller's tune, then one line per controller."""
     from bench.executors import tune_executor
     from bench.tune.compare import compare
-    from common.errors import ConfigError
-
-    if args.seeds != 1:
-        raise ConfigError(
-            f"--seeds {args.seeds} applies to a TD3 tune alone (bench tune without --controllers): a "
-            "comparison trains each TD3 candidate on --seed only; leave --seeds out"
-        )
 
     result = compare(
         args.plant,
@@ -241,6 +228,7 @@ def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
         episodes=args.episodes,
         fraction=args.fraction,
         train_scenario=args.train_scenario,
+        seeds=args.seeds,
         executor=tune_executor(args.executor, args.address, args.workers, threads=args.threads),
     )
     for line in result.summary():

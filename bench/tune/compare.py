@@ -190,6 +190,7 @@ def resolve_comparison(
     episodes: object = None,
     fraction: object = None,
     train_scenario: str | None = None,
+    seeds: object = 1,
 ) -> ComparisonPlan:
     """Validate a comparison (see :func:`compare`); nothing is written.
 
@@ -232,6 +233,7 @@ def resolve_comparison(
         episodes=episodes,
         fraction=fraction,
         train_scenario=train_scenario,
+        seeds=seeds,
         study_folder=folder,
         check_state=TD3 in names,
     )
@@ -384,6 +386,7 @@ def compare(
     episodes: object = None,
     fraction: object = None,
     train_scenario: str | None = None,
+    seeds: object = 1,
     executor: TuneExecutor | None = None,
 ) -> ComparisonResult:
     """Tune every controller of ``controllers`` (``"td3,pid,place,lqr,mpc"``) to ``spec`` on ``plant``
@@ -415,5 +418,6 @@ def compare(
         episodes=episodes,
         fraction=fraction,
         train_scenario=train_scenario,
+        seeds=seeds,
     )
     return run_comparison(plan, progress=progress, command=command, executor=executor)
