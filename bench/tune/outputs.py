@@ -7,7 +7,9 @@ weights, metrics, margins and configuration; and the finishing outputs (:func:`w
 from __future__ import annotations
 
 import math
+import shlex
 from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -22,6 +24,7 @@ from common.atomic import write_atomic, write_json
 if TYPE_CHECKING:
     import optuna
 
+    from bench.config import RunConfig
     from controllers.td3.agent import AgentConfig
 
 
@@ -88,17 +91,54 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
+@dataclass(frozen=True)
+class RunArguments:
+    """The arguments of the ``bench run`` that evaluates a stored agent beside the classical designs
+    at the tune's test condition, as typed values: :meth:`config` builds the run from them (no command
+    line is parsed back), :meth:`command` prints the same run for a user."""
+
+    plant: str
+    controllers: str
+    steps: int
+    overrides: tuple[str, ...]
+    """The ``--set`` assignments (``K=...``, ``plant.<field>=...``, ``td3.agent=...``, ``td3.store=...``)."""
+
+    def config(self) -> RunConfig:
+        """The run, resolved (:func:`bench.config.resolve`)."""
+        from bench.config import resolve
+
+        return resolve(self.plant, self.controllers, steps=self.steps, overrides=self.overrides)
+
+    def words(self) -> list[str]:
+        """The options of the command line: ``--plant``, ``--controllers``, every ``--set``, ``--steps``."""
+        words = ["--plant", self.plant, "--controllers", self.controllers]
+        for assignment in self.overrides:
+            words += ["--set", assignment]
+        return [*words, "--steps", str(self.steps)]
+
+    def command(self) -> str:
+        """``bench run ...``: the same run, for a user to type."""
+        return shlex.join(["bench", "run", *self.words()])
+
+
+def run_arguments(plan: TunePlan, config: AgentConfig, label: str) -> RunArguments:
+    """The ``bench run`` of the stored agent of ``config`` under ``label``: on its plant (its
+    ``--set plant.*``), at its K, beside pid, place, lqr and mpc, for the tune's horizon, from the
+    tune's store where the default store does not find it."""
+    from controllers.td3.agent import plant_identity
+    from controllers.td3.identity import differences, plant_override_words
+    from plants import make_plant
+
+    found = differences(config.plant, plant_identity(make_plant(config.plant_name)))
+    overrides = [f"K={config.K!r}", *plant_override_words(found), f"td3.agent={label}"]
+    if not _default_store(plan):
+        overrides.append(f"td3.store={plan.store.root}")
+    return RunArguments(config.plant_name, "td3,pid,place,lqr,mpc", plan.horizon, tuple(overrides))
+
+
 def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:
     """The ``bench run`` that evaluates the stored agent of ``label`` at the tune's test condition."""
-    from controllers.td3.agent import run_command
-    from controllers.td3.store import parse_label
-
-    if label is None:
-        return None
-    command = f"{run_command(config, parse_label(config.plant_name, label))} --steps {plan.horizon}"
-    if not _default_store(plan):
-        command += f" --set td3.store={plan.store.root}"
-    return command
+    return None if label is None else run_arguments(plan, config, label).command()
 
 
 def _default_store(plan: TunePlan) -> bool:
@@ -144,7 +184,7 @@ def best_record(plan: TunePlan, study: optuna.Study) -> dict[str, Any] | None:
             "store": None if _default_store(plan) else str(plan.store.root),
             "run_command": run_command,
         }
-        | _scenario_record(plan, attrs, run_command)
+        | _scenario_record(plan, attrs, None if label is None else run_arguments(plan, config, label))
         | _seeds_record(plan, attrs, config)
     )
 
@@ -186,7 +226,9 @@ def _seeds_record(plan: TunePlan, attrs: Mapping[str, Any], config: AgentConfig)
     return found | {"labels": attrs.get("labels"), "per_seed": per_seed}
 
 
-def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str | None) -> dict[str, Any]:
+def _scenario_record(
+    plan: TunePlan, attrs: Mapping[str, Any], arguments: RunArguments | None
+) -> dict[str, Any]:
     """best.json's keys of a scenario tune: the scenario, episodes, fraction, the best candidate's
     success, and the ``bench robust`` of its stored agent on the same episodes (none for a nominal tune)."""
     from bench.tune.scenario import robust_command
@@ -195,7 +237,7 @@ def _scenario_record(plan: TunePlan, attrs: Mapping[str, Any], run_command: str 
         return {}
     s = plan.scenario
     found = attrs["scenario"]
-    command = None if run_command is None else robust_command(run_command, s, plan.template.seed, plan.spec)
+    command = None if arguments is None else robust_command(arguments, s, plan.template.seed, plan.spec)
     return {
         "scenario": s.name,
         "scenario_arg": s.arg,
@@ -264,35 +306,16 @@ def write_importances(plan: TunePlan, study: optuna.Study) -> None:
     (plan.out / drop).unlink(missing_ok=True)
 
 
-def run_arguments(command: str) -> dict[str, Any]:
-    """The arguments of :func:`bench.config.resolve` of a ``bench run`` command as best.json writes it
-    (``--plant``, ``--controllers``, ``--steps``, ``--set``), or of :func:`bench.robust.resolve_robust`
-    of its ``bench robust`` command (also ``--scenario``, ``--episodes``, ``--seed``, ``--spec``)."""
-    import shlex
-
-    words = shlex.split(command)[2:]
-    found: dict[str, Any] = {"overrides": []}
-    for option, value in zip(words[::2], words[1::2], strict=True):
-        if option == "--set":
-            found["overrides"].append(value)
-        elif option == "--steps":
-            found["steps"] = int(value)
-        else:
-            found[option.removeprefix("--")] = value
-    return found
-
-
 def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
     """``best-run/``: best.json's ``bench run`` (the best agent beside pid, place, lqr and mpc at its K
     and the tune's test condition), a run folder written atomically (replacing the previous one)."""
-    from bench.config import resolve
     from bench.runner import run
+    from controllers.td3.agent import from_dict
 
-    if best is None or not best.get("run_command"):
+    if best is None or not best.get("label"):
         return
-    command = str(best["run_command"])
-    args = run_arguments(command)
-    config = resolve(args.pop("plant"), args.pop("controllers"), **args)
+    arguments = run_arguments(plan, from_dict(best["agent"]), str(best["label"]))
+    command, config = arguments.command(), arguments.config()
 
     def written(staged: Path) -> Path:
         out = run(config, staged, command=command).out

@@ -186,7 +186,7 @@ def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) 
     if plan.scenario is not None:
         from bench.tune.scenario import write_best_robust
 
-        write_best_robust(plan.out, best)
+        write_best_robust(plan, best)
     reports.render_tune(plan.out)
 
 

@@ -50,7 +50,6 @@ import shlex
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from fractions import Fraction
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -62,6 +61,8 @@ from common.limits import MAX_EPISODES
 
 if TYPE_CHECKING:
     from bench.grid import Loop
+    from bench.tune.outputs import RunArguments
+    from bench.tune.plan import TunePlan
     from controllers import Controller
     from plants import Plant
     from scenarios.model import Scenario
@@ -247,33 +248,49 @@ def episode_rows(
     return [row for _, row in runs]
 
 
-def robust_command(run_command: str, scenario: TuneScenario, seed: int, spec: Spec) -> str:
-    """The ``bench robust`` of a stored agent's ``bench run`` command (``bench run --plant ...``): the
+def robust_words(scenario: TuneScenario, seed: int, spec: Spec) -> list[str]:
+    """The options a stored agent's ``bench run`` gains as the tune's ``bench robust``: its scenario,
+    episodes, seed and spec."""
+    words = ["--scenario", scenario.arg, "--episodes", str(scenario.episodes), "--seed", str(seed)]
+    return [*words, "--spec", spec.text]
+
+
+def robust_command(arguments: RunArguments, scenario: TuneScenario, seed: int, spec: Spec) -> str:
+    """The ``bench robust`` of a stored agent's run (:class:`bench.tune.outputs.RunArguments`): the
     same agent beside pid, place, lqr and mpc on the tune's scenario, episodes and seed, judged on the
     tune's spec."""
-    if not run_command.startswith("bench run "):
-        raise ValueError(f"not a bench run command: {run_command!r}")
-    words = ["--scenario", scenario.arg, "--episodes", str(scenario.episodes), "--seed", str(seed)]
-    words += ["--spec", spec.text]
-    return f"bench robust {run_command.removeprefix('bench run ')} {shlex.join(words)}"
+    return shlex.join(["bench", "robust", *arguments.words(), *robust_words(scenario, seed, spec)])
 
 
 BEST_ROBUST_DIR = "best-robust"
 """A scenario tune's finishing ``bench robust`` folder (:func:`write_best_robust`)."""
 
 
-def write_best_robust(out: Path, best: Mapping[str, Any] | None) -> None:
-    """``best-robust/``: best.json's ``robust_command`` (the best agent beside pid, place, lqr and mpc
-    on the tune's scenario, episodes and seed), a robust folder written atomically (replacing the
+def write_best_robust(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
+    """``best-robust/``: the best agent beside pid, place, lqr and mpc on the tune's scenario, episodes
+    and seed (best.json's ``robust_command``), a robust folder written atomically (replacing the
     previous one); nothing for a nominal tune or where no agent is stored."""
     from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
     from bench.tune.outputs import replace_folder, run_arguments
+    from controllers.td3.agent import from_dict
 
-    if best is None or not best.get("robust_command"):
+    if plan.scenario is None or best is None or not best.get("label"):
         return
-    command = str(best["robust_command"])
-    args = run_arguments(command)
-    config = resolve_robust(args.pop("plant"), args.pop("controllers"), **args, workers=WORKERS)
+    arguments = run_arguments(plan, from_dict(best["agent"]), str(best["label"]))
+    s = plan.scenario
+    command = robust_command(arguments, s, plan.template.seed, plan.spec)
+    config = resolve_robust(
+        arguments.plant,
+        arguments.controllers,
+        scenario=s.arg,
+        episodes=s.episodes,
+        seed=plan.template.seed,
+        spec=plan.spec.text,
+        steps=arguments.steps,
+        overrides=arguments.overrides,
+        workers=WORKERS,
+    )
     replace_folder(
-        out / BEST_ROBUST_DIR, lambda staged: write_robust(simulate_robust(config), staged, command=command)
+        plan.out / BEST_ROBUST_DIR,
+        lambda staged: write_robust(simulate_robust(config), staged, command=command),
     )

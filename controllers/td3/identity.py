@@ -69,10 +69,15 @@ def listed(items: list[str]) -> str:
     return ", ".join(items[:SHOWN]) + more
 
 
-def plant_overrides(found: list[tuple[str, Any, Any]]) -> str:
-    """The ``--set plant.<field>=<value>`` options that make a run's plant the training plant, for
-    the fields a run can set (``name`` and ``update`` it cannot)."""
+def plant_override_words(found: list[tuple[str, Any, Any]]) -> list[str]:
+    """The ``plant.<field>=<value>`` assignments (``--set``'s values) that make a run's plant the
+    training plant, for the fields a run can set (``name`` and ``update`` it cannot)."""
     settable = [
         (k.removeprefix("params."), a) for k, a, _ in found if k not in ("name", "update") and a != _ABSENT
     ]
-    return " ".join(f"--set plant.{k}={show(a).strip('[]').replace(' ', '')}" for k, a in settable)
+    return [f"plant.{k}={show(a).strip('[]').replace(' ', '')}" for k, a in settable]
+
+
+def plant_overrides(found: list[tuple[str, Any, Any]]) -> str:
+    """:func:`plant_override_words` as ``--set`` options of a command line."""
+    return " ".join(f"--set {word}" for word in plant_override_words(found))
