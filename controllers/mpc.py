@@ -112,7 +112,13 @@ def terminal_design(plant: Plant, Q: np.ndarray, R: np.ndarray) -> tuple[np.ndar
 
 
 def shooting_cost(
-    model: SymbolicModel, horizon: int, Q: np.ndarray, R: np.ndarray, P: np.ndarray
+    model: SymbolicModel,
+    horizon: int,
+    Q: np.ndarray,
+    R: np.ndarray,
+    P: np.ndarray,
+    *,
+    disturbance: bool = False,
 ) -> tuple[Any, list[Any], Any]:
     """The MPC cost as an expression of the stacked inputs and scalar parameters (single shooting).
 
@@ -126,27 +132,34 @@ def shooting_cost(
     R : ndarray, shape (n_u, n_u)
     P : ndarray, shape (n_x, n_x)
         Terminal weight (zero for no terminal cost).
+    disturbance : bool
+        Add a constant input disturbance ``d`` (n_u) to the parameters, predicted as the harness's
+        load enters the plant: ``x_{k+1} = x_next(x_k, u_k + d)`` (offset-free MPC,
+        :mod:`controllers.ofmpc`).
 
     Returns
     -------
     U : casadi.SX, shape (N n_u, 1)
         Inputs ``[u_0; u_1; ...; u_{N-1}]``.
     params : list of casadi.SX scalars
-        ``[x_0 (n_x), x_r (n_x), u_r (n_u)]``: scalars, because CasADi converts a Python float into
-        a function argument several times faster than a numpy vector.
+        ``[x_0 (n_x), x_r (n_x), u_r (n_u)]``, then ``d (n_u)`` with ``disturbance``: scalars,
+        because CasADi converts a Python float into a function argument several times faster than a
+        numpy vector.
     cost : casadi.SX, scalar
     """
     n_x, n_u = model.x.numel(), model.u.numel()
     step = ca.Function("x_next", [model.x, model.u], [model.x_next])
     U = ca.SX.sym("U", n_u * horizon)
-    params = [ca.SX.sym(f"p{i}") for i in range(2 * n_x + n_u)]
+    params = [ca.SX.sym(f"p{i}") for i in range(2 * n_x + n_u * (2 if disturbance else 1))]
     x = ca.vertcat(*params[:n_x])
-    x_ref, u_ref = ca.vertcat(*params[n_x : 2 * n_x]), ca.vertcat(*params[2 * n_x :])
+    x_ref, u_ref = ca.vertcat(*params[n_x : 2 * n_x]), ca.vertcat(*params[2 * n_x : 2 * n_x + n_u])
+    d = ca.vertcat(*params[2 * n_x + n_u :])
     cost: Any = 0
     for k in range(horizon):
         u_k = U[k * n_u : (k + 1) * n_u]
         cost += ca.bilin(ca.DM(Q), x - x_ref) + ca.bilin(ca.DM(R), u_k - u_ref)
-        x = step(x, u_k)
+        # Without a disturbance the expression is the plain MPC's, unchanged (no "+ 0" in it).
+        x = step(x, u_k + d if disturbance else u_k)
     return U, params, cost + ca.bilin(ca.DM(P), x - x_ref)
 
 
@@ -347,7 +360,14 @@ class MPC:
         x = np.asarray(x, dtype=float)
         if x.shape != (self._n_x,):
             raise ValueError(f"x must have shape ({self._n_x},), got {x.shape}")
-        x_ss, u_ss = self._ff.steady_state(r)
+        return self.command(x, *self._ff.steady_state(r))
+
+    def command(
+        self, x: np.ndarray, x_ss: np.ndarray, u_ss: np.ndarray, d: np.ndarray | None = None
+    ) -> np.ndarray:
+        """The first planned input, shape (n_u,), from state ``x`` (n_x,) toward the steady state
+        ``(x_ss (n_x,), u_ss (n_u,))``; with ``d`` (n_u,), the input disturbance the problem was built
+        for (:func:`build` with ``disturbance=True``), predicted as ``x_next(x, u + d)``."""
         if not np.all(np.isfinite(x)):
             # qrqp was seen to report success (and return zeros) on a NaN gradient: do not ask it.
             return self._fallback(x, x_ss, u_ss, "state not finite")
@@ -355,7 +375,8 @@ class MPC:
         if self._has_angles:
             # The copy of the reference angle nearest the current angle: a smooth cost in the inputs.
             x_ref = np.where(self._angles, x - self._ff.state_error(x, x_ss), x_ss)
-        plan, why = self.backend.solve([*x.tolist(), *x_ref.tolist(), *u_ss.tolist()])
+        p = [*x.tolist(), *x_ref.tolist(), *u_ss.tolist()]
+        plan, why = self.backend.solve(p if d is None else [*p, *d.tolist()])
         if plan is not None:
             self.plan, self._age, self.status = plan, 0, STATUS_OK
             return plan[0].copy()
@@ -388,6 +409,18 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
         For weights of the wrong size, a QP solver on a nonlinear plant, a plant that is not
         controllable at the reference, or a terminal design or set-up that fails numerically.
     """
+    return build(plant, settings)
+
+
+def build(plant: Plant, settings: MPCSettings, *, disturbance: bool = False) -> MPC:
+    """The MPC of :func:`make`; with ``disturbance``, its prediction model takes a constant input
+    disturbance as a parameter (:func:`shooting_cost`), given to each :meth:`MPC.command`.
+
+    Raises
+    ------
+    ConfigError
+        As :func:`make`.
+    """
     Q, R = weights(plant, settings.Q, settings.R)
     gain, riccati = terminal_design(plant, Q, R)
     P = riccati if settings.terminal == "riccati" else np.zeros_like(riccati)
@@ -406,7 +439,7 @@ def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
         "terminal": settings.terminal,
     }
     try:
-        U, params, cost = shooting_cost(model, settings.horizon, Q, R, P)
+        U, params, cost = shooting_cost(model, settings.horizon, Q, R, P, disturbance=disturbance)
         if solver in QP_SOLVERS:
             backend: CondensedQP | ShootingNLP = CondensedQP(U, params, cost, plant.bounds, solver)
             design["formulation"] = f"condensed QP, {solver}"
