@@ -7,6 +7,7 @@ written comma-separated (``--set lqr.Q=1,0.1``) and ``none`` restores a derived 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import ClassVar
 
 from common import validate
 from common.errors import ConfigError
@@ -76,15 +77,68 @@ class MPCSettings:
     """``"auto"``: a QP (daqp) for linear plants and SQP for nonlinear ones; or one of ``qrqp``,
     ``daqp``, ``osqp`` (QPs, linear plants only), ``sqp``, ``ipopt``."""
 
+    _key: ClassVar[str] = "mpc"
+    """The controller name that messages put before a field (``mpc.horizon``)."""
+
     def __post_init__(self) -> None:
-        horizon = validate.integer(self.horizon, "mpc.horizon", low=1, high=MAX_HORIZON, unit="samples")
+        key = self._key
+        horizon = validate.integer(self.horizon, f"{key}.horizon", low=1, high=MAX_HORIZON, unit="samples")
         object.__setattr__(self, "horizon", horizon)
-        _weights(self, "Q", "mpc.Q", strict=False)
-        _weights(self, "R", "mpc.R", strict=True)
-        terminal = validate.choice(self.terminal, "mpc.terminal", ("riccati", "none"))
-        solver = validate.choice(self.solver, "mpc.solver", ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt"))
+        _weights(self, "Q", f"{key}.Q", strict=False)
+        _weights(self, "R", f"{key}.R", strict=True)
+        terminal = validate.choice(self.terminal, f"{key}.terminal", ("riccati", "none"))
+        solvers = ("auto", "qrqp", "daqp", "osqp", "sqp", "ipopt")
         object.__setattr__(self, "terminal", terminal)
-        object.__setattr__(self, "solver", solver)
+        object.__setattr__(self, "solver", validate.choice(self.solver, f"{key}.solver", solvers))
+
+
+OFMPC_ESTIMATORS = ("auto", "kalman", "ekf")
+"""Estimators of :class:`OffsetFreeMPCSettings` (see :mod:`controllers.ofmpc`)."""
+NOISE_X = 1e-6
+"""Default process-noise variance per state and sample of :class:`OffsetFreeMPCSettings`: the model
+is trusted, and what it misses (a load, a parameter error) is left to the disturbance."""
+NOISE_D = 1e-4
+"""Default random-walk variance per input and sample of the disturbance (std 0.01 per sample). As
+large as ``NOISE_Y``: on the shipped plants the disturbance estimate then settles on a load step
+within about 1 s (estimator poles 0.72 to 0.92 at dt = 0.05 s) and passes less sensor noise to the
+input than at 1e-3 (``combined``: the output's spread over the last 2 s of first_order 0.012, not
+0.016; the plain MPC's 0.014)."""
+NOISE_Y = 1e-4
+"""Default measurement-noise variance per output (std 0.01 output units, half the sensor noise of
+the shipped ``sensor-noise`` scenario)."""
+
+
+@dataclass(frozen=True)
+class OffsetFreeMPCSettings(MPCSettings):
+    """Offset-free MPC: the MPC's settings, and the estimator of the state and a constant input
+    disturbance from the measured output (:mod:`controllers.ofmpc`).
+
+    The noise variances are per sample and only their ratios set the estimator's gain."""
+
+    _key: ClassVar[str] = "ofmpc"
+
+    estimator: str = "auto"
+    """``kalman``: the steady-state Kalman filter (python-control ``dlqe``) of the augmented
+    linearisation, for plants with affine dynamics only; ``ekf``: an extended Kalman filter on the
+    plant's CasADi dynamics; ``auto``: ``kalman`` on an affine plant, else ``ekf``."""
+    noise_x: tuple[float, ...] | None = None
+    """Process-noise variance per state and sample (state units squared), >= 0. ``None``:
+    :data:`NOISE_X` (1e-6) each: the model is trusted, what it misses is left to the disturbance."""
+    noise_d: tuple[float, ...] | None = None
+    """Variance per input and sample of the disturbance's random walk (input units squared), > 0:
+    how fast the disturbance estimate follows a load. ``None``: :data:`NOISE_D` (1e-4) each."""
+    noise_y: tuple[float, ...] | None = None
+    """Measurement-noise variance per output (output units squared), > 0. ``None``:
+    :data:`NOISE_Y` (1e-4) each, a standard deviation of 0.01."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        object.__setattr__(
+            self, "estimator", validate.choice(self.estimator, "ofmpc.estimator", OFMPC_ESTIMATORS)
+        )
+        _weights(self, "noise_x", "ofmpc.noise_x", strict=False)
+        _weights(self, "noise_d", "ofmpc.noise_d", strict=True)
+        _weights(self, "noise_y", "ofmpc.noise_y", strict=True)
 
 
 PID_ANTIWINDUP = ("back-calculation", "conditional", "none")
