@@ -42,7 +42,14 @@ from typing import Any
 from common import validate
 from controllers.base import Controller, Specification
 from controllers.search import SearchSpace
-from controllers.settings import LQRSettings, MPCSettings, PIDSettings, PlaceSettings, TD3Settings
+from controllers.settings import (
+    LQRSettings,
+    MPCSettings,
+    OffsetFreeMPCSettings,
+    PIDSettings,
+    PlaceSettings,
+    TD3Settings,
+)
 from plants import ConfigError, Plant
 
 ENTRY_POINT_GROUP = "response_shaping_bench.controllers"
@@ -150,6 +157,14 @@ _BUILT_IN = (
         True,
         "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
         search_space="controllers.mpc:search_space",
+    ),
+    ControllerEntry(
+        "ofmpc",
+        "controllers.ofmpc:make",
+        OffsetFreeMPCSettings,
+        True,
+        "offset-free MPC (CasADi): input-disturbance model, Kalman filter or EKF on the output",
+        search_space="controllers.ofmpc:search_space",
     ),
     ControllerEntry(
         "pid",

@@ -106,7 +106,7 @@ def test_overrides_reach_the_plant_and_the_controllers(tmp_path):
     ("args", "message"),
     [
         (["--plant", "cartpole", "--controllers", "lqr"], "valid: first_order, pendulum, second_order"),
-        (["--plant", "first_order", "--controllers", "lqr,pd"], "valid: place, lqr, mpc, pid"),
+        (["--plant", "first_order", "--controllers", "lqr,pd"], "valid: place, lqr, mpc, ofmpc, pid"),
         (["--plant", "first_order", "--controllers", ","], "--controllers has an empty entry"),
         (["--plant", "first_order", "--controllers", "lqr", "--set", "plant.dt=0"], "dt must be"),
         (

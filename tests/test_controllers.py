@@ -207,7 +207,7 @@ def test_invalid_settings_are_refused():
         make_controller("lqr", plant, LQRSettings(Q=(1.0,)))
     with pytest.raises(ConfigError, match="K must be"):
         Specification(K=0.0)
-    with pytest.raises(ConfigError, match="valid: place, lqr, mpc, pid, td3"):
+    with pytest.raises(ConfigError, match="valid: place, lqr, mpc, ofmpc, pid, td3"):
         make_controller("pd", plant)
 
 

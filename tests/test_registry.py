@@ -99,7 +99,7 @@ def test_a_registered_controller_runs_through_bench_run_with_a_set_override(tmp_
 def test_an_unknown_controller_or_setting_exits_2_listing_the_valid_ones(tmp_path, user_controller, capsys):
     status, out = _run(tmp_path, "nope")
     assert status == 2 and not out.exists()
-    assert "valid: place, lqr, mpc, pid, td3, user_p" in capsys.readouterr().err
+    assert "valid: place, lqr, mpc, ofmpc, pid, td3, user_p" in capsys.readouterr().err
     status, _ = _run(tmp_path, user_controller, "--set", "user_p.gian=2")
     assert status == 2
     assert "unknown setting 'user_p.gian'; valid for user_p: gain, offset" in capsys.readouterr().err

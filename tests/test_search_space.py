@@ -38,7 +38,7 @@ from controllers.td3.reward import RewardWeights
 from plants import linearise, make_plant
 
 PLANTS = ("first_order", "second_order", "pendulum")
-CLASSICAL = ("place", "lqr", "mpc", "pid")
+CLASSICAL = ("place", "lqr", "mpc", "ofmpc", "pid")
 SAMPLES = 30
 """Points drawn per family and plant (seeded)."""
 MAX_REFUSED = 0.1

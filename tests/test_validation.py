@@ -375,7 +375,7 @@ def test_controller_lists_are_strict(tmp_path: Path, capsys):
     for names, message in (
         ("lqr,lqr", "--controllers lists lqr more than once"),
         ("lqr,,place", "--controllers has an empty entry"),
-        ("lqr,pd", "unknown controller(s) pd in --controllers; valid: place, lqr, mpc, pid, td3"),
+        ("lqr,pd", "unknown controller(s) pd in --controllers; valid: place, lqr, mpc, ofmpc, pid, td3"),
     ):
         args = ["run", "--plant", "first_order", "--controllers", names, "--out", str(tmp_path / "r")]
         assert main([*args, "--no-progress"]) == 2
