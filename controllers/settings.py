@@ -99,10 +99,11 @@ NOISE_X = 1e-6
 is trusted, and what it misses (a load, a parameter error) is left to the disturbance."""
 NOISE_D = 1e-4
 """Default random-walk variance per input and sample of the disturbance (std 0.01 per sample). As
-large as ``NOISE_Y``: on the shipped plants the disturbance estimate then settles on a load step
-within about 1 s (estimator poles 0.72 to 0.92 at dt = 0.05 s) and passes less sensor noise to the
-input than at 1e-3 (``combined``: the output's spread over the last 2 s of first_order 0.012, not
-0.016; the plain MPC's 0.014)."""
+large as ``NOISE_Y``: on the shipped plants the estimator's poles then have time constants of 0.17 s
+(first_order) to 0.66 s (second_order) at dt = 0.05 s, and it passes less sensor noise to the input
+than at 1e-3 (``combined``: the output's spread over the last 2 s of first_order 0.012, not 0.016;
+the plain MPC's 0.014). At 1e-5 the linear plants pass less noise still, but on the pendulum the
+estimate has not caught up with a load 5 s after it (README, offset-free MPC)."""
 NOISE_Y = 1e-4
 """Default measurement-noise variance per output (std 0.01 output units, half the sensor noise of
 the shipped ``sensor-noise`` scenario)."""
