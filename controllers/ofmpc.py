@@ -203,8 +203,9 @@ def make(plant: Plant, settings: OffsetFreeMPCSettings, spec: Specification) -> 
         "noise_x": noise.state.tolist(),
         "noise_d": noise.disturbance.tolist(),
         "noise_y": noise.output.tolist(),
-        "estimator_gain": gain.tolist(),
-        "estimator_poles": [
+        # The EKF's gain starts at the stationary one (its covariance starts at P).
+        "stationary_gain": gain.tolist(),
+        "stationary_poles": [
             float(p.real) if abs(p.imag) < 1e-12 else f"{p.real:.6g}{p.imag:+.6g}j" for p in poles
         ],
     }
