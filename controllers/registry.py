@@ -46,6 +46,7 @@ from controllers.settings import (
     LQISettings,
     LQRSettings,
     MPCSettings,
+    OffsetFreeMPCSettings,
     PIDSettings,
     PlaceSettings,
     TD3Settings,
@@ -157,6 +158,14 @@ _BUILT_IN = (
         True,
         "MPC (CasADi), input bounds as constraints, Riccati terminal cost",
         search_space="controllers.mpc:search_space",
+    ),
+    ControllerEntry(
+        "ofmpc",
+        "controllers.ofmpc:make",
+        OffsetFreeMPCSettings,
+        True,
+        "offset-free MPC (CasADi): input-disturbance model, Kalman filter or EKF on the output",
+        search_space="controllers.ofmpc:search_space",
     ),
     ControllerEntry(
         "pid",
