@@ -86,9 +86,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     standard output was closed early (``bench list | head -1``; nothing printed), from which
     :func:`console` ends the process by that signal.
     """
-    from common.signals import exit_status, install_terminate_handler, signal_name
+    from common.signals import exit_status, install_interrupt_handlers, signal_name
 
-    install_terminate_handler()
+    install_interrupt_handlers()
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         try:

@@ -10,7 +10,6 @@ Ray (optional extra). Evaluation goes through the same harness and metrics as ``
 from __future__ import annotations
 
 import dataclasses
-import multiprocessing
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -26,7 +25,7 @@ from bench.executors import cancel, check_address, check_executor, ray_session
 from bench.runner import run
 from common import validate
 from common.limits import MAX_SEED, MAX_TRAIN_STEPS
-from common.signals import worker_pool
+from common.signals import sync_manager, worker_pool
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
@@ -240,7 +239,7 @@ def _run_local(
     exit that runs the clean-up, so an agent being stored is removed by the atomic writer (and one
     killed harder is a stale temporary, cleaned by the next save). Agents already stored stay stored.
     """
-    with multiprocessing.Manager() as manager, worker_pool(WORKERS) as pool:
+    with sync_manager() as manager, worker_pool(WORKERS) as pool:
         queue = manager.Queue()
         args = (plan.trainer, plan.steps, str(plan.store.root), queue, plan.command)
         pending = [(pool.apply_async(train_task, (task, *args)), len(task)) for task in tasks]

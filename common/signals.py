@@ -3,19 +3,35 @@
 ``bench`` turns SIGTERM into :class:`Terminated`, a ``KeyboardInterrupt``, so that one clean-up path
 (the ``except BaseException`` of :mod:`common.atomic`, worker shut-down in sweeps) runs for both
 signals, and the command line prints one line instead of a traceback.
+
+Python runs a signal's handler in the main thread between two bytecodes, wherever it is, and an
+exception raised inside a hook that the interpreter calls for its own bookkeeping is printed as
+"Exception ignored in ..." and dropped. A fork runs such hooks in the parent (``logging`` releases
+its lock there), so a Ctrl-C that came while ``bench sweep`` forked its manager or a worker was lost,
+and the sweep trained to its end. Processes are therefore started under :func:`shielded`, which
+holds interrupts back in this module's handlers (:func:`install_interrupt_handlers`,
+:func:`init_worker`), not only in the signal mask: the mask is the main thread's, and the kernel
+gives a signal the main thread blocks to another thread (tqdm's monitor, a pool's), after which its
+Python handler runs in the main thread all the same.
 """
 
 from __future__ import annotations
 
 import contextlib
 import multiprocessing
+import os
 import signal
 import threading
 from collections.abc import Iterator
+from multiprocessing.managers import SyncManager
 from multiprocessing.pool import Pool
 from types import FrameType
 
 INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+_held: list[int] | None = None
+"""The interrupts that arrived during the :func:`shielded` block under way (``None`` outside one),
+which this module's handlers record here instead of acting on them."""
 
 
 class Terminated(KeyboardInterrupt):
@@ -24,19 +40,52 @@ class Terminated(KeyboardInterrupt):
     signum = signal.SIGTERM
 
 
-def _raise_terminated(signum: int, frame: FrameType | None) -> None:
-    raise Terminated(f"signal {signal.Signals(signum).name}")
+def _hold(signum: int) -> bool:
+    """Record ``signum`` for the end of the shielded block under way; ``False`` outside one."""
+    if _held is None:
+        return False
+    _held.append(signum)
+    return True
 
 
-def install_terminate_handler() -> None:
-    """Make SIGTERM raise :class:`Terminated` in the main thread (no-op elsewhere)."""
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _raise_terminated)
+def _interrupt(signum: int, frame: FrameType | None) -> None:
+    if _hold(signum):
+        return
+    if signum == signal.SIGTERM:
+        raise Terminated(f"signal {signal.Signals(signum).name}")
+    raise KeyboardInterrupt
+
+
+def install_interrupt_handlers() -> None:
+    """Make SIGTERM raise :class:`Terminated` and SIGINT ``KeyboardInterrupt`` (as Python's own
+    handler does) in the main thread, both held back by :func:`shielded` (no-op elsewhere). SIGINT
+    is left alone where Python found it ignored (a background job of a shell)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+    signal.signal(signal.SIGTERM, _interrupt)
+    if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+        signal.signal(signal.SIGINT, _interrupt)
 
 
 def _exit_quietly(signum: int, frame: FrameType | None) -> None:
+    if _hold(signum):
+        return
     signal.signal(signum, signal.SIG_IGN)  # a second one must not cut the clean-up of the first
     raise SystemExit(128 + signum)
+
+
+def _forget_parent_block() -> None:
+    global _held
+    _held = None  # a process forked inside a shielded block is not inside it
+
+
+os.register_at_fork(after_in_child=_forget_parent_block)
+
+
+def _take_interrupts() -> None:
+    """Initialiser of a process started under :func:`shielded`, which it inherits in its signal
+    mask: it gets interrupts again (one sent to it meanwhile arrives now)."""
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, INTERRUPT_SIGNALS)
 
 
 def init_worker() -> None:
@@ -45,6 +94,7 @@ def init_worker() -> None:
     so the worker's clean-up runs and it ends without printing a traceback."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     signal.signal(signal.SIGTERM, _exit_quietly)
+    _take_interrupts()
 
 
 @contextlib.contextmanager
@@ -55,18 +105,42 @@ def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[
 
     ``multiprocessing.Pool`` rather than ``concurrent.futures``: its ``terminate()`` stops running
     tasks, where ``ProcessPoolExecutor``'s workers would finish every queued task after an interrupt.
-    ``start_method`` picks a context (``"fork"`` lets the workers inherit the parent's objects).
+    ``start_method`` picks a context (``"fork"`` lets the workers inherit the parent's objects). The
+    pool is made under :func:`shielded` (an interrupt meanwhile terminates it once it is made), so
+    that an interrupt is neither lost in a fork nor leaves workers behind a half-made pool.
     """
     context = multiprocessing.get_context(start_method)
-    pool = context.Pool(processes, initializer=init_worker)
+    pool: Pool | None = None
     try:
+        with shielded():
+            pool = context.Pool(processes, initializer=init_worker)
         yield pool
         pool.close()
     except BaseException:
-        pool.terminate()
+        if pool is not None:
+            pool.terminate()
         raise
     finally:
-        pool.join()
+        if pool is not None:
+            pool.join()
+
+
+@contextlib.contextmanager
+def sync_manager(*, start_method: str | None = None) -> Iterator[SyncManager]:
+    """A started ``multiprocessing`` manager (``multiprocessing.Manager()``: queues and the like that
+    workers of :func:`worker_pool` share), shut down when the block ends. Started under
+    :func:`shielded` as the pool is; its server process ignores SIGINT (``multiprocessing`` sees to
+    that) and ends on SIGTERM."""
+    manager = SyncManager(ctx=multiprocessing.get_context(start_method))
+    started = False
+    try:
+        with shielded():
+            manager.start(_take_interrupts)
+            started = True
+        yield manager
+    finally:
+        if started:
+            manager.shutdown()
 
 
 def exit_status(exc: KeyboardInterrupt) -> int:
@@ -81,13 +155,27 @@ def signal_name(exc: KeyboardInterrupt) -> str:
 
 @contextlib.contextmanager
 def shielded() -> Iterator[None]:
-    """Hold SIGINT and SIGTERM back for the block (a rename and its bookkeeping, a clean-up), so that
-    it is never cut in half; a signal that arrives meanwhile is delivered when the block ends."""
-    if threading.current_thread() is not threading.main_thread():
+    """Hold SIGINT and SIGTERM back for the block (a rename and its bookkeeping, the start of a
+    process, a clean-up), so that it is never cut in half; a signal that arrives meanwhile is
+    delivered when the block ends, to the handler then in force.
+
+    Held by this module's handlers where they are installed (the command line and its workers),
+    whichever thread the kernel gives the signal to; another handler (Python's own for SIGINT,
+    SIGTERM's default action) is held by the main thread's signal mask only, which a signal gets
+    past through any other thread. A block inside another one is part of it. No-op outside the main
+    thread, where no handler runs.
+    """
+    global _held
+    if threading.current_thread() is not threading.main_thread() or _held is not None:
         yield
         return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPT_SIGNALS)
+    mask = signal.pthread_sigmask(signal.SIG_BLOCK, ())  # the mask as it is, to restore
+    _held = []
     try:
+        signal.pthread_sigmask(signal.SIG_BLOCK, INTERRUPT_SIGNALS)
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+        held, _held = _held or [], None  # no call in between, so no handler runs in between
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a signal the mask held is handled here
+        for signum in dict.fromkeys(held):
+            signal.raise_signal(signum)

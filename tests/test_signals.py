@@ -1,0 +1,88 @@
+"""Interrupts and the processes of a sweep (``common.signals``).
+
+Each case runs in a process of its own, with ``bench``'s handlers installed as the command line
+installs them, and a second thread, as ``bench sweep`` has one (tqdm's monitor): the kernel gives
+a signal that the main thread blocks to that thread. A signal is sent from an at-fork hook of the
+parent, and the hook goes on for a moment: that is a Ctrl-C that arrives while a process is forked,
+whose handler then runs inside the hook, where Python drops what it raises.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import textwrap
+
+import pytest
+
+CHILD = textwrap.dedent(
+    """
+    import multiprocessing, os, signal, sys, threading, time
+    from common.signals import install_interrupt_handlers, shielded, sync_manager, worker_pool
+
+    install_interrupt_handlers()
+    threading.Thread(target=time.sleep, args=(60,), daemon=True).start()
+    case, signum = sys.argv[1], int(sys.argv[2])
+    forks = [0]
+
+    def send(at_fork):
+        forks[0] += 1
+        if forks[0] == at_fork:
+            os.kill(os.getpid(), signum)
+            time.sleep(0.2)  # the handler runs here, if it is not held back
+
+    try:
+        if case == "shielded":
+            with shielded():
+                send(1)
+                print("the block ran to its end")
+        else:
+            os.register_at_fork(after_in_parent=lambda: send(int(case)))
+            with sync_manager() as manager, worker_pool(2) as pool:
+                manager.Queue()
+                print("not interrupted:", pool.apply(abs, (-3,)))
+        print("the interrupt was lost")
+    except KeyboardInterrupt as exc:
+        print("raised", type(exc).__name__)
+    print("processes left:", len(multiprocessing.active_children()))
+    """
+)
+
+
+def _child(case: str, signum: int) -> subprocess.CompletedProcess[str]:
+    return subprocess.run(
+        [sys.executable, "-c", CHILD, case, str(int(signum))],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+
+
+@pytest.mark.parametrize(
+    ("at_fork", "signum", "raised"),
+    [
+        (1, signal.SIGINT, "KeyboardInterrupt"),
+        (2, signal.SIGTERM, "Terminated"),
+        (3, signal.SIGINT, "KeyboardInterrupt"),
+    ],
+    ids=["manager", "first-worker", "second-worker"],
+)
+def test_an_interrupt_while_the_manager_or_a_worker_is_forked_is_raised_and_leaves_no_process(
+    at_fork, signum, raised
+):
+    done = _child(str(at_fork), signum)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.splitlines() == [f"raised {raised}", "processes left: 0"], done.stderr
+    assert "Exception ignored" not in done.stderr, done.stderr
+
+
+@pytest.mark.parametrize(
+    ("signum", "raised"),
+    [(signal.SIGINT, "KeyboardInterrupt"), (signal.SIGTERM, "Terminated")],
+    ids=["SIGINT", "SIGTERM"],
+)
+def test_a_shielded_block_runs_to_its_end_and_the_signal_is_raised_after_it(signum, raised):
+    done = _child("shielded", signum)
+    assert done.stdout.splitlines() == ["the block ran to its end", f"raised {raised}", "processes left: 0"]
+    assert done.returncode == 0 and done.stderr == "", done.stderr
