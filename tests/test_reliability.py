@@ -92,7 +92,7 @@ def test_a_run_killed_outright_leaves_at_most_a_temporary_that_the_next_run_remo
     assert _hidden(runs) == []
 
 
-STOP_BOUND_S = 45.0
+STOP_BOUND_S = 10.0
 """Seconds within which an interrupted sweep must have ended (see the test's comment)."""
 SWEEP = ["sweep", "--presets", "table1-1,table1-2", "--seeds", "3,4", "--steps", "1100", "--no-progress"]
 
@@ -113,11 +113,11 @@ def test_a_signal_during_a_sweep_stops_it_promptly_and_keeps_only_whole_agents(
     process.send_signal(signum)
     sent = time.perf_counter()
     _, err = process.communicate(timeout=120)
-    # Usually well under 1 s. Known open defect (issue 15's closing note): now and then, under load,
-    # an interrupt stalls 12 to 28 s before the command ends (seen with SIGINT: in 2 of 4 default
-    # suites, and in 2 of about 200 interrupts by hand). The whole sweep takes about 23 s here, so
-    # the status must show that the signal ended it, not the end of the work, within STOP_BOUND_S.
-    assert time.perf_counter() - sent < STOP_BOUND_S, "the sweep did not stop promptly"
+    # Usually well under 1 s. The whole sweep takes about 23 s here, so one that ends late has most
+    # likely missed the signal and trained to its end, as an interrupt that came while the sweep
+    # forked its manager or a worker did (issue 15's closing note; common.signals holds it back now).
+    stopped = time.perf_counter() - sent
+    assert stopped < STOP_BOUND_S, f"stopped after {stopped:.1f} s, status {process.returncode}: {err}"
     assert "Traceback" not in err, err
     assert process.returncode == -signum, err
     time.sleep(0.5)  # terminated workers are gone: nothing may appear after the command ended
