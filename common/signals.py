@@ -25,6 +25,7 @@ import threading
 from collections.abc import Iterator
 from multiprocessing.managers import SyncManager
 from multiprocessing.pool import Pool
+from multiprocessing.process import BaseProcess
 from types import FrameType
 
 INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -110,6 +111,7 @@ def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[
     that an interrupt is neither lost in a fork nor leaves workers behind a half-made pool.
     """
     context = multiprocessing.get_context(start_method)
+    before = set(multiprocessing.active_children())
     pool: Pool | None = None
     try:
         with shielded():
@@ -118,11 +120,43 @@ def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[
         pool.close()
     except BaseException:
         if pool is not None:
-            pool.terminate()
+            _terminate(pool, before)
         raise
     finally:
         if pool is not None:
             pool.join()
+
+
+TERM_AGAIN_S = 0.5
+"""Seconds between the SIGTERMs that the workers of a terminated pool get until they are gone."""
+
+
+def _terminate(pool: Pool, before: set[BaseProcess]) -> None:
+    """``pool.terminate()``, while the processes started since ``before`` (its workers) get SIGTERM
+    again every :data:`TERM_AGAIN_S` until it returns.
+
+    ``terminate()`` takes the lock of the pool's task queue, keeps it and waits for every worker; a
+    worker waiting for that lock ends only by its SIGTERM. If that came just before the worker
+    began to wait, CPython's lock looks for signals only when its wait is interrupted, so the
+    worker never saw it and both waited for good: a few pools in a hundred, made and terminated at
+    once in a loop here, as a sweep interrupted while it starts is. The next SIGTERM interrupts
+    the wait; a worker in its clean-up ignores the rest (:func:`init_worker`).
+    """
+    done = threading.Event()
+
+    def term_again() -> None:
+        while not done.wait(TERM_AGAIN_S):
+            for process in multiprocessing.active_children():
+                if process not in before:
+                    process.terminate()
+
+    helper = threading.Thread(target=term_again, name="worker_pool-terminate", daemon=True)
+    helper.start()
+    try:
+        pool.terminate()
+    finally:
+        done.set()
+        helper.join()
 
 
 @contextlib.contextmanager

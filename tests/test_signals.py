@@ -4,7 +4,8 @@ Each case runs in a process of its own, with ``bench``'s handlers installed as t
 installs them, and a second thread, as ``bench sweep`` has one (tqdm's monitor): the kernel gives
 a signal that the main thread blocks to that thread. A signal is sent from an at-fork hook of the
 parent, and the hook goes on for a moment: that is a Ctrl-C that arrives while a process is forked,
-whose handler then runs inside the hook, where Python drops what it raises.
+whose handler then runs inside the hook, where Python drops what it raises. The last case is a
+worker that does not see its first SIGTERM.
 """
 
 from __future__ import annotations
@@ -32,8 +33,26 @@ CHILD = textwrap.dedent(
             os.kill(os.getpid(), signum)
             time.sleep(0.2)  # the handler runs here, if it is not held back
 
+    def miss_one_sigterm(marker):
+        missed = []
+
+        def handler(signum, frame):
+            if missed:
+                raise SystemExit(128 + signum)
+            missed.append(signum)  # as one that came just before the worker began to wait
+
+        signal.signal(signal.SIGTERM, handler)
+        open(marker, "w").close()
+        time.sleep(60)
+
     try:
-        if case == "shielded":
+        if case == "missed-sigterm":
+            with worker_pool(1) as pool:
+                pool.apply_async(miss_one_sigterm, (sys.argv[3],))
+                while not os.path.exists(sys.argv[3]):
+                    time.sleep(0.01)
+                raise KeyboardInterrupt
+        elif case == "shielded":
             with shielded():
                 send(1)
                 print("the block ran to its end")
@@ -50,12 +69,12 @@ CHILD = textwrap.dedent(
 )
 
 
-def _child(case: str, signum: int) -> subprocess.CompletedProcess[str]:
+def _child(case: str, signum: int, *args: str) -> subprocess.CompletedProcess[str]:
     return subprocess.run(
-        [sys.executable, "-c", CHILD, case, str(int(signum))],
+        [sys.executable, "-c", CHILD, case, str(int(signum)), *args],
         capture_output=True,
         text=True,
-        timeout=60,
+        timeout=30,
     )
 
 
@@ -85,4 +104,12 @@ def test_an_interrupt_while_the_manager_or_a_worker_is_forked_is_raised_and_leav
 def test_a_shielded_block_runs_to_its_end_and_the_signal_is_raised_after_it(signum, raised):
     done = _child("shielded", signum)
     assert done.stdout.splitlines() == ["the block ran to its end", f"raised {raised}", "processes left: 0"]
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
+def test_a_worker_that_missed_its_sigterm_gets_another_until_it_is_gone(tmp_path):
+    """What a SIGTERM that came just before a worker began to wait for the pool's lock did: the
+    worker went on waiting, and ``Pool.terminate()`` waited for it (``common.signals._terminate``)."""
+    done = _child("missed-sigterm", signal.SIGTERM, str(tmp_path / "started"))
+    assert done.stdout.splitlines() == ["raised KeyboardInterrupt", "processes left: 0"], done.stderr
     assert done.returncode == 0 and done.stderr == "", done.stderr
