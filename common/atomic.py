@@ -131,15 +131,16 @@ def require_fresh(out: Path) -> None:
                 f"({name[:20]}... has {len(os.fsencode(name))} bytes, at most {_NAME_MAX})"
             )
     probe = temporary_path(base / (missing[0] if missing else out.name))
-    try:
-        probe.mkdir()
-    except PermissionError as exc:
-        raise PathError(not_writable(base, f"cannot create {out}: folder", exc)) from None
-    except OSError as exc:
-        raise PathError.from_os(
-            exc, base / (missing[0] if missing else out.name), "create directory"
-        ) from None
-    probe.rmdir()
+    with shielded():  # an interrupt between the two would leave the probe behind
+        try:
+            probe.mkdir()
+        except PermissionError as exc:
+            raise PathError(not_writable(base, f"cannot create {out}: folder", exc)) from None
+        except OSError as exc:
+            raise PathError.from_os(
+                exc, base / (missing[0] if missing else out.name), "create directory"
+            ) from None
+        probe.rmdir()
 
 
 def write_atomic(path: Path, data: bytes | str) -> Path:

@@ -5,9 +5,11 @@ from __future__ import annotations
 import errno
 import multiprocessing
 import os
+import signal
 import stat
 import subprocess
 import sys
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -143,6 +145,21 @@ def test_path_problems_are_path_errors_naming_the_path(tmp_path):
         require_fresh(tmp_path)
     with pytest.raises(PathError, match="is a file; a folder is needed"):
         write_atomic(blocker / "x.txt", "x")
+
+
+def test_an_interrupt_while_a_destination_is_probed_leaves_no_probe(tmp_path, monkeypatch):
+    """``bench sweep`` probes its store just before it starts its workers; a Ctrl-C there left the
+    probe folder (``.store.tmp-<pid>-...``) behind."""
+    mkdir = Path.mkdir
+
+    def mkdir_then_interrupt(self, *args, **kwargs):
+        mkdir(self, *args, **kwargs)
+        signal.raise_signal(signal.SIGINT)
+
+    monkeypatch.setattr(Path, "mkdir", mkdir_then_interrupt)
+    with pytest.raises(KeyboardInterrupt):
+        require_fresh(tmp_path / "store" / "probe")
+    assert list(tmp_path.iterdir()) == []
 
 
 def test_a_refused_write_leaves_the_old_file_and_no_temporary(tmp_path, monkeypatch):
