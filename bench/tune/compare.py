@@ -343,7 +343,7 @@ def run_comparison(
 ) -> ComparisonResult:
     """Run (or resume) every controller's tune of ``plan``: the design tunes first (seconds), then
     TD3's (a training per batch); then, once every study holds its budget, the comparison's outputs
-    (:func:`bench.tune.outputs_compare.finish_comparison`)."""
+    (:func:`bench.tune.verdicts.finish_comparison`)."""
     from bench.tune.run import run_tune
     from bench.tune.verdicts import add_cost, finish_comparison
 
