@@ -174,6 +174,14 @@ class Plant:
             raise ConfigError("angle_outputs / angle_states must have one flag per output / state")
         self._probe()
 
+    def __getstate__(self) -> dict[str, Any]:
+        """The fields to pickle, ``params`` as a dict (a mapping proxy does not pickle), so that a plant
+        travels to worker processes; its functions travel by their import path."""
+        return {**self.__dict__, "params": dict(self.params)}
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state, params=MappingProxyType(dict(state["params"])))
+
     def _probe(self) -> None:
         """Refuse parameters with which the dynamics cannot be evaluated at all.
 

@@ -4,6 +4,7 @@ Gymnasium's Pendulum-v1."""
 from __future__ import annotations
 
 import math
+import pickle
 
 import gymnasium as gym
 import numpy as np
@@ -166,6 +167,18 @@ def test_with_params_builds_a_perturbed_copy_and_checks_names():
         plant.with_params(omega=2.0)
     with pytest.raises(ConfigError, match="finite"):
         plant.with_params(wn=float("nan"))
+
+
+@pytest.mark.parametrize("name", PLANTS)
+def test_a_plant_pickles_to_an_equal_plant_that_steps_alike(name):
+    """Worker processes get the plant pickled (a design tune's judge); its params are a mapping proxy."""
+    plant = make_plant(name).with_params(**{k: v * 1.1 for k, v in make_plant(name).params.items()})
+    copy = pickle.loads(pickle.dumps(plant))
+    assert copy == plant and type(copy.params) is type(plant.params)
+    with pytest.raises(TypeError):
+        copy.params["x"] = 1.0  # still read-only
+    x, u = np.asarray(plant.x0) + 0.3, np.asarray(plant.u_high) / 3
+    assert np.array_equal(copy.step(x, u), plant.step(x, u))
 
 
 def test_unknown_plant_lists_valid_names():
