@@ -20,40 +20,49 @@ specification:
 3. tells the trials, with the spec's margins as constraints and ``CE_abs`` as the objective (the
    TD3 tune's, :mod:`bench.tune`), and rewrites ``trials.csv`` and ``best.json`` atomically.
 
-Designs cost milliseconds (MPC: a CasADi solve per sample), so a batch is evaluated here, in this
-process, one point after another; the batches only keep the sampler's information the same as a TD3
-tune's of the same ``--batch``.
+Where the time goes
+-------------------
+A design costs milliseconds (MPC: a CasADi solve per sample) and its episode a fraction of a second,
+so the storage and the sampler would cost as much as the designs if every ask and tell went to the
+storage: each call there is a transaction (the ask, each parameter, each attribute and constraint,
+the tell: 10 to 15 per trial), a file sync on SQLite, and every ask of TPE's constant liar reads
+every running trial back. So a batch is asked, judged and told on a *draft* of the study
+(:func:`bench.tune.study.draft`, in memory, holding the stored trials and the study's sampler) and
+then written to the storage whole, one transaction per trial (``Study.add_trials``). The sampler
+sees the same trials as on the stored study, so it draws the same points. The storage never holds
+a running trial of a design tune: an interrupted batch leaves the study as its last written batch
+left it (nothing to recover), and is asked again by the next run. SQLite's faster settings are not
+used for the file syncs that remain (``journal_mode=WAL`` with ``synchronous=NORMAL``): WAL is a
+lasting property of the database file, needs shared memory (no study on a network file system) and
+keeps recent trials in a side file that a copy of ``study.db`` alone would lose, while
+``synchronous=NORMAL`` without WAL may corrupt the file on a power cut, and the study is what makes
+a tune resumable.
+
+The points of a batch are judged on :data:`~bench.tune.designer.WORKERS` worker processes where the
+machine has the cores (:func:`bench.tune.designer.judging`); each worker rebuilds the family's
+space and designs from plain data, and the evaluations, taken in order, are those of one process.
+The batches keep the sampler's information the same as a TD3 tune's of the same ``--batch``.
 """
 
 from __future__ import annotations
 
 import contextlib
-import math
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from bench.tune.judge import OBJECTIVE, RESULT_METRICS, Evaluation, Judge, finite
-from bench.tune.study import (
-    FORMAT,
-    abandon,
-    completed,
-    held_study,
-    refusal,
-    set_constraints,
-    trial_value,
-    violation,
-)
+from bench.tune.design_outputs import record_trial, write_design_outputs
+from bench.tune.designer import WORKERS, Designer, Judging, available_cores, judging
+from bench.tune.judge import OBJECTIVE, Evaluation, Judge
+from bench.tune.study import FORMAT, completed, held_study, one_constraint, refusal
 from common import stored
-from common.atomic import directory_lock, make_directories, require_fresh, write_atomic, write_json
+from common.atomic import directory_lock, make_directories, require_fresh, write_json
 from common.errors import ConfigError
-from common.signals import shielded
-from controllers.base import Specification
 from controllers.search import SearchSpace
 
 if TYPE_CHECKING:
@@ -61,8 +70,8 @@ if TYPE_CHECKING:
 
     from bench.grid import Loop
 
-TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
-"""A design tune's files in its folder (those of a TD3 tune, :mod:`bench.tune`)."""
+TUNE_FILE = "tune.json"
+"""A design tune's record in its folder (that of a TD3 tune, :mod:`bench.tune`)."""
 
 
 def study_name(controller: str) -> str:
@@ -116,11 +125,14 @@ class DesignPlan:
             "evaluation": self.judge.identity(),
         }
 
+    @property
+    def designer(self) -> Designer:
+        """What designs and judges a point of the space (plain data, as worker processes get it)."""
+        return Designer(self.controller, self.judge, self.K)
+
     def settings(self, point: Mapping[str, Any]) -> Any:
         """The family's settings at ``point`` (its defaults with the point's overrides)."""
-        from controllers.registry import get_controller
-
-        return self.space.settings(get_controller(self.controller).settings(), point)
+        return self.designer.settings(self.space, point)
 
     def design(self, point: Mapping[str, Any]) -> Any:
         """The controller of ``point``, designed on the nominal plant.
@@ -130,19 +142,11 @@ class DesignPlan:
         ConfigError
             Where the family refuses the point (no design).
         """
-        from controllers.registry import make_controller
-
-        return make_controller(
-            self.controller, self.judge.plant, self.settings(point), Specification(K=self.K)
-        )
+        return self.designer.design(self.space, point)
 
     def evaluate(self, point: Mapping[str, Any], loops: Sequence[Loop] | None = None) -> Evaluation:
         """Design and judge ``point`` (a refusal is an infeasible evaluation with its reason)."""
-        try:
-            controller = self.design(point)
-        except ConfigError as exc:
-            return self.judge.refused(str(exc))
-        return self.judge.judge(controller, loops)
+        return self.designer.evaluate(self.space, point, loops)
 
 
 def check_folder(plan: DesignPlan) -> None:
@@ -180,21 +184,47 @@ class DesignResult:
     """Trials completed by this call."""
     seconds: float
     cpu_seconds: float
-    """Process CPU time of this call."""
+    """CPU time of this call: this process's and its worker processes'."""
+    phases: Phases
+    """Where this call's batches spent their wall time."""
 
 
-def run_design_tune(plan: DesignPlan, *, progress: bool = False) -> DesignResult:
+@dataclass(frozen=True)
+class Phases:
+    """Wall time of a design tune's batches by phase, in seconds (the opening of the study, the
+    final outputs and the workers' start are in none of them)."""
+
+    sampling: float
+    """Asking the sampler for the batches' points (TPE, on the draft)."""
+    judging: float
+    """Designing and judging the points (the harness), here or on the workers."""
+    storing: float
+    """Telling the draft, writing the trials to the storage, and ``trials.csv`` and ``best.json``."""
+
+    def __add__(self, other: Phases) -> Phases:
+        return Phases(
+            self.sampling + other.sampling, self.judging + other.judging, self.storing + other.storing
+        )
+
+
+def run_design_tune(plan: DesignPlan, *, progress: bool = False, workers: int | None = None) -> DesignResult:
     """Run (or resume) the design tune of ``plan`` until its study holds ``plan.budget`` completed
-    trials; the study is driven by this call alone (:func:`bench.tune.study.held_study`)."""
+    trials; the study is driven by this call alone (:func:`bench.tune.study.held_study`).
+
+    Each batch is asked, judged and told on a draft of the study (:func:`bench.tune.study.draft`),
+    then written to the storage, one transaction per trial (see the module). ``workers`` processes
+    judge a batch's points (:func:`bench.tune.designer.judging`; ``None``: :func:`default_workers`);
+    the trials are the same with any number of them.
+    """
     from tqdm import tqdm
 
     from bench.tune.study import quiet_optuna
 
     quiet_optuna()
-    start, cpu = time.perf_counter(), time.process_time()
+    start, cpu = time.perf_counter(), _cpu_seconds()
     created = not plan.out.exists()
     make_directories(plan.out)
-    new = 0
+    new, phases = 0, Phases(0.0, 0.0, 0.0)
     with directory_lock(plan.out), contextlib.ExitStack() as held:
         try:
             study, lease = held.enter_context(
@@ -208,9 +238,10 @@ def run_design_tune(plan: DesignPlan, *, progress: bool = False) -> DesignResult
             raise
         if not (plan.out / TUNE_FILE).exists():
             write_json(plan.out / TUNE_FILE, {"identity": plan.identity(), "storage": plan.storage_option})
-        if not study.trials and plan.space.default is not None:
-            study.enqueue_trial(dict(plan.space.default))
+        drafted = _draft(plan, study)
         loops = plan.judge.loops()  # drawn once: every candidate runs the same episodes
+        count = default_workers(plan) if workers is None else workers
+        judge_batch = held.enter_context(judging(plan.designer, plan.space, loops, count))
         done = len(completed(study))
         bar = tqdm(
             total=plan.budget,
@@ -224,28 +255,9 @@ def run_design_tune(plan: DesignPlan, *, progress: bool = False) -> DesignResult
             while (done := len(completed(study))) < plan.budget:
                 size = min(plan.batch, plan.budget - done)
                 lease.require()
-                trials: list[optuna.Trial] = []
-                told: set[int] = set()
-                try:
-                    points = []
-                    for _ in range(size):
-                        trials.append(study.ask())
-                        points.append(plan.space.suggest(trials[-1]))
-                    results = [plan.evaluate(point, loops) for point in points]
-                    lease.require()
-                    for trial, point, result in zip(trials, points, results, strict=True):
-                        _record(trial, plan, point, result)
-                        study.tell(trial, result.value)
-                        told.add(trial.number)
-                        bar.update(1)
-                except BaseException:
-                    if lease.held:
-                        with shielded():
-                            left = [t for t in trials if t.number not in told]
-                            abandon(study, [t.number for t in left], [t.params for t in left])
-                    raise
+                phases += _batch(plan, study, drafted, judge_batch, size, lease.require)
                 new += size
-                write_design_outputs(plan, study)
+                bar.update(size)
         finally:
             bar.close()
         table, best = write_design_outputs(plan, study)
@@ -256,130 +268,74 @@ def run_design_tune(plan: DesignPlan, *, progress: bool = False) -> DesignResult
         best,
         new,
         time.perf_counter() - start,
-        time.process_time() - cpu,
+        _cpu_seconds() - cpu,
+        phases,
     )
 
 
-def _record(trial: optuna.Trial, plan: DesignPlan, point: Mapping[str, Any], result: Evaluation) -> None:
-    trial.set_user_attr("values", _plain(plan.space.values(point)))
-    trial.set_user_attr("metrics", {k: result.metrics[k] for k in (*RESULT_METRICS, "notes")})
-    trial.set_user_attr("margins", result.margins)
-    if result.scenario is not None:
-        trial.set_user_attr("scenario", result.scenario)
-    if result.refused is not None:
-        trial.set_user_attr("refused", result.refused)
-    set_constraints(trial, result.margins)
+def _draft(plan: DesignPlan, study: optuna.Study) -> optuna.Study:
+    """The draft of ``study`` (:func:`bench.tune.study.draft`) with the points to ask first enqueued:
+    the family's default in a new study, or those an earlier version left enqueued in the storage."""
+    from bench.tune.study import draft
+
+    fresh = not study.trials
+    enqueued = _left_waiting(plan, study)
+    if fresh and plan.space.default is not None:
+        enqueued.insert(0, dict(plan.space.default))
+    drafted = draft(study)
+    for point in enqueued:
+        drafted.enqueue_trial(point)
+    return drafted
 
 
-def _plain(value: Any) -> Any:
-    """Settings values as JSON data: a complex pole as its text ``a+bj`` (which ``--set`` reads)."""
-    from common import validate
+def _batch(
+    plan: DesignPlan,
+    study: optuna.Study,
+    drafted: optuna.Study,
+    judge_batch: Judging,
+    size: int,
+    require: Callable[[], None],
+) -> Phases:
+    """Ask ``size`` points on the draft, judge them, tell them there, and write them to ``study``
+    (once ``require`` has checked that the lease is still held) and the tables; the phases' times."""
+    asked = time.perf_counter()
+    trials = [drafted.ask() for _ in range(size)]
+    points = [plan.space.suggest(trial) for trial in trials]
+    judged = time.perf_counter()
+    results = judge_batch(points)
+    told = time.perf_counter()
+    for trial, point, result in zip(trials, points, results, strict=True):
+        record_trial(trial, plan, point, result)
+        drafted.tell(trial, result.value)
+    require()
+    study.add_trials(map(one_constraint, drafted.get_trials(deepcopy=False)[-size:]))
+    write_design_outputs(plan, study)
+    return Phases(judged - asked, told - judged, time.perf_counter() - told)
 
-    if isinstance(value, complex):
-        return validate.pole_text(value)
-    if isinstance(value, Mapping):
-        return {k: _plain(v) for k, v in value.items()}
-    if isinstance(value, list | tuple):
-        return [_plain(v) for v in value]
-    return value
+
+def _cpu_seconds() -> float:
+    """CPU time of this process and of its ended (joined) child processes, in seconds."""
+    import os
+
+    times = os.times()
+    return time.process_time() + times.children_user + times.children_system
 
 
-def overrides_text(controller: str, overrides: Mapping[str, Any]) -> list[str]:
-    """The ``--set <controller>.<field>=value`` words of ``overrides`` (as ``bench run`` reads them)."""
-    words = []
-    for name, value in overrides.items():
-        shown = _plain(value)
-        if isinstance(shown, list):
-            shown = ",".join(f"{v:g}" if isinstance(v, float) else str(v) for v in shown)
-        elif isinstance(shown, float):
-            shown = f"{shown:.12g}"
-        words.append(f"{controller}.{name}={shown}")
-    return words
+def default_workers(plan: DesignPlan) -> int:
+    """Processes that judge a batch: :data:`WORKERS` where the machine has the cores, and the batch
+    more than one point; else 1 (this process)."""
+    return max(1, min(WORKERS, available_cores(), plan.batch))
 
 
-def trials_table(plan: DesignPlan, study: optuna.Study) -> pd.DataFrame:
-    """One row per trial (enqueued ones left out): ``number``, ``state``, each searched parameter's
-    value (off decades and rounding applied), the metrics and ``notes``, ``margin_<name>`` per
-    margin, ``violation``, ``feasible`` and ``refused`` (why the point is no design, else empty); a
-    scenario tune adds ``success_fraction`` and ``episodes_judged``."""
+def _left_waiting(plan: DesignPlan, study: optuna.Study) -> list[dict[str, Any]]:
+    """The points of the trials left enqueued in the storage (by a driver of an earlier version, which
+    enqueued there): each is asked there and failed, and its point is returned, to be asked again on
+    the draft. This version enqueues on the draft only, so that the storage holds finished trials."""
     from optuna.trial import TrialState
 
-    scenario_columns = ["success_fraction", "episodes_judged"] if plan.judge.scenario is not None else []
-    columns = [
-        "number",
-        "state",
-        *plan.space.parameters,
-        *RESULT_METRICS,
-        "notes",
-        *scenario_columns,
-        *(f"margin_{m}" for m in plan.judge.margin_names()),
-        "violation",
-        "feasible",
-        "refused",
-    ]
-    rows = []
-    for t in study.get_trials(deepcopy=False):
-        if t.state == TrialState.WAITING:
-            continue
-        attrs = t.user_attrs
-        row: dict[str, Any] = {"number": t.number, "state": t.state.name}
-        row |= attrs.get("values") or {name: t.params.get(name, math.nan) for name in plan.space.parameters}
-        row |= attrs.get("metrics", {})
-        if "scenario" in attrs:
-            row |= {
-                "success_fraction": attrs["scenario"]["success"],
-                "episodes_judged": attrs["scenario"]["judged"],
-            }
-        margins = attrs.get("margins")
-        if margins is not None:
-            row |= {f"margin_{k}": v for k, v in margins.items()}
-            row |= {"violation": violation(margins), "feasible": violation(margins) == 0}
-        row["refused"] = attrs.get("refused", "")
-        rows.append(row)
-    return pd.DataFrame(rows, columns=columns)
-
-
-def best_record(plan: DesignPlan, study: optuna.Study) -> dict[str, Any] | None:
-    """``best.json``: the best completed trial (least total violation, then least ``CE_abs``), its
-    parameters, settings (``overrides``, and as ``bench run --set`` words), metrics and margins."""
-    done = completed(study)
-    if not done:
-        return None
-    best = min(done, key=lambda t: (violation(t.user_attrs["margins"]), trial_value(t), t.number))
-    attrs = best.user_attrs
-    met = violation(attrs["margins"]) == 0
-    point = {name: best.params[name] for name in plan.space.parameters}
-    overrides = plan.space.overrides(point)
-    default = plan.space.default
-    record: dict[str, Any] = {
-        "controller": plan.controller,
-        "met": met,
-        "spec": plan.judge.spec.text,
-        "objective": f"minimise {OBJECTIVE} among the feasible",
-        "trial": best.number,
-        "candidates": len(done),
-        "feasible": sum(1 for t in done if violation(t.user_attrs["margins"]) == 0),
-        "refused": sum(1 for t in done if "refused" in t.user_attrs),
-        "point": dict(point),
-        "values": attrs["values"],
-        "overrides": _plain(overrides),
-        "set": overrides_text(plan.controller, overrides),
-        "is_default": default is not None and dict(default) == point,
-        "K": plan.K,
-        "metrics": attrs["metrics"],
-        "margins": attrs["margins"],
-        "violation": violation(attrs["margins"]),
-    }
-    if "scenario" in attrs:
-        record |= {"success": attrs["scenario"]["success"], "episodes_judged": attrs["scenario"]["judged"]}
-    return finite(record)
-
-
-def write_design_outputs(plan: DesignPlan, study: optuna.Study) -> tuple[pd.DataFrame, dict[str, Any] | None]:
-    """Write ``trials.csv`` and ``best.json`` (atomically) from the study."""
-    table = trials_table(plan, study)
-    write_atomic(plan.out / TRIALS_FILE, table.to_csv(index=False))
-    best = best_record(plan, study)
-    if best is not None:
-        write_json(plan.out / BEST_FILE, best)
-    return table, best
+    points = []
+    for _ in study.get_trials(deepcopy=False, states=(TrialState.WAITING,)):
+        trial = study.ask()
+        points.append(plan.space.suggest(trial))
+        study.tell(trial, state=TrialState.FAIL)
+    return points

@@ -199,6 +199,43 @@ def abandon(study: optuna.Study, numbers: Sequence[int], params: Sequence[Mappin
             study.enqueue_trial(dict(drawn))
 
 
+def draft(study: optuna.Study) -> optuna.Study:
+    """An in-memory copy of ``study``: its trials (copied), its sampler and direction.
+
+    A design tune asks, tells and records a batch on the draft and then adds the finished trials to
+    ``study`` (``Study.add_trials``: one transaction each), where asking and telling on a stored
+    study costs a transaction per call (the ask, each parameter, each attribute and constraint, the
+    tell: 10 to 15 per trial, each a file sync on SQLite) and a read of every running trial per ask
+    (TPE's constant liar). The sampler sees the same trials either way, so it draws the same points.
+    """
+    import optuna
+
+    copy = optuna.create_study(
+        storage=optuna.storages.InMemoryStorage(), sampler=study.sampler, directions=study.directions
+    )
+    copy.add_trials(study.get_trials(deepcopy=False))
+    return copy
+
+
+def one_constraint(trial: optuna.trial.FrozenTrial) -> optuna.trial.FrozenTrial:
+    """A copy of ``trial`` whose constraints (one system attribute each, as ``Trial.set_constraint``
+    sets them) are one system attribute, the list that Optuna reads as well (``FrozenTrial.constraints``
+    then names them ``"0"``, ``"1"``, ..., in order; a sampler's ``constraints_func`` writes it): one
+    row to store instead of one per margin. The samplers use the values only; the margins' names
+    are in the trial's record."""
+    import copy
+
+    # Optuna's key of a trial's constraints (no public name; pinned by the tests of design tunes)
+    from optuna.study._constrained_optimization import _CONSTRAINTS_KEY
+
+    named = f"{_CONSTRAINTS_KEY}:"
+    stored = copy.copy(trial)
+    stored.system_attrs = {k: v for k, v in trial.system_attrs.items() if not k.startswith(named)} | {
+        _CONSTRAINTS_KEY: list(trial.constraints.values())
+    }
+    return stored
+
+
 def set_constraints(trial: optuna.Trial, margins: Mapping[str, float]) -> None:
     """Give ``trial`` the spec's margins as its Optuna constraints (``Trial.set_constraint``: feasible
     when every value is <= 0), each capped at :data:`MARGIN_CAP`."""
