@@ -17,6 +17,7 @@ limits.
 from __future__ import annotations
 
 import dataclasses
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -99,6 +100,10 @@ def _components(x: np.ndarray, n: int, what: str) -> Components:
 
 
 def _stack(parts: Sequence[Any]) -> np.ndarray:
+    if all(np.ndim(part) == 0 for part in parts):
+        # One sample (a closed loop's step): the same array as stacking, without the broadcast, which
+        # cost most of a step's time.
+        return np.array(parts)
     return np.stack(np.broadcast_arrays(*parts), axis=-1)
 
 
@@ -177,7 +182,8 @@ class Plant:
     def __getstate__(self) -> dict[str, Any]:
         """The fields to pickle, ``params`` as a dict (a mapping proxy does not pickle), so that a plant
         travels to worker processes; its functions travel by their import path."""
-        return {**self.__dict__, "params": dict(self.params)}
+        state = {k: v for k, v in self.__dict__.items() if k != "_limits"}  # a cache, built again
+        return state | {"params": dict(self.params)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
         self.__dict__.update(state, params=MappingProxyType(dict(state["params"])))
@@ -226,9 +232,16 @@ class Plant:
         """Input bounds ``(low, high)`` as arrays of shape (n_u,)."""
         return np.asarray(self.u_low), np.asarray(self.u_high)
 
+    @functools.cached_property
+    def _limits(self) -> tuple[np.ndarray, np.ndarray]:
+        """:attr:`bounds`, built once and read-only (the harness saturates every sample)."""
+        low, high = self.bounds
+        low.flags.writeable, high.flags.writeable = False, False
+        return low, high
+
     def saturate(self, u: np.ndarray) -> np.ndarray:
         """Apply the input bounds with :func:`saturate`; shape (..., n_u) in and out."""
-        return saturate(np.asarray(u, dtype=float), *self.bounds)
+        return saturate(np.asarray(u, dtype=float), *self._limits)
 
     # -- numpy evaluation (batched over leading axes) ----------------------------------------------
     def f(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
@@ -254,6 +267,8 @@ class Plant:
     def error(self, y_ref: np.ndarray, y: np.ndarray) -> np.ndarray:
         """Tracking error ``y_ref - y``, wrapped to the shortest signed angle on angle outputs."""
         e = np.asarray(y_ref, dtype=float) - np.asarray(y, dtype=float)
+        if not any(self.angle_outputs) and e.shape[-1:] == (self.n_y,):
+            return e  # what the wrap below leaves, without computing it (a PID asks every sample)
         return np.where(self.angle_outputs, wrap_angle(e), e)
 
     def _update(
