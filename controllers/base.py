@@ -86,18 +86,22 @@ class Feedforward:
     def __init__(self, plant: Plant) -> None:
         self.plant = plant
         self._angles = np.asarray(plant.angle_states)
-        self._r: np.ndarray | None = None
+        self._wrap = bool(self._angles.any())
+        self._r: list[Any] | None = None
         self._ss: tuple[np.ndarray, np.ndarray] = (np.zeros(plant.n_x), np.zeros(plant.n_u))
 
     def steady_state(self, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """``(x_ss (n_x,), u_ss (n_u,))`` with ``f(x_ss, u_ss) = 0`` and ``g(x_ss) = r``."""
         r = np.asarray(r, dtype=float)
-        if self._r is None or not np.array_equal(r, self._r):
+        # The test of np.array_equal (a NaN equals nothing, -0.0 equals 0.0) on Python floats, several
+        # times faster on a vector this short, and this runs every sample.
+        key = r.tolist()
+        if self._r is None or key != self._r:
             self._ss = equilibrium(self.plant, r)
-            self._r = r.copy()
+            self._r = key
         return self._ss
 
     def state_error(self, x: np.ndarray, x_ss: np.ndarray) -> np.ndarray:
         """``x - x_ss`` with angle components wrapped, shape (n_x,)."""
         dx = np.asarray(x, dtype=float) - x_ss
-        return np.where(self._angles, wrap_angle(dx), dx)
+        return np.where(self._angles, wrap_angle(dx), dx) if self._wrap else dx

@@ -213,7 +213,7 @@ class _Shooting:
             if not stats["success"]:
                 why = f"solver failed ({stats.get('return_status', 'no status')})"
             # Comparisons with NaN are false, so this also rejects a non-finite plan.
-            elif not (np.all(plan >= self._low) and np.all(plan <= self._high)):
+            elif not ((plan >= self._low).all() and (plan <= self._high).all()):
                 why = "solver returned a plan outside the input bounds or not finite"
             else:
                 self._prev, self._lam = out[0], out[3]
@@ -348,7 +348,7 @@ class MPC:
         if x.shape != (self._n_x,):
             raise ValueError(f"x must have shape ({self._n_x},), got {x.shape}")
         x_ss, u_ss = self._ff.steady_state(r)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             # qrqp was seen to report success (and return zeros) on a NaN gradient: do not ask it.
             return self._fallback(x, x_ss, u_ss, "state not finite")
         x_ref = x_ss
