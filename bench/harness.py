@@ -232,11 +232,12 @@ def simulate(
     step_s, status = np.empty(steps), []
     with np.errstate(over="ignore"):  # an overflow to inf is detected below, not warned about
         t = np.arange(steps) * plant.dt
+    times, n_u = t.tolist(), plant.n_u  # a step's Python overhead is most of its time: hoisted here
     controller.reset()
     stop = ""
     for k in range(steps):
         xs[k] = x
-        stop = _state_stop(plant, x, float(t[k]), k, steps, limit)
+        stop = _state_stop(plant, x, times[k], k, steps, limit)
         if stop:
             step_s[k] = math.nan
             if x_meas is not None:
@@ -246,9 +247,9 @@ def simulate(
         if x_meas is not None:
             seen = x_meas[k] = dist.measured(x, k)
         start = time.perf_counter()
-        u_cmd = np.asarray(controller.make_step(float(t[k]), seen, r[k]), dtype=float).reshape(plant.n_u)
+        u_cmd = np.asarray(controller.make_step(times[k], seen, r[k]), dtype=float).reshape(n_u)
         step_s[k] = time.perf_counter() - start
-        if not np.all(np.isfinite(u_cmd)):
+        if not np.isfinite(u_cmd).all():
             stop = (
                 f"controller returned the non-finite command {u_cmd.tolist()} at {_where(t[k], k, steps)}; "
                 f"it was not applied (controller status: {controller.status})"
