@@ -118,12 +118,13 @@ def _evaluate(task: _Task) -> Evaluation:
 def judging(
     designer: Designer, space: SearchSpace, loops: Sequence[Loop] | None, workers: int
 ) -> Iterator[Judging]:
-    """A function that judges a batch of points of ``space``: in this process one after another
-    (``workers`` 1), or on a pool of ``workers`` processes, open for the block, that each rebuild the
-    space and draw the scenario's episodes (``loops``, here) themselves. The pool's workers are forked
-    where the platform can (no start-up imports), else spawned; each point is a task of its own, so
-    that a slow design (a long MPC horizon) does not hold back the others. A designer that cannot be
-    pickled (a plant defined by a lambda) is judged in this process."""
+    """A function that judges a batch of points of ``space`` on the episodes ``loops`` (a scenario's,
+    or ``None``): in this process one after another (``workers`` 1), or on a pool of ``workers``
+    processes, open for the block, each of which rebuilds the space and draws the same episodes itself
+    (:meth:`~bench.tune.judge.Judge.loops`). The pool's workers are forked where the platform can (no
+    start-up imports), else spawned; each point is a task of its own, so that a slow design (a long
+    MPC horizon) does not hold back the others. A designer that cannot be pickled (a plant defined by
+    a lambda) is judged in this process."""
     if workers <= 1 or not _picklable(designer):
         yield lambda points: [designer.evaluate(space, point, loops) for point in points]
         return

@@ -28,15 +28,17 @@ storage: each call there is a transaction (the ask, each parameter, each attribu
 the tell: 10 to 15 per trial), a file sync on SQLite, and every ask of TPE's constant liar reads
 every running trial back. So a batch is asked, judged and told on a *draft* of the study
 (:func:`bench.tune.study.draft`, in memory, holding the stored trials and the study's sampler) and
-then written to the storage whole, one transaction per trial (``Study.add_trials``). The sampler
-sees the same trials as on the stored study, so it draws the same points. The storage never holds
-a running trial of a design tune: an interrupted batch leaves the study as its last written batch
-left it (nothing to recover), and is asked again by the next run. SQLite's faster settings are not
-used for the file syncs that remain (``journal_mode=WAL`` with ``synchronous=NORMAL``): WAL is a
-lasting property of the database file, needs shared memory (no study on a network file system) and
-keeps recent trials in a side file that a copy of ``study.db`` alone would lose, while
-``synchronous=NORMAL`` without WAL may corrupt the file on a power cut, and the study is what makes
-a tune resumable.
+then written to the storage whole, one transaction per trial (``Study.add_trials``), with its record
+in one user attribute (:data:`~bench.tune.design_outputs.RECORD_KEY`) and its constraints in one
+system attribute (:func:`bench.tune.study.one_constraint`), since each attribute is a row and two
+statements. The sampler sees the same trials as on the stored study, so it draws the same points.
+The storage never holds a running trial of a design tune: an interrupted batch leaves the study as
+its last written batch left it (nothing to recover), and the next run asks its batch anew. SQLite's
+faster settings are not used for the file syncs that remain (``journal_mode=WAL`` with
+``synchronous=NORMAL``): WAL is a lasting property of the database file, needs shared memory (no
+study on a network file system) and keeps recent trials in a side file that a copy of ``study.db``
+alone would lose, while ``synchronous=NORMAL`` without WAL may corrupt the file on a power cut, and
+the study is what makes a tune resumable.
 
 The points of a batch are judged on :data:`~bench.tune.designer.WORKERS` worker processes where the
 machine has the cores (:func:`bench.tune.designer.judging`); each worker rebuilds the family's
