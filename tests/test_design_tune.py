@@ -57,10 +57,10 @@ def test_a_tune_on_two_workers_gives_the_trials_of_one_process(sequential, tmp_p
 
 def test_the_first_trial_is_the_default_design_and_every_point_is_judged_as_alone(sequential):
     plan, result = sequential
-    first = result.trials.iloc[0]
-    assert plan.space.default is not None and first["rate"] == plan.space.default["rate"]
-    for _, row in result.trials.iterrows():  # what one evaluation of the point gives, outside any tune
-        evaluation = plan.evaluate({"rate": row["rate"]})
+    trials = _stored_study(plan).get_trials(deepcopy=False)
+    assert plan.space.default is not None and trials[0].params == dict(plan.space.default)
+    for t, (_, row) in zip(trials, result.trials.iterrows(), strict=True):
+        evaluation = plan.evaluate(t.params)  # what one evaluation of the point gives, outside any tune
         assert row["CE_abs"] == pytest.approx(evaluation.metrics["CE_abs"], rel=0, abs=0, nan_ok=True)
         assert row["feasible"] == (sum(max(m, 0) for m in evaluation.margins.values()) == 0)
 
