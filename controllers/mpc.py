@@ -226,7 +226,7 @@ class _Shooting:
             if not stats["success"]:
                 why = f"solver failed ({stats.get('return_status', 'no status')})"
             # Comparisons with NaN are false, so this also rejects a non-finite plan.
-            elif not (np.all(plan >= self._low) and np.all(plan <= self._high)):
+            elif not ((plan >= self._low).all() and (plan <= self._high).all()):
                 why = "solver returned a plan outside the input bounds or not finite"
             else:
                 self._prev, self._lam = out[0], out[3]
@@ -368,7 +368,7 @@ class MPC:
         """The first planned input, shape (n_u,), from state ``x`` (n_x,) toward the steady state
         ``(x_ss (n_x,), u_ss (n_u,))``; with ``d`` (n_u,), the input disturbance the problem was built
         for (:func:`build` with ``disturbance=True``), predicted as ``x_next(x, u + d)``."""
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             # qrqp was seen to report success (and return zeros) on a NaN gradient: do not ask it.
             return self._fallback(x, x_ss, u_ss, "state not finite")
         x_ref = x_ss

@@ -353,9 +353,8 @@ def run_comparison(
         write_json(plan.out / COMPARISON_FILE, plan.record())
     designs = []
     for design in plan.designs:
-        cpu = time.process_time()
         result = run_design_tune(design, progress=progress)
-        add_cost(design.out, result.new, result.seconds, time.process_time() - cpu)
+        add_cost(design.out, result.new, result.seconds, result.cpu_seconds)  # the workers included
         designs.append(result)
     td3 = None
     if plan.td3 is not None:
