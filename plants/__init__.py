@@ -17,6 +17,7 @@ from plants.base import (
     saturate,
     wrap_angle,
 )
+from plants.ranges import ParameterRange
 from plants.registry import ENTRY_POINT_GROUP, list_plants, make_plant, register_plant, unregister_plant
 
 __all__ = [
@@ -24,6 +25,7 @@ __all__ = [
     "INTEGRATORS",
     "ConfigError",
     "Linearisation",
+    "ParameterRange",
     "Plant",
     "SymbolicModel",
     "equilibrium",

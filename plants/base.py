@@ -28,6 +28,7 @@ import numpy as np
 from common import validate
 from common.errors import ConfigError
 from plants.ops import NUMPY, Ops, casadi_ops
+from plants.ranges import ParameterRange
 
 __all__ = ["INTEGRATORS", "ConfigError", "Plant", "SymbolicModel", "euler", "rk4", "saturate", "wrap_angle"]
 
@@ -153,6 +154,10 @@ class Plant:
     """Per state: True where the state is an angle. Empty: none are."""
     description: str = ""
     """One line for ``bench list``."""
+    ranges: Mapping[str, ParameterRange] = field(default_factory=dict)
+    """Valid range of each named parameter where the plant's physics has one
+    (:class:`~plants.ranges.ParameterRange`); a parameter not named has none. Not enforced here: a
+    scenario that draws a truth outside it is refused (:func:`scenarios.episodes.draw_episodes`)."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -173,6 +178,12 @@ class Plant:
             raise ConfigError(f"unknown integrator {self.integrator!r}; valid: {', '.join(INTEGRATORS)}")
         params = {k: validate.number(v, f"parameter {k} of {self.name!r}") for k, v in self.params.items()}
         set_(self, "params", MappingProxyType(params))
+        unknown = sorted(set(self.ranges) - set(params))
+        if unknown:
+            raise ConfigError(
+                f"ranges of {self.name!r} name no parameter: {unknown}; parameters: {list(params)}"
+            )
+        set_(self, "ranges", MappingProxyType(dict(self.ranges)))
         set_(self, "angle_outputs", tuple(bool(a) for a in self.angle_outputs) or (False,) * n_y)
         set_(self, "angle_states", tuple(bool(a) for a in self.angle_states) or (False,) * n_x)
         if len(self.angle_outputs) != n_y or len(self.angle_states) != n_x:
@@ -183,10 +194,11 @@ class Plant:
         """The fields to pickle, ``params`` as a dict (a mapping proxy does not pickle), so that a plant
         travels to worker processes; its functions travel by their import path."""
         state = {k: v for k, v in self.__dict__.items() if k != "_limits"}  # a cache, built again
-        return state | {"params": dict(self.params)}
+        return state | {"params": dict(self.params), "ranges": dict(self.ranges)}
 
     def __setstate__(self, state: dict[str, Any]) -> None:
-        self.__dict__.update(state, params=MappingProxyType(dict(state["params"])))
+        ranges = MappingProxyType(dict(state["ranges"]))
+        self.__dict__.update(state, params=MappingProxyType(dict(state["params"])), ranges=ranges)
 
     def _probe(self) -> None:
         """Refuse parameters with which the dynamics cannot be evaluated at all.

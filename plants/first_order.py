@@ -7,6 +7,7 @@ from typing import Any
 
 from plants.base import Components, Plant
 from plants.ops import Ops
+from plants.ranges import positive
 
 
 def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
@@ -17,6 +18,13 @@ def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Seque
 def output(x: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
     """``y = x``."""
     return [x[0]]
+
+
+RANGES = {
+    "a": positive("decay rate (1/s): the time constant 1/a; a <= 0 is unstable or an integrator"),
+    "b": positive("input gain: b <= 0 removes or reverses the input's effect"),
+}
+"""Where eq. (6)'s physics holds: a stable first-order lag driven in the sense of its input."""
 
 
 def make() -> Plant:
@@ -33,5 +41,6 @@ def make() -> Plant:
         x0=(1.0,),
         y_ref=(0.0,),
         params={"a": 2.0, "b": 3.0},
+        ranges=RANGES,
         description="x' = -2x + 3u, y = x (paper eq. 6)",
     )

@@ -14,6 +14,7 @@ from typing import Any
 
 from plants.base import Components, Plant
 from plants.ops import Ops
+from plants.ranges import positive
 
 
 def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
@@ -33,6 +34,15 @@ def output(x: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
     return [x[0]]
 
 
+RANGES = {
+    "g": positive("gravity (m/s^2)"),
+    "m": positive("mass (kg)"),
+    "l": positive("length (m)"),
+    "max_speed": positive("velocity clip (rad/s): max_speed <= 0 holds the pendulum still"),
+}
+"""Where Pendulum-v1's physics holds."""
+
+
 def make() -> Plant:
     """Pendulum-v1 (g = 10, m = 1, l = 1, |u| <= 2), tested from 0 (upright) to pi (hanging)."""
     return Plant(
@@ -47,6 +57,7 @@ def make() -> Plant:
         x0=(0.0, 0.0),
         y_ref=(math.pi,),
         params={"g": 10.0, "m": 1.0, "l": 1.0, "max_speed": 8.0},
+        ranges=RANGES,
         update_rule=update,
         angle_outputs=(True,),
         angle_states=(True, False),

@@ -10,6 +10,7 @@ from typing import Any
 
 from plants.base import Components, Plant
 from plants.ops import Ops
+from plants.ranges import nonnegative, positive
 
 
 def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
@@ -21,6 +22,13 @@ def rhs(x: Components, u: Components, p: Mapping[str, float], ops: Ops) -> Seque
 def output(x: Components, p: Mapping[str, float], ops: Ops) -> Sequence[Any]:
     """``y = x1``."""
     return [x[0]]
+
+
+RANGES = {
+    "wn": positive("natural frequency (rad/s)"),
+    "zeta": nonnegative("damping ratio: zeta < 0 is negative damping, an oscillation that grows"),
+}
+"""Where eqs. (9)-(10) describe a damped (or undamped) oscillator."""
 
 
 def make() -> Plant:
@@ -37,5 +45,6 @@ def make() -> Plant:
         x0=(1.0, 0.0),
         y_ref=(0.0,),
         params={"wn": 1.0, "zeta": 0.5},
+        ranges=RANGES,
         description="wn^2/(s^2 + 2 zeta wn s + wn^2), wn=1, zeta=0.5 (paper eqs. 9-10)",
     )
