@@ -9,8 +9,12 @@ the truths, narrowing one parameter's spread does not change another's draw, eve
 the same :class:`Episode`, and a rerun is bit-identical.
 
 What needs the plant is checked here, before anything is drawn (parameter names, vector lengths) or
-on the first episode that shows it (a drawn truth the :class:`~plants.Plant` refuses, a reference no
-steady input inside the bounds can hold); the error names the scenario's file and key.
+on the first episode that shows it (a drawn truth outside the plant's valid range of a parameter,
+:attr:`plants.Plant.ranges`, unless the scenario's ``sign_may_change`` allows it; a truth the
+:class:`~plants.Plant` refuses; a reference no steady input inside the bounds can hold); the error
+names the scenario's file and key, the episode and the drawn value. Every command that draws
+episodes (``bench run``, ``bench robust``, ``bench train --scenario``, ``bench tune --scenario``)
+draws them here, so each gets the same checks.
 """
 
 from __future__ import annotations
@@ -27,9 +31,11 @@ from common.errors import ConfigError
 from common.limits import MAX_SEED, MAX_STEPS
 from plants import Plant, equilibrium
 from scenarios.disturbances import Disturbances
+from scenarios.loads import DrawnLoad, check_load, draw_load
+from scenarios.parsing import broadcast
 
 if TYPE_CHECKING:
-    from scenarios.model import Box, LoadDisturbance, ParameterChange, Scenario
+    from scenarios.model import Box, ParameterChange, Scenario
 
 __all__ = [
     "COMPONENTS",
@@ -44,14 +50,13 @@ COMPONENTS = ("truth", "initial", "reference", "noise", "load", "process")
 """The parts of an episode with their own generator, in the order they are spawned."""
 EVALUATION = 0
 """The stream of evaluation episodes (``bench run``, ``bench robust``): ``SeedSequence([s, i])``."""
+ALL_PARAMETERS_KEY = '"*"'
+"""The ``[truth]`` entry for every parameter as a key of the file (quoted: ``truth."*"``)."""
 TRAINING = 1
 """The stream of training episodes (``bench train --scenario``): episode ``e`` of an agent of seed
 ``s`` draws from ``SeedSequence([s, e, 1])``. SeedSequence mixes a missing entropy word as 0, so
 ``[s, i]`` is ``[s, i, 0]``: the two streams differ in their entropy for every seed and index, and a
 training episode never repeats an evaluation episode."""
-_TIME_TOLERANCE = 1e-9
-"""Fraction of a sample by which ``k dt`` may fall short of a load's time and still count as
-``t >= time`` (``29 * 0.01`` is ``0.28999999999999998``: without it the step would come a sample late)."""
 
 
 @dataclass(frozen=True)
@@ -71,16 +76,21 @@ class Episode:
     """Output reference, shape (n_y,)."""
     disturbances: Disturbances
     """Measurement noise, load and process noise (all fields None when the scenario has none)."""
+    load: DrawnLoad | None = None
+    """The step, impulse, ramp or sequence load the episode drew (times and sizes); None without a
+    load or for white noise (whose draws are :attr:`Disturbances.load` itself)."""
 
     def describe(self) -> dict[str, Any]:
-        """JSON-serialisable record: episode, seed, the truth's params, x0 and reference."""
-        return {
+        """JSON-serialisable record: episode, seed, the truth's params, x0 and reference, and the
+        drawn load (:meth:`DrawnLoad.describe`) where the episode has one."""
+        out = {
             "episode": self.index,
             "seed": self.seed,
             "params": dict(self.truth.params),
             "x0": self.x0.tolist(),
             "reference": self.reference.tolist(),
         }
+        return out | ({} if self.load is None else {"load": self.load.describe()})
 
 
 def episode_generators(seed: int, index: int, stream: int = EVALUATION) -> dict[str, np.random.Generator]:
@@ -224,18 +234,13 @@ class _Drawer:
         if plan.process is not None:
             vectors.append((plan.process.std, f"{self.keys['process']}.std", plant.state_names))
         if plan.load is not None:
-            vectors.append((plan.load.size, f"{self.keys['load']}.size", plant.input_names))
+            check_load(plan.load, self.keys["load"], plant)
         for values, key, names in vectors:
             if values is not None:
                 self._broadcast(values, key, names)
 
     def _broadcast(self, values: tuple[float, ...], key: str, names: tuple[str, ...]) -> np.ndarray:
-        if len(values) not in (1, len(names)):
-            raise ConfigError(
-                f"{key} has {len(values)} entries; plant {self.nominal.name!r} has {len(names)} "
-                f"({', '.join(names)}): give one value for all or one per component"
-            )
-        return np.broadcast_to(np.asarray(values, dtype=float), (len(names),)).copy()
+        return broadcast(values, key, names, self.nominal.name)
 
     # -- one episode ------------------------------------------------------------------------------
     def episode(self, index: int) -> Episode:
@@ -248,7 +253,8 @@ class _Drawer:
         )
         if plan.reference is not None:
             self._check_reference(reference, index)
-        fields = {**self._noise(rng["noise"]), "load": self._load(rng["load"])}
+        load, drawn_load = draw_load(plan.load, plant, self.steps, rng["load"])
+        fields = {**self._noise(rng["noise"]), "load": load}
         if plan.process is not None and plan.process.drawn:
             std = self._broadcast(plan.process.std, "", plant.state_names)
             fields["process"] = std * rng["process"].standard_normal((self.steps, plant.n_x))
@@ -257,7 +263,9 @@ class _Drawer:
             disturbances.check(plant, self.steps)
         except ValueError as exc:  # sizes that overflow float64 when scaled
             raise ConfigError(f"{self.where}: episode {index}: disturbances not finite ({exc})") from None
-        return Episode(index, self.seed, truth, _read_only(x0), _read_only(reference), disturbances)
+        return Episode(
+            index, self.seed, truth, _read_only(x0), _read_only(reference), disturbances, drawn_load
+        )
 
     def _truth(self, rng: np.random.Generator, index: int) -> Plant:
         params = self.nominal.params
@@ -267,6 +275,7 @@ class _Drawer:
             name: change.apply(params[name], float(u[position[name]]), float(z[position[name]]))
             for name, change in self.changes.items()
         }
+        self._check_ranges(values, index)
         values.update(self.overrides)
         if not values:
             return self.nominal
@@ -274,6 +283,27 @@ class _Drawer:
             return self.nominal.with_params(**values)
         except ConfigError as exc:
             raise ConfigError(self._bad_truth(values, index, exc)) from None
+
+    def _check_ranges(self, values: Mapping[str, float], index: int) -> None:
+        """Refuse a truth the scenario sets outside the plant's valid range of a parameter
+        (:attr:`plants.Plant.ranges`), unless its entry says ``sign_may_change``. Values fixed by
+        the caller (``truth_overrides``: ``--vary``, ``--truth``) are the caller's own and not checked."""
+        ranges, nominal = self.nominal.ranges, self.nominal.params
+        for name, value in values.items():
+            valid, change = ranges.get(name), self.changes[name]
+            if valid is None or change.sign_may_change or name in self.overrides:
+                continue
+            try:
+                valid.check(value, name)
+            except ConfigError as exc:
+                entry = f"{self.keys['truth']}.{name if name in self.plan.truth else ALL_PARAMETERS_KEY}"
+                what, fix = ("draws", "narrow the spread in") if change.drawn else ("sets", "change")
+                raise ConfigError(
+                    f"{self.where}: episode {index} (seed {self.seed}) {what} the truth's {name} = "
+                    f"{value:.6g} (nominal {nominal[name]:.6g}), outside the valid range of plant "
+                    f"{self.nominal.name!r} ({exc}; {name}: {valid.meaning}): {fix} {entry}, or set "
+                    f"sign_may_change = true in {entry} if the sign may change"
+                ) from None
 
     def _bad_truth(self, values: Mapping[str, float], index: int, exc: ConfigError) -> str:
         nominal = self.nominal.params
@@ -343,24 +373,3 @@ class _Drawer:
         std = self._broadcast(noise.std, "", self.nominal.state_names)
         z = rng.standard_normal((self.steps, self.nominal.n_x))
         return {"noise_z": z, "noise_rel" if noise.relative else "noise_abs": std}
-
-    def _load(self, rng: np.random.Generator) -> np.ndarray | None:
-        load: LoadDisturbance | None = self.plan.load
-        if load is None or not any(load.size):
-            return None
-        plant = self.nominal
-        size = self._broadcast(load.size, "", plant.input_names)
-        if load.relative:
-            low, high = plant.bounds
-            size = size * np.maximum(np.abs(low), np.abs(high))
-        if load.kind == "white":
-            return size * rng.standard_normal((self.steps, plant.n_u))
-        t = np.arange(self.steps) * plant.dt
-        acting = t >= load.time - _TIME_TOLERANCE * plant.dt
-        if load.kind == "step":
-            return np.where(acting[:, None], size, 0.0)
-        out = np.zeros((self.steps, plant.n_u))
-        if np.any(acting):
-            with np.errstate(over="ignore"):
-                out[int(np.argmax(acting))] = size / plant.dt
-        return out

@@ -6,20 +6,22 @@ A scenario is a set of optional parts, each off when its section is absent:
 - ``[truth]``: parameter changes of the simulated plant, fixed or drawn per episode;
 - ``[initial]`` and ``[reference]``: boxes the initial state and the output reference are drawn from;
 - ``[noise]``: Gaussian measurement noise on the state the controller is given;
-- ``[load]``: an input disturbance after the saturation (a step, an impulse or white noise);
+- ``[load]``: an input disturbance after the saturation (a step, an impulse, a ramp, a sequence of
+  steps or white noise; sizes and times fixed or drawn per episode: :mod:`scenarios.loads`);
 - ``[process]``: Gaussian noise added to the state after each update;
 - ``[plants.<plant>]``: any of these sections (and ``min_step``), replacing the scenario's own for
   that plant (the pendulum's references, for instance, lie around pi, not 0).
 
 This module is the data model and its parser (:func:`parse_scenario`, from TOML's or
-:meth:`Scenario.to_dict`'s mapping); the episodes a scenario draws are :mod:`scenarios.episodes`.
-Both sit below ``controllers`` (they import only ``plants`` and ``common``), so that evaluation
-(``bench``) and training under a scenario (``controllers.td3``) share one definition. The library of
-named scenarios and user files is :mod:`bench.scenario` (:func:`~bench.scenario.load_scenario`).
-Every number goes through :mod:`common.validate`; a bad file raises
-:class:`~common.errors.ConfigError` naming the file, the key and what is valid. What can only be
-checked against a plant (parameter names, vector lengths, references the input bound can hold) is
-checked when episodes are drawn (:func:`scenarios.episodes.draw_episodes`).
+:meth:`Scenario.to_dict`'s mapping; the load's, with its draws, is :mod:`scenarios.loads`); the
+episodes a scenario draws are :mod:`scenarios.episodes`. All sit below ``controllers`` (they import
+only ``plants`` and ``common``), so that evaluation (``bench``) and training under a scenario
+(``controllers.td3``) share one definition. The library of named scenarios and user files is
+:mod:`bench.scenario` (:func:`~bench.scenario.load_scenario`). Every number goes through
+:mod:`common.validate`; a bad file raises :class:`~common.errors.ConfigError` naming the file, the
+key and what is valid. What can only be checked against a plant (parameter names, vector lengths,
+references the input bound can hold, truths inside the plant's valid ranges) is checked when
+episodes are drawn (:func:`scenarios.episodes.draw_episodes`).
 
 A file, with every key (all optional)::
 
@@ -30,6 +32,7 @@ A file, with every key (all optional)::
     "*" = { distribution = "uniform", spread = 0.3 }   # every parameter: nominal * (1 + U(-0.3, 0.3))
     b = { factor = 0.7 }                               # fixed: nominal * 0.7 ({ value = 2.1 }: absolute)
     zeta = { distribution = "normal", spread = 0.1, relative = false }   # nominal + N(0, 0.1^2)
+    a = { distribution = "uniform", spread = 1.5, sign_may_change = true }   # may leave a > 0
     [initial]
     center = 0.0                 # scalar or one per state; default: the plant's x0
     spread = 0.5                 # uniform in center +- spread, scalar or per state; default 0
@@ -39,10 +42,15 @@ A file, with every key (all optional)::
     std = 0.01                   # scalar or per state, each in [0, 1e6]
     relative = false             # true: std as a fraction of |x| (the true state)
     [load]
-    kind = "step"                # step | impulse | white
+    kind = "step"                # step | impulse | ramp | sequence | white
     size = 0.3                   # step height, impulse area (input units x s), white std; per input
     relative = true              # size as a fraction of max(|u_low|, |u_high|)
-    time = 5.0                   # s, for step and impulse
+    time = 5.0                   # s, for step, impulse and ramp
+    # drawn: size = { distribution = "uniform", center = 0.0, spread = 0.3, sign = "fixed" }
+    #        time = { distribution = "uniform", center = 0.5, spread = 0.1667 }
+    # time_unit = "horizon"      # times (and a ramp's duration) as fractions of steps * dt
+    # duration = 2.0             # a ramp's rise time from 0 to size
+    # [[load.sequence]]          # kind = "sequence": a sum of steps, each { size, time }
     [process]
     std = 0.001                  # scalar or per state
     [plants.pendulum]
@@ -61,9 +69,14 @@ from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_DISTURBANCE
 from plants import list_plants
+from scenarios import parsing
+from scenarios.loads import LOAD_KINDS, LoadDisturbance, parse_load
+from scenarios.parsing import DISTRIBUTIONS
 
 __all__ = [
     "DEFAULT_MIN_STEP",
+    "DISTRIBUTIONS",
+    "LOAD_KINDS",
     "Box",
     "LoadDisturbance",
     "MeasurementNoise",
@@ -77,10 +90,6 @@ __all__ = [
 DEFAULT_MIN_STEP = 0.05
 """Smallest step ``|y_r - y0|`` (output units) whose step metrics are computed, unless a scenario
 says otherwise: below it rise time and overshoot measure noise, not a response."""
-DISTRIBUTIONS = ("fixed", "uniform", "normal")
-"""How a truth parameter is set: fixed, or drawn per episode."""
-LOAD_KINDS = ("step", "impulse", "white")
-"""Shapes of the load disturbance."""
 ALL_PARAMETERS = "*"
 """The ``[truth]`` key that applies to every parameter of the plant (a named entry overrides it)."""
 SECTIONS = ("truth", "initial", "reference", "noise", "load", "process")
@@ -104,6 +113,10 @@ class ParameterChange:
     """For ``fixed``: the truth is ``p * factor`` (None when ``value`` is given)."""
     value: float | None = None
     """For ``fixed``: the truth is this value, whatever ``p`` (None when ``factor`` is given)."""
+    sign_may_change: bool = False
+    """Whether the truth may leave the plant's valid range of the parameter
+    (:attr:`plants.Plant.ranges`: for the shipped plants, its sign); else an episode whose truth
+    leaves it is refused (:func:`scenarios.episodes.draw_episodes`)."""
 
     @property
     def drawn(self) -> bool:
@@ -122,9 +135,13 @@ class ParameterChange:
 
     def to_dict(self) -> dict[str, Any]:
         """The file's form of this change (JSON-serialisable)."""
+        out: dict[str, Any]
         if self.distribution == "fixed":
-            return {"factor": self.factor} if self.value is None else {"value": self.value}
-        return {"distribution": self.distribution, "spread": self.spread, "relative": self.relative}
+            out = {"factor": self.factor} if self.value is None else {"value": self.value}
+        else:
+            out = {"distribution": self.distribution, "spread": self.spread, "relative": self.relative}
+        # Only where given: the form (and the identity) of a scenario without it is unchanged.
+        return out | ({"sign_may_change": True} if self.sign_may_change else {})
 
 
 @dataclass(frozen=True)
@@ -155,29 +172,6 @@ class MeasurementNoise:
     def drawn(self) -> bool:
         """Whether any state is noisy."""
         return any(s > 0 for s in self.std)
-
-
-@dataclass(frozen=True)
-class LoadDisturbance:
-    """An input disturbance added to the applied (saturated) input."""
-
-    kind: str
-    """``step`` (``size`` from ``time`` on), ``impulse`` (``size / dt`` on the one sample at
-    ``time``, so that its area is ``size``) or ``white`` (``size`` times a standard normal per
-    sample)."""
-    size: tuple[float, ...]
-    """Step height, impulse area (input units x s) or white-noise std, per input (one entry:
-    broadcast); a white std is >= 0."""
-    relative: bool = True
-    """Whether ``size`` is a fraction of ``max(|u_low|, |u_high|)`` of each input."""
-    time: float = 0.0
-    """Seconds from the start at which a step or impulse acts (first sample with ``t >= time``);
-    0 for white noise. A time past the episode's end leaves the load at zero."""
-
-    @property
-    def drawn(self) -> bool:
-        """Whether the load differs from episode to episode (white noise)."""
-        return self.kind == "white" and any(s > 0 for s in self.size)
 
 
 @dataclass(frozen=True)
@@ -295,6 +289,8 @@ def _part_dict(part: Any) -> Any:
         return part
     if isinstance(part, Mapping):
         return {name: change.to_dict() for name, change in part.items()}
+    if isinstance(part, LoadDisturbance):
+        return part.to_dict()
     return {k: list(v) if isinstance(v, tuple) else v for k, v in dataclasses.asdict(part).items()}
 
 
@@ -319,13 +315,13 @@ _OVERRIDE_KEYS = (*SECTIONS, "min_step")
 
 
 def _scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenario:
-    data = _table(data, "the top level", _TOP_KEYS)
+    data = parsing.table(data, "the top level", _TOP_KEYS)
     name = validate.text(data.get("name", default_name), "name")
     # "" is to_dict()'s form of a file without one: every key of a file is optional.
     raw = data.get("description", "")
     description = "" if raw == "" else validate.text(raw, "description")
     parts = _sections(data, "")
-    plants = _table(data.get("plants", {}), "plants", None)
+    plants = parsing.table(data.get("plants", {}), "plants", None)
     overrides = {plant: _override(table, plant) for plant, table in plants.items()}
     return Scenario(
         name=name, description=description, plants=MappingProxyType(overrides), source=source, **parts
@@ -334,13 +330,13 @@ def _scenario(data: Mapping[str, Any], source: str, default_name: str) -> Scenar
 
 def _sections(data: Mapping[str, Any], prefix: str) -> dict[str, Any]:
     """The parsed sections present in ``data`` (keys as the Scenario fields)."""
-    parsers = {"truth": _truth, "initial": _box, "reference": _box, "noise": _noise, "load": _load}
+    parsers = {"truth": _truth, "initial": _box, "reference": _box, "noise": _noise, "load": parse_load}
     parts: dict[str, Any] = {
         name: parse(data[name], prefix + name) for name, parse in parsers.items() if name in data
     }
     if "process" in data:
-        table = _table(data["process"], prefix + "process", ("std",), required=("std",))
-        std = _vector(table["std"], f"{prefix}process.std", low=0, high=MAX_DISTURBANCE)
+        table = parsing.table(data["process"], prefix + "process", ("std",), required=("std",))
+        std = parsing.vector(table["std"], f"{prefix}process.std", low=0, high=MAX_DISTURBANCE)
         parts["process"] = ProcessNoise(std=std)
     if "min_step" in data:
         parts["min_step"] = validate.number(data["min_step"], prefix + "min_step", low=0, unit="output units")
@@ -351,42 +347,17 @@ def _override(table: Any, plant: str) -> PlantOverride:
     prefix = f"plants.{plant}"
     if plant not in list_plants():
         raise ConfigError(f"[{prefix}] names no plant; valid plants: {', '.join(list_plants())}")
-    table = _table(table, prefix, _OVERRIDE_KEYS)
+    table = parsing.table(table, prefix, _OVERRIDE_KEYS)
     parts = _sections(table, prefix + ".")
     return PlantOverride(given=frozenset(parts), **parts)
 
 
-def _table(
-    value: Any, key: str, valid: tuple[str, ...] | None, required: tuple[str, ...] = ()
-) -> dict[str, Any]:
-    """``value`` as a table whose keys are all in ``valid`` (None: any), with every ``required`` key."""
-    if not isinstance(value, Mapping):
-        raise ConfigError(f"{key} must be a table (a [section] or {{ key = value }}), got {value!r}")
-    table = {k: v for k, v in value.items() if v is not None}
-    if valid is not None:
-        unknown = [k for k in table if k not in valid]
-        if unknown:
-            listing = ", ".join(map(repr, unknown))
-            raise ConfigError(f"unknown key(s) {listing} in {key}; valid: {', '.join(valid)}")
-    missing = [k for k in required if k not in table]
-    if missing:
-        raise ConfigError(f"{key} needs {', '.join(missing)}")
-    return table
-
-
-def _vector(value: Any, key: str, low: float | None = None, high: float | None = None) -> tuple[float, ...]:
-    """A scalar (kept as one entry, broadcast later) or a list of numbers, each in ``[low, high]``."""
-    if isinstance(value, list | tuple):
-        return validate.numbers(value, key, low=low, high=high)
-    return (validate.number(value, key, low=low, high=high),)
-
-
 def _truth(value: Any, key: str) -> Mapping[str, ParameterChange]:
-    table = _table(value, key, None)
+    table = parsing.table(value, key, None)
     return MappingProxyType({name: _change(entry, f"{key}.{name}") for name, entry in table.items()})
 
 
-_CHANGE_KEYS = ("distribution", "spread", "relative", "factor", "value")
+_CHANGE_KEYS = ("distribution", "spread", "relative", "factor", "value", "sign_may_change")
 
 
 def _change(value: Any, key: str) -> ParameterChange:
@@ -395,7 +366,13 @@ def _change(value: Any, key: str) -> ParameterChange:
             f"{key} must be a table such as {{ factor = 0.7 }}, {{ value = 2.1 }} or "
             f'{{ distribution = "uniform", spread = 0.3 }}, got {value!r}'
         )
-    table = _table(value, key, _CHANGE_KEYS)
+    table = parsing.table(value, key, _CHANGE_KEYS)
+    may_change = validate.boolean(table.pop("sign_may_change", False), f"{key}.sign_may_change")
+    change = _fixed_or_drawn(table, key)
+    return dataclasses.replace(change, sign_may_change=may_change) if may_change else change
+
+
+def _fixed_or_drawn(table: dict[str, Any], key: str) -> ParameterChange:
     fixed = [k for k in ("factor", "value") if k in table]
     default = "fixed" if fixed else None
     if "distribution" not in table and default is None:
@@ -424,27 +401,14 @@ def _change(value: Any, key: str) -> ParameterChange:
 
 
 def _box(value: Any, key: str) -> Box:
-    table = _table(value, key, ("center", "spread"))
-    center = _vector(table["center"], f"{key}.center") if "center" in table else None
-    spread = _vector(table.get("spread", 0.0), f"{key}.spread", low=0)
+    table = parsing.table(value, key, ("center", "spread"))
+    center = parsing.vector(table["center"], f"{key}.center") if "center" in table else None
+    spread = parsing.vector(table.get("spread", 0.0), f"{key}.spread", low=0)
     return Box(center=center, spread=spread)
 
 
 def _noise(value: Any, key: str) -> MeasurementNoise:
-    table = _table(value, key, ("std", "relative"), required=("std",))
-    std = _vector(table["std"], f"{key}.std", low=0, high=MAX_DISTURBANCE)
+    table = parsing.table(value, key, ("std", "relative"), required=("std",))
+    std = parsing.vector(table["std"], f"{key}.std", low=0, high=MAX_DISTURBANCE)
     relative = validate.boolean(table.get("relative", False), f"{key}.relative")
     return MeasurementNoise(std=std, relative=relative)
-
-
-def _load(value: Any, key: str) -> LoadDisturbance:
-    table = _table(value, key, ("kind", "size", "relative", "time"), required=("kind", "size"))
-    kind = validate.choice(table["kind"], f"{key}.kind", LOAD_KINDS)
-    size = _vector(
-        table["size"], f"{key}.size", low=0 if kind == "white" else -MAX_DISTURBANCE, high=MAX_DISTURBANCE
-    )
-    relative = validate.boolean(table.get("relative", True), f"{key}.relative")
-    if kind == "white" and "time" in table and table["time"] != 0:  # 0: to_dict()'s form of no time
-        raise ConfigError(f"{key}.time applies to a step or impulse load, not to white noise")
-    time = validate.number(table.get("time", 0.0), f"{key}.time", low=0, unit="s")
-    return LoadDisturbance(kind=kind, size=size, relative=relative, time=time)

@@ -24,7 +24,16 @@ from controllers import Specification, make_controller
 from plants import ConfigError, Plant, make_plant
 
 PLANTS = ("first_order", "second_order", "pendulum")
-LIBRARY = ("nominal", "mismatch", "sensor-noise", "load-step", "random-start", "reference-steps", "combined")
+LIBRARY = (
+    "nominal",
+    "mismatch",
+    "sensor-noise",
+    "load-step",
+    "load-random",
+    "random-start",
+    "reference-steps",
+    "combined",
+)
 FIELDS = ("noise_z", "noise_abs", "noise_rel", "load", "process")
 
 
@@ -78,7 +87,9 @@ def test_every_library_scenario_draws_twenty_episodes_for_every_plant(name, plan
         assert np.all(np.isfinite(e.x0)) and np.all(np.isfinite(e.reference))
         e.disturbances.check(nominal, 150)  # shapes and finiteness as the harness demands
         assert not e.x0.flags.writeable  # shared by every controller: nobody may change it
-        assert set(e.describe()) == {"episode", "seed", "params", "x0", "reference"}
+        loaded = load_scenario(name).load is not None  # a step load's times and sizes are recorded
+        recorded = {"episode", "seed", "params", "x0", "reference"} | ({"load"} if loaded else set())
+        assert set(e.describe()) == recorded
     assert load_scenario(name).randomised == any(not same_episode(episodes[0], e) for e in episodes[1:])
 
 
@@ -343,7 +354,10 @@ def test_a_missing_file_names_the_path(tmp_path):
         ("[truth]\na = {}\n", r"truth\.a needs factor or value"),
         ("[initial]\nspread = -0.5\n", r"initial\.spread must be a finite number >= 0"),
         ("[initial]\ncenter = 'one'\n", r"initial\.center must be a finite number, got 'one'"),
-        ('[load]\nkind = "ramp"\nsize = 1\n', r"load\.kind must be one of step, impulse, white, got 'ramp'"),
+        (
+            '[load]\nkind = "wave"\nsize = 1\n',
+            r"load\.kind must be one of step, impulse, ramp, sequence, white, got 'wave'",
+        ),
         ('[load]\nkind = "white"\nsize = -1\n', r"load\.size must be a finite number in \[0, 1000000\]"),
         ('[load]\nkind = "white"\nsize = 1\ntime = 2\n', r"load\.time applies to a step or impulse"),
         ('[load]\nkind = "step"\nsize = 1\ntime = -2\n', r"load\.time must be a finite number >= 0 \(s\)"),
@@ -417,11 +431,17 @@ def test_a_bad_file_names_the_file_the_key_and_what_is_valid(tmp_path, text, mes
             "first_order",
             r"needs the steady input u = 3\.33333, outside the bounds \[-1, 1\]",
         ),
-        (
-            "[truth]\nm = { value = 0.0 }\n",
+        (  # allowed to leave m > 0, but the dynamics divide by m
+            "[truth]\nm = { value = 0.0, sign_may_change = true }\n",
             "pendulum",
             r"episode 0 \(seed 0\) draws m = 0 \(nominal 1\), which plant 'pendulum' refuses "
             r".*narrow the spread in truth",
+        ),
+        (
+            "[truth]\nm = { value = 0.0 }\n",
+            "pendulum",
+            r"episode 0 \(seed 0\) sets the truth's m = 0 \(nominal 1\), outside the valid range of "
+            r"plant 'pendulum' \(m must be a finite number > 0, got 0\.0; m: mass \(kg\)\): change truth\.m",
         ),
     ],
 )
