@@ -291,7 +291,9 @@ def summary_table(metrics: pd.DataFrame, *, scenario: str, grid: bool, seed: int
 
 def episodes_table(result: RobustResult) -> pd.DataFrame:
     """``episodes.csv``: per drawn episode its seed, [grid value], truth parameters ``p_<param>``,
-    initial state ``x0_<state>`` and reference ``r`` (``r_<output>`` with several outputs)."""
+    initial state ``x0_<state>``, reference ``r`` (``r_<output>`` with several outputs) and, with a
+    step, impulse, ramp or sequence load, its time and sizes (:meth:`scenarios.loads.DrawnLoad.columns`:
+    ``load_time``, ``load_<input>``)."""
     plant, rows = result.plant, []
     for d in result.drawn:
         e = d.episode
@@ -304,6 +306,8 @@ def episodes_table(result: RobustResult) -> pd.DataFrame:
             row["r"] = float(e.reference[0])
         else:
             row |= {f"r_{n}": float(v) for n, v in zip(plant.output_names, e.reference, strict=True)}
+        if e.load is not None:
+            row |= e.load.columns(plant.input_names)
         rows.append(row)
     return pd.DataFrame(rows)
 

@@ -94,7 +94,7 @@ def _summary(config: dict[str, Any]) -> tuple[Item, ...]:
 def _episode(run: Run) -> tuple[Item, ...]:
     """The scenario and episode a run replayed, where its files record them (newer runs): the
     ``scenario`` and ``episode`` columns of ``metrics.csv`` and ``config.json``'s ``episode_drawn``
-    (the simulated plant's parameters, initial state and reference of that episode)."""
+    (the simulated plant's parameters, initial state, reference and load of that episode)."""
     items = []
     for column, label in (("scenario", "scenario"), ("episode", "episode")):
         if column in run.metrics:
@@ -103,7 +103,7 @@ def _episode(run: Run) -> tuple[Item, ...]:
     drawn = run.config.get("episode_drawn")
     if isinstance(drawn, dict):
         labels = {"seed": "episode seed", "params": "simulated plant (truth)", "x0": "episode x0"}
-        labels["reference"] = "episode reference"
+        labels |= {"reference": "episode reference", "load": "episode load"}
         for key, label in labels.items():
             if key in drawn:
                 value = drawn[key]

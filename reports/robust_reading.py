@@ -47,8 +47,9 @@ ROBUST_FILES = (
     f"{CONFIG_FILE}, {EPISODES_FILE}, {METRICS_FILE}, {ROBUST_TRAJECTORIES_FILE} and {SUMMARY_FILE}"
 )
 """The files of a robust folder, as the messages name them."""
-_DRAWN_PREFIXES = ("p_", "x0_", "r")
-"""The drawn columns of ``episodes.csv``: truth parameters, initial state, reference."""
+_DRAWN_PREFIXES = ("p_", "x0_", "r", "load")
+"""The drawn columns of ``episodes.csv``: truth parameters, initial state, reference, load (its time
+and sizes: ``load_time``, ``load_<input>``; a sequence's ``load<j>_time``, ``load<j>_<input>``)."""
 
 
 @dataclass(frozen=True, eq=False)
@@ -284,7 +285,8 @@ def _read_episodes(file: Path) -> pd.DataFrame:
 
 
 def drawn_columns(episodes: pd.DataFrame) -> tuple[str, ...]:
-    """The columns of ``episodes.csv`` that hold drawn values (``p_*``, ``x0_*``, ``r``, ``r_*``)."""
+    """The columns of ``episodes.csv`` that hold drawn values (``p_*``, ``x0_*``, ``r``, ``r_*``,
+    ``load*``)."""
     return tuple(str(c) for c in episodes.columns if str(c).startswith(_DRAWN_PREFIXES))
 
 

@@ -69,7 +69,9 @@ Robust folder
 
 ``episodes.csv``
     One row per episode (and grid value): :data:`EPISODE_COLUMNS`, optionally ``vary_value``, then
-    ``p_<parameter>`` per truth parameter, ``x0_<state>`` and ``r`` (or ``r_<output>``), as drawn.
+    ``p_<parameter>`` per truth parameter, ``x0_<state>`` and ``r`` (or ``r_<output>``), as drawn;
+    with a step, impulse, ramp or sequence load its time (s) and size per input (input units),
+    ``load_time`` and ``load_<input>`` (a sequence: ``load<j>_time``, ``load<j>_<input>``, j from 1).
 
 ``metrics.csv``
     One row per controller, scenario and episode (and grid value): :data:`ROBUST_METRIC_COLUMNS`,
@@ -267,7 +269,8 @@ ROBUST_TRAJECTORY_COLUMNS: tuple[str, ...] = ("controller", "scenario", "episode
 """Every column ``trajectories.csv.gz`` must have besides the ``x_<state>`` ones."""
 
 EPISODE_COLUMNS: tuple[str, ...] = ("episode", "seed")
-"""Every column ``episodes.csv`` must have (the drawn values follow as ``p_*``, ``x0_*``, ``r*``)."""
+"""Every column ``episodes.csv`` must have (the drawn values follow as ``p_*``, ``x0_*``, ``r*``,
+``load*``)."""
 
 SUMMARY_PROVENANCE = "summary_provenance"
 """The optional key of a robust folder's ``config.json`` that records when, at which revision and by
