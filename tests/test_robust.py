@@ -142,7 +142,8 @@ def test_a_load_step_leaves_lqr_at_its_analytic_offset_and_pid_on_the_reference(
 
 
 def test_a_diverging_episode_is_a_failure_with_its_reason_and_the_run_finishes(tmp_path, capsys):
-    scenario = _write(tmp_path, "unstable", "[truth]\na = { value = -30.0 }\n")  # x' = 30 x + 3 u
+    # x' = 30 x + 3 u: outside a > 0, run because the scenario says so
+    scenario = _write(tmp_path, "unstable", "[truth]\na = { value = -30.0, sign_may_change = true }\n")
     out = _robust(
         tmp_path, "out", "--plant", "first_order", "--controllers", "lqr,pid", "--scenario", str(scenario),
         "--episodes", "2", "--steps", "100",

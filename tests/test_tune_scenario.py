@@ -175,7 +175,10 @@ def test_quantile_rule_on_a_hand_made_table():
 @pytest.mark.parametrize(
     ("change", "message"),
     [
-        ({"scenario": "no-such"}, "unknown scenario 'no-such'; valid: combined, load-step, mismatch"),
+        (
+            {"scenario": "no-such"},
+            "unknown scenario 'no-such'; valid: combined, load-random, load-step, mismatch",
+        ),
         ({"episodes": 0}, "--episodes must be an integer in"),
         ({"episodes": MAX_EPISODES + 1}, "--episodes"),
         ({"fraction": 0}, "--fraction must be a finite number in"),
