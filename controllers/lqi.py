@@ -79,6 +79,7 @@ from typing import Any
 import control
 import numpy as np
 
+from controllers.antiwindup import holds
 from controllers.base import STATUS_OK, Feedforward, Specification
 from controllers.linear import design_point, lqr_design
 from controllers.lqr import STATE_WEIGHTS, pole_summary, weight_parameters
@@ -209,8 +210,7 @@ class LQI:
         excess = u - self.plant.saturate(u)  # > 0 above the upper bound
         if self._track is not None:  # back-calculation
             return increment + self._track @ excess
-        pushes = excess * (-self._kz @ increment)  # > 0 where integrating moves a command further out
-        return np.zeros_like(increment) if np.any(pushes > 0) else increment
+        return np.zeros_like(increment) if holds(excess, -self._kz @ increment) else increment
 
 
 def make(plant: Plant, settings: LQISettings, spec: Specification) -> LQI:

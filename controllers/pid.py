@@ -77,6 +77,7 @@ from typing import Any
 import control
 import numpy as np
 
+from controllers.antiwindup import holds
 from controllers.base import STATUS_OK, Specification
 from controllers.linear import design_point
 from controllers.place import FASTEST_POLE, SLOWEST, default_poles
@@ -280,10 +281,10 @@ class PID:
         increment = self._dt * self.gains.ki * e
         if self._antiwindup == "none":
             return increment
-        excess = float(u[0] - self.plant.saturate(u)[0])  # > 0 above the upper bound
+        excess = u - self.plant.saturate(u)  # > 0 above the upper bound
         if self._antiwindup == "back-calculation":
-            return increment - self._track * excess
-        return 0.0 if excess * increment > 0 else increment  # conditional: never deeper into saturation
+            return increment - self._track * float(excess[0])
+        return 0.0 if holds(excess, np.array([increment])) else increment  # never deeper into saturation
 
 
 def make(plant: Plant, settings: PIDSettings, spec: Specification) -> PID:
