@@ -75,7 +75,8 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         default=[],
         metavar="KEY=VALUE",
         help="K=2, reward.lambda1=0.5 (lambda1, lambda2, w1, w2), episode.steps=400 (random_init, init_low, "
-        "init_high), a hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
+        "init_high), observation=integral (the error's integral observed too), a hyperparameter "
+        "(actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
     )
     train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 

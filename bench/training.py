@@ -22,6 +22,7 @@ from bench.config import (
 from bench.scenario import load_scenario
 from common import validate
 from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_STEPS, MAX_TRAIN_STEPS, MIN_STEPS
+from controllers.settings import TD3_OBSERVATIONS
 from controllers.td3.agent import (
     DEFAULT_TOTAL_STEPS,
     AgentConfig,
@@ -75,6 +76,8 @@ class TrainingChanges:
     reward: dict[str, float] = dataclasses.field(default_factory=dict)
     episode: dict[str, Any] = dataclasses.field(default_factory=dict)
     hyper: TD3Hyperparameters = dataclasses.field(default_factory=TD3Hyperparameters)
+    observation: str = "paper"
+    """``--set observation=integral``: what the agent observes (a fixed option, never searched)."""
 
 
 _EPISODE_VALUES: dict[str, typing.Callable[[str, str], Any]] = {
@@ -90,9 +93,10 @@ def parse_changes(
     overrides: Sequence[str], *, what: str = "training", episode_keys: Sequence[str] = EPISODE_KEYS
 ) -> TrainingChanges:
     """Sort ``--set KEY=VALUE`` options: ``plant.<field or parameter>``, ``K`` and the reward weights
-    (``reward.lambda1`` or ``lambda1``: finite, >= 0, K > 0), ``episode.<one of episode_keys>`` and the
-    TD3 hyperparameters. The one parser of ``bench train`` and ``bench tune`` (``what`` names the
-    command in the error; a tune takes ``episode.steps`` only).
+    (``reward.lambda1`` or ``lambda1``: finite, >= 0, K > 0), ``episode.<one of episode_keys>``,
+    ``observation`` (:data:`controllers.settings.TD3_OBSERVATIONS`) and the TD3 hyperparameters. The
+    one parser of ``bench train`` and ``bench tune`` (``what`` names the command in the error; a tune
+    takes ``episode.steps`` only, and the observation as a fixed option of every candidate).
 
     Raises
     ------
@@ -112,6 +116,8 @@ def parse_changes(
             changes.reward[weight] = validate.number(value, key, low=0, low_open=weight == "K")
         elif head == "episode" and tail in episode_keys:
             changes.episode[tail] = _EPISODE_VALUES[tail](value, key)
+        elif key == "observation":
+            changes.observation = validate.choice(value, key, TD3_OBSERVATIONS)
         elif key in hints:
             changes.hyper = dataclasses.replace(changes.hyper, **{key: parse_value(value, hints[key], key)})
         else:
@@ -119,6 +125,7 @@ def parse_changes(
                 "K",
                 *(f"reward.{k}" for k in REWARD_KEYS),
                 *(f"episode.{k}" for k in episode_keys),
+                "observation",
                 "plant.<field or parameter>",
                 *hints,
             ]
@@ -154,7 +161,7 @@ def build_config(
     trainer: str,
 ) -> AgentConfig:
     """The configuration of a training: the preset's (or the defaults at the plant's K) with the
-    reward and episode changes applied."""
+    reward, episode and observation changes applied."""
     rest: dict[str, Any] = {"seed": seed, "threads": threads, "trainer": trainer, "hyper": changes.hyper}
     if preset is None:
         reward = dict(changes.reward)
@@ -166,7 +173,7 @@ def build_config(
             base = dataclasses.replace(base, reward=dataclasses.replace(base.reward, **changes.reward))
     if changes.episode:
         base = dataclasses.replace(base, episode=_episode(plant, base, changes.episode))
-    return base
+    return dataclasses.replace(base, observation=changes.observation)
 
 
 def resolve_training(
@@ -185,7 +192,7 @@ def resolve_training(
     """Validate a training request.
 
     ``--set`` takes ``K`` and ``reward.<K|lambda1|lambda2|w1|w2>``, ``episode.<steps|random_init|
-    init_low|init_high>``, ``plant.<field or parameter>`` and any
+    init_low|init_high>``, ``plant.<field or parameter>``, ``observation=paper|integral`` and any
     :class:`~controllers.td3.settings.TD3Hyperparameters` field (``actor_lr=3e-4``). Without
     ``preset`` the configuration starts from :func:`~controllers.td3.agent.default_config` at the
     plant's default K; with one, from the preset's. The label's name is ``label``, else the preset's

@@ -248,6 +248,9 @@ class LQISettings:
 
 TD3_TRAINERS = ("population", "sb3")
 """The trainers whose policies the model store holds (``sb3`` is the reference)."""
+TD3_OBSERVATIONS = ("paper", "integral")
+"""What a TD3 agent observes: the paper's observation (eq. 3: states, target state, ``m = e' + K e``,
+``m_tg``, ``K``), or that followed by the error's integral (:mod:`controllers.td3.integral`)."""
 
 
 @dataclass(frozen=True)

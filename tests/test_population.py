@@ -3,6 +3,7 @@ reproducibility, export to the model store, and a short training against the SB3
 
 from __future__ import annotations
 
+import dataclasses
 import statistics
 
 import numpy as np
@@ -61,12 +62,17 @@ def test_batched_mlp_forward_and_backward_equal_separate_sequentials(n_out):
         torch.testing.assert_close(grad_x[g], xg.grad[:, 3:5], rtol=1e-5, atol=1e-6)
 
 
-def _filled_pair(monkeypatch, agents: int, agent: int):
+def _config(plant, preset, observation: str = "paper"):
+    return dataclasses.replace(from_preset(plant, preset), observation=observation)
+
+
+def _filled_pair(monkeypatch, agents: int, agent: int, observation: str = "paper"):
     """A learner of ``agents`` agents and the SB3 model of agent ``agent``, with the same weights,
     replay data, minibatch indices and target smoothing noise."""
     plant, preset = make_plant("pendulum"), get_preset("table3-2")
-    models = [build_model(make_env(from_preset(plant, preset)), HYPER, seed) for seed in range(agents)]
-    sb3, plant_obs = models[agent], make_env(from_preset(plant, preset)).observation_space.shape
+    config = _config(plant, preset, observation)
+    models = [build_model(make_env(config), HYPER, seed) for seed in range(agents)]
+    sb3, plant_obs = models[agent], make_env(config).observation_space.shape
     sb3.set_logger(Logger(None, []))
     buffer = sb3.replay_buffer
     assert buffer is not None and plant_obs is not None
@@ -112,10 +118,12 @@ def _state(model) -> dict[str, torch.Tensor]:
     return {name: t.detach().clone() for name, t in model.policy.state_dict().items()}
 
 
-def test_two_updates_equal_sb3s_on_the_same_minibatch_and_noise(monkeypatch):
+@pytest.mark.parametrize("observation", ["paper", "integral"])  # the integral: one input more
+def test_two_updates_equal_sb3s_on_the_same_minibatch_and_noise(monkeypatch, observation):
     agent = 1
-    learner, sb3, plant, preset = _filled_pair(monkeypatch, agents=3, agent=agent)
-    mirror = build_model(make_env(from_preset(plant, preset)), HYPER, 99)
+    learner, sb3, plant, preset = _filled_pair(monkeypatch, agents=3, agent=agent, observation=observation)
+    assert learner.replay.layout.n_obs == 9 + (observation == "integral")  # pendulum: cos, sin, rate
+    mirror = build_model(make_env(_config(plant, preset, observation)), HYPER, 99)
 
     def ours() -> dict[str, torch.Tensor]:
         learner.export_sb3(agent, mirror)

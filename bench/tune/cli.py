@@ -111,7 +111,8 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         action="append",
         default=[],
         metavar="KEY=VALUE",
-        help="pin a searched parameter (K=4, lambda1=0), episode.steps=N, a hyperparameter "
+        help="pin a searched parameter (K=4, lambda1=0), episode.steps=N, observation=integral (every "
+        "candidate observes the error's integral; never searched), a hyperparameter "
         "(learning_starts=500) or the plant (plant.wn=2); repeatable",
     )
     tune.add_argument(

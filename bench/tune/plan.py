@@ -171,6 +171,7 @@ def _template(
         seed=seed,
         trainer="population",
         threads=threads,
+        observation=changes.observation,
     )
 
 

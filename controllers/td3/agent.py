@@ -30,7 +30,7 @@ import numpy as np
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
-from controllers.settings import TD3_TRAINERS
+from controllers.settings import TD3_OBSERVATIONS, TD3_TRAINERS
 from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
 from controllers.td3.presets import Preset, get_preset, presets
@@ -151,6 +151,10 @@ class AgentConfig:
     ``null``, so the agents trained before scenarios keep their hashes). Each training episode ``e``
     draws its truth, start, reference and disturbances from the scenario's training stream
     (:data:`scenarios.episodes.TRAINING`) of ``seed`` (:meth:`training_episodes`)."""
+    observation: str = "paper"
+    """What the agent observes (:data:`controllers.settings.TD3_OBSERVATIONS`): ``paper``, eq. (3), or
+    ``integral``, that followed by the error's integral (:mod:`controllers.td3.integral`). Hashed only
+    where it is not the paper's, so every agent trained before the option keeps its hash."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__
@@ -170,6 +174,7 @@ class AgentConfig:
         set_(self, "seed", validate.seed(self.seed, "seed"))
         set_(self, "trainer", validate.choice(self.trainer, "--trainer", TD3_TRAINERS))
         set_(self, "threads", validate.integer(self.threads, "threads", low=1, high=MAX_THREADS))
+        set_(self, "observation", validate.choice(self.observation, "observation", TD3_OBSERVATIONS))
         if self.scenario is not None:
             if not isinstance(self.scenario, Mapping):
                 raise ConfigError(f"scenario must be a mapping or None, got {type(self.scenario).__name__}")
@@ -240,9 +245,11 @@ class AgentConfig:
         return self.reward.K
 
     def to_dict(self) -> dict[str, Any]:
-        """The configuration as JSON types: what is hashed and stored in ``metadata.json``."""
+        """The configuration as JSON types: what is hashed and stored in ``metadata.json`` (an
+        ``observation`` key only for another observation than the paper's)."""
         episode = dataclasses.asdict(self.episode)
-        return {
+        observation = {} if self.observation == "paper" else {"observation": self.observation}
+        return observation | {
             "plant": dict(self.plant),
             "reward": dataclasses.asdict(self.reward),
             "episode": {
@@ -435,6 +442,7 @@ def from_dict(data: Mapping[str, Any]) -> AgentConfig:
             trainer=data["trainer"],
             threads=data["threads"],
             scenario=data["scenario"],
+            observation=data.get("observation", "paper"),
         )
     except (KeyError, TypeError, AttributeError) as exc:
         raise ConfigError(f"an agent configuration without a valid field {exc}") from None

@@ -33,6 +33,7 @@ from controllers.settings import TD3Settings
 from controllers.td3.agent import close, default_length, plant_identity, scenario_label
 from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.identity import differences, listed, plant_overrides
+from controllers.td3.integral import observation_of, observer_class
 from controllers.td3.presets import Preset, default_preset, get_preset
 from controllers.td3.store import (
     ModelKey,
@@ -172,7 +173,7 @@ class TD3Controller:
             "training_scenario": scenario_label(agent.get("scenario"), plant.name),
         }
         self._plant = plant
-        self._observer = ErrorObserver(plant, K)
+        self._observer = ErrorObserver(plant, K, observer_class(observation_of(agent)))
         self.policy = ActorNetwork(model)
         """The actor, evaluated as ``model.predict(obs, deterministic=True)`` is, bit for bit."""
         self._fresh = True
@@ -191,7 +192,9 @@ class TD3Controller:
             obs, self._fresh = self._observer.reset(x, r), False
         else:
             obs = self._observer.observe(x, r)
-        return scale_action(self._plant, np.asarray(self.policy.action(obs), dtype=float))
+        action = np.asarray(self.policy.action(obs), dtype=float)
+        self._observer.integrate(action)  # as lqi: z_{k+1} from e_k and the (bounded) command on it
+        return scale_action(self._plant, action)
 
 
 HASH = re.compile(r"[0-9a-fA-F]{8,64}")
@@ -338,7 +341,7 @@ def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Control
             f"comparing controllers designed for other specifications would mislead. Run at its K "
             f"(--set K={trained_k:g}), or train one: {train_command(plant, spec.K, settings)}"
         )
-    expected = observation_space(plant).shape, (plant.n_u,)
+    expected = observation_space(plant, observation_of(meta["agent"])).shape, (plant.n_u,)
     found = model.observation_space.shape, model.action_space.shape
     if found != expected:
         raise ModelStoreError(

@@ -31,6 +31,7 @@ from gymnasium import spaces
 
 from common import validate
 from common.limits import MAX_STEPS, MIN_STEPS
+from controllers.td3.integral import observer_class
 from controllers.td3.observation import BatchErrorObserver, ErrorObserver, observation_space, scale_action
 from controllers.td3.reward import RewardWeights, StackedRewardWeights, batch_reward, reward
 from plants import ConfigError, Plant, make_plant
@@ -164,6 +165,9 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         Train under a scenario: episode ``e`` (counted from the first reset) runs on the truth,
         start, reference and disturbances that ``draws`` gives it; the infos of its last step carry
         ``truth``, the drawn parameters.
+    observation : str, optional
+        ``"paper"`` (default) or ``"integral"``: the paper's observation followed by the integral of
+        the error, integrated conditionally on the action (:mod:`controllers.td3.integral`).
 
     Notes
     -----
@@ -179,6 +183,7 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         settings: EnvSettings | None = None,
         reference: Sequence[float] | None = None,
         draws: TrainingDraws | None = None,
+        observation: str = "paper",
     ) -> None:
         self.plant = make_plant(plant) if isinstance(plant, str) else plant
         if not isinstance(self.plant, Plant):
@@ -194,9 +199,9 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         self._box = initial_state_box(p, self.settings) if self.settings.random_init else None
         ref = p.y_ref if reference is None else reference
         self._default_reference = self._vector(ref, p.n_y, "reference")
-        self.observer = ErrorObserver(p, self.weights.K)
+        self.observer = ErrorObserver(p, self.weights.K, observer_class(observation))
         self.observer.target(self._default_reference)  # an unreachable reference fails here, not mid-training
-        self.observation_space = observation_space(p)
+        self.observation_space = observation_space(p, observation)
         self.action_space = spaces.Box(-1.0, 1.0, shape=(p.n_u,), dtype=np.float32)
         self._reference = self._default_reference
         self._x = np.asarray(p.x0, dtype=float)
@@ -262,6 +267,7 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         if a.shape != (self.plant.n_u,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {self.plant.n_u} finite number(s), got {action!r}")
         u = self.plant.saturate(scale_action(self.plant, a))
+        self.observer.integrate(a)  # e_k and the action taken on it: z_{k+1}, before e_{k+1} is seen
         episode = self._episode
         if episode is None:
             self._x = self.plant.step(self._x, u)

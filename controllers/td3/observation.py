@@ -25,14 +25,14 @@ def _features_size(plant: Plant) -> int:
     return plant.n_x + sum(plant.angle_states)  # angle states take two entries, cos and sin
 
 
-def observation_space(plant: Plant) -> spaces.Box:
-    """The unbounded float32 Box of :class:`ErrorObserver`'s observations for ``plant``.
+def observation_space(plant: Plant, observation: str = "paper") -> spaces.Box:
+    """The unbounded float32 Box of :class:`ErrorObserver`'s observations for ``plant``, followed by
+    the n_y error integrals for the ``"integral"`` observation (:mod:`controllers.td3.integral`).
 
     Unbounded because ``m`` contains a finite-difference derivative with no a-priori limit.
     """
-    return spaces.Box(
-        -np.inf, np.inf, shape=(2 * _features_size(plant) + 2 * plant.n_y + 1,), dtype=np.float32
-    )
+    size = 2 * _features_size(plant) + 2 * plant.n_y + 1 + (plant.n_y if observation == "integral" else 0)
+    return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
 
 def scale_action(plant: Plant, action: np.ndarray) -> np.ndarray:
@@ -160,6 +160,10 @@ class BatchErrorObserver:
         out[:, self._m_slice] = self.m
         return out
 
+    def integrate(self, action: np.ndarray) -> None:
+        """Nothing: the paper's observation holds no integral (the integral observation's does:
+        :class:`controllers.td3.integral.BatchIntegralObserver`). ``action``: (B, n_u)."""
+
     def _states(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.batch_size, self.plant.n_x):
@@ -216,6 +220,9 @@ class ErrorObserver:
         :func:`plants.equilibrium`).
     K : float
         Desired error-decay rate in 1/s, finite and > 0.
+    batch : type, optional
+        The batch observer computing it: :class:`BatchErrorObserver` (the paper's observation), or
+        :class:`controllers.td3.integral.BatchIntegralObserver` (followed by the error's integral).
 
     Attributes
     ----------
@@ -225,10 +232,10 @@ class ErrorObserver:
         Length of the observation vector.
     """
 
-    def __init__(self, plant: Plant, K: float) -> None:
+    def __init__(self, plant: Plant, K: float, batch: type[BatchErrorObserver] = BatchErrorObserver) -> None:
         self.plant = plant
         self.K = check_weight("K", K, positive=True)
-        self._batch = BatchErrorObserver(plant, [self.K])
+        self._batch = batch(plant, [self.K])
         self.observation_size = self._batch.observation_size
 
     @property
@@ -260,6 +267,11 @@ class ErrorObserver:
         Updates ``e_{k-1}``; raises ``RuntimeError`` before the first :meth:`reset`.
         """
         return self._batch.observe(self._state(x), r)[0]
+
+    def integrate(self, action: np.ndarray) -> None:
+        """Integrate the latest error for the normalised action (n_u,) taken on it (the integral
+        observation; nothing for the paper's): see ``batch``'s ``integrate``."""
+        self._batch.integrate(np.reshape(action, (1, self.plant.n_u)))
 
     def _state(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)

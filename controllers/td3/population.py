@@ -62,6 +62,7 @@ from controllers.td3.env import (
     initial_state_box,
     scale_action,
 )
+from controllers.td3.integral import observer_class
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
 from controllers.td3.sb3 import SplitLRTD3
@@ -135,12 +136,12 @@ def _member(
 
 def _groups(members: Sequence[_Member]) -> list[list[_Member]]:
     """Members grouped by what must be common to step together: plant (with its start and reference),
-    episode rule, step budget, hyperparameters, threads and training scenario (whose draws differ per
-    agent, by its seed)."""
+    episode rule, step budget, hyperparameters, threads, training scenario (whose draws differ per
+    agent, by its seed) and observation."""
     groups: list[tuple[tuple[object, ...], list[_Member]]] = []
     for m in members:
         c = m.config
-        key = (m.plant, c.episode, c.total_steps, c.hyper, c.threads, c.scenario)
+        key = (m.plant, c.episode, c.total_steps, c.hyper, c.threads, c.scenario, c.observation)
         for k, group in groups:
             if k == key:
                 group.append(m)
@@ -156,7 +157,7 @@ class _Plants:
     def __init__(self, plant: Plant, configs: Sequence[AgentConfig], rng: np.random.Generator) -> None:
         self.plant, self.rng, c0 = plant, rng, configs[0]
         self.weights = StackedRewardWeights.stack([c.reward for c in configs])
-        self.observer = BatchErrorObserver(plant, self.weights.K)
+        self.observer = observer_class(c0.observation)(plant, self.weights.K)
         self.episode_steps = c0.episode.episode_steps
         self.box = initial_state_box(plant, c0.episode) if c0.episode.random_init else None
         self.reference = np.asarray(plant.y_ref, dtype=float)
@@ -180,6 +181,7 @@ class _Plants:
     def step(self, action: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Apply normalised actions (P, n_u); observations into ``out``; returns the rewards (P,)."""
         u = self.plant.saturate(scale_action(self.plant, action))
+        self.observer.integrate(action)  # as the environment: e_k and the action taken on it
         if self.scenario is not None:
             self.x, o = self.scenario.step(self.observer, self.x, u, out)
             return batch_reward(self.weights, o.e, o.e_dot, o.m, u)

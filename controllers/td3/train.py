@@ -29,7 +29,10 @@ def make_env(config: AgentConfig, plant: Plant | None = None) -> ResponseShaping
     """The training environment of a configuration: its reward, episode rule and start, on ``plant``
     (built from the configuration if omitted), and its training scenario's episodes if it has one."""
     system = config.build_plant() if plant is None else plant
-    return ResponseShapingEnv(system, config.reward, config.episode, draws=config.training_draws(system))
+    draws = config.training_draws(system)
+    return ResponseShapingEnv(
+        system, config.reward, config.episode, draws=draws, observation=config.observation
+    )
 
 
 def build_model(env: ResponseShapingEnv, hyper: TD3Hyperparameters, seed: int) -> SplitLRTD3:

@@ -1,0 +1,160 @@
+"""The TD3 agent's observation with integral action: the paper's, followed by the error's integral.
+
+An agent of :attr:`~controllers.td3.agent.AgentConfig.observation` ``"integral"`` observes, after the
+paper's ``[phi(x), phi(x_tg), m, m_tg, K]`` (:class:`~controllers.td3.observation.ErrorObserver`),
+the integral ``z`` (n_y) of the error it sees, in output units times seconds, as the integral action
+state augmentation of Weber, Schenke and Wallscheid (2022) does for actor-critic controllers: the
+paper's ``m = e' + K e`` carries no information about a constant load, so no training teaches the
+agent to take one up; ``z`` does. The integrator is updated as ``lqi``'s (:mod:`controllers.lqi`),
+by forward Euler on the sample, from the error the command was computed from::
+
+    z_0 = 0 at every episode's start,    z_{k+1} = z_k + dt e_k   (held under conditional integration)
+
+so the observation of sample ``k`` holds ``z_k`` and the action taken on it decides, with ``e_k``,
+whether ``z`` integrates. The environment, the population trainer and the benchmark's controller
+build this one observation (:class:`BatchIntegralObserver`; for one agent
+:class:`~controllers.td3.observation.ErrorObserver` with it as its ``batch``).
+
+**Anti-windup: conditional integration**, the rule of ``pid`` and ``lqi``
+(:func:`controllers.antiwindup.holds`): ``z`` holds on a step where a command is saturated and
+integrating would drive it further out. Two facts of a TD3 agent fix what that means here.
+
+- *Saturated*: the agent's command is bounded by construction (its actor ends in ``tanh``, its
+  exploration noise is clipped to the action box, :func:`~controllers.td3.observation.scale_action`
+  maps ``[-1, 1]`` onto the bounds), so it never lies beyond a bound, where ``lqi``'s
+  ``u - plant.saturate(u)`` would see it; it saturates *on* the bound. The agent tests its own
+  normalised action, as ``lqi`` tests its own command rather than reading back what the harness
+  applied: it is saturated on a side where it lies within :data:`AT_BOUND` of ``+-1``. The harness
+  (the only place saturation is applied) passes a controller the measured state and the reference,
+  not the applied input, and the environment has no more: the clip happens inside the trainer.
+- *Further out*: the policy's dependence on ``z`` is learned, not designed (``lqi`` reads its
+  integrator's share of the command, ``-K_z dt e``, off its gain). The share is taken as the
+  integral action a loop needs, the input change that moves the steady state by the integrated
+  error: ``H dt e`` with ``H = du_ss / dr`` (n_u, n_y), the steady-state input's sensitivity to the
+  reference at the plant's reference (central differences of :func:`plants.equilibrium`; on
+  ``first_order`` ``H = a / b``, the PID's ``ki / kp`` direction). On a plant of positive
+  steady-state gain, ``z`` holds while the command sits on its upper bound with ``e > 0`` or on its
+  lower bound with ``e < 0``. At an open-loop unstable reference (the pendulum upright) the open
+  loop's sign is the wrong one for a stabilised loop: there the rule holds when it should integrate.
+
+References
+----------
+D. Weber, M. Schenke and O. Wallscheid, "Steady-state error compensation in reference tracking and
+disturbance rejection problems for reinforcement learning-based control", arXiv:2201.13331, 2022.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from common import validate
+from controllers.antiwindup import holds
+from controllers.settings import TD3_OBSERVATIONS
+from controllers.td3.observation import BatchErrorObserver
+from plants import Plant, equilibrium
+
+AT_BOUND = 1e-6
+"""A normalised action within this of ``+1`` (``-1``) sits on its upper (lower) bound. The clip of
+the exploration noise gives exactly ``+-1``; the actor's float32 ``tanh`` approaches 1 through
+``1 - 6e-8`` before it reaches it, and within ``1e-6`` of it (pre-activation above 7.2) its slope is
+below ``2e-6``: a command the network cannot move further, while the pre-activation, and with it
+an integrating ``z``, would wind up."""
+SENSITIVITY_STEP = 1e-4
+"""Relative step of the central differences of :func:`input_sensitivity` (times ``max(1, |r|)``):
+exact on a linear plant, ``O(1e-8)`` relative on the pendulum's sine."""
+
+
+def input_sensitivity(plant: Plant) -> np.ndarray:
+    """``H = du_ss / dr`` (n_u, n_y) at the plant's reference ``plant.y_ref``: how the steady-state
+    input moves with the reference, by central differences of :func:`plants.equilibrium`.
+
+    Raises
+    ------
+    ConfigError
+        Where a steady state near the reference cannot be found (the observer's target fails then too).
+    """
+    r = np.asarray(plant.y_ref, dtype=float)
+    columns = []
+    for i in range(plant.n_y):
+        h = SENSITIVITY_STEP * max(1.0, abs(float(r[i])))
+        step = np.zeros_like(r)
+        step[i] = h
+        high, low = equilibrium(plant, r + step)[1], equilibrium(plant, r - step)[1]
+        columns.append((high - low) / (2 * h))
+    return np.stack(columns, axis=1)
+
+
+def saturated_side(action: np.ndarray) -> np.ndarray:
+    """``+1`` where a normalised action (..., n_u) sits on its upper bound (within :data:`AT_BOUND`),
+    ``-1`` on its lower bound, 0 inside: the excess of :func:`controllers.antiwindup.holds`."""
+    a = np.asarray(action, dtype=float)
+    return (a >= 1.0 - AT_BOUND).astype(float) - (a <= -1.0 + AT_BOUND)
+
+
+class BatchIntegralObserver(BatchErrorObserver):
+    """:class:`~controllers.td3.observation.BatchErrorObserver`'s observation followed by ``z`` (B, n_y).
+
+    The batch axis leads, as there; row ``b`` is the observation of agent ``b`` alone (an
+    :class:`~controllers.td3.observation.ErrorObserver` with this ``batch``). Call
+    :meth:`integrate` with the actions taken on the latest observation before observing the next
+    state.
+
+    Parameters
+    ----------
+    plant, K
+        As :class:`~controllers.td3.observation.BatchErrorObserver`.
+
+    Attributes
+    ----------
+    z : ndarray, shape (B, n_y)
+        The error integrals of the latest observation (output units times seconds).
+    """
+
+    def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray) -> None:
+        super().__init__(plant, K)
+        self._paper = self.observation_size
+        self.observation_size = self._paper + plant.n_y
+        self._share = input_sensitivity(plant).T  # dt e @ H^T: the increment's share of the command
+        self.z = np.zeros((self.batch_size, plant.n_y))
+
+    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """First observations, with ``z = 0``; see :meth:`BatchErrorObserver.reset`."""
+        self.z = np.zeros_like(self.z)
+        return super().reset(x, r, out)
+
+    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Observations (B, observation_size) at ``x`` for ``r``, ``z`` last; see
+        :meth:`BatchErrorObserver.observe`."""
+        if out is None:
+            out = np.empty((self.batch_size, self.observation_size), dtype=np.float32)
+        super().observe(x, r, out[:, : self._paper])
+        out[:, self._paper :] = self.z
+        return out
+
+    def integrate(self, action: np.ndarray) -> None:
+        """Integrate the latest observation's error over one sample, for the normalised actions
+        (B, n_u) taken on it; rows whose action is saturated the way integrating would push it hold."""
+        increment = self.plant.dt * self.e
+        hold = holds(saturated_side(action), increment @ self._share)
+        self.z = self.z + np.where(hold[:, None], 0.0, increment)
+
+
+def observer_class(observation: str) -> type[BatchErrorObserver]:
+    """The batch observer of an agent's :attr:`~controllers.td3.agent.AgentConfig.observation`.
+
+    Raises
+    ------
+    ConfigError
+        For a name not in :data:`controllers.settings.TD3_OBSERVATIONS`.
+    """
+    chosen = validate.choice(observation, "observation", TD3_OBSERVATIONS)
+    return BatchIntegralObserver if chosen == "integral" else BatchErrorObserver
+
+
+def observation_of(agent: Mapping[str, Any]) -> str:
+    """The observation of a stored configuration (:meth:`~controllers.td3.agent.AgentConfig.to_dict`,
+    the ``agent`` of ``metadata.json``): ``paper`` where it names none."""
+    return str(agent.get("observation", "paper"))
