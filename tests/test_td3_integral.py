@@ -10,6 +10,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 
@@ -24,8 +25,10 @@ from controllers.td3.env import ResponseShapingEnv, RewardWeights
 from controllers.td3.integral import AT_BOUND, input_sensitivity
 from controllers.td3.population import _Plants, train_population
 from controllers.td3.settings import TD3Hyperparameters
+from controllers.td3.store import ModelStore
 from controllers.td3.train import build_model, make_env
 from plants import make_plant
+from scenarios.disturbances import Disturbances
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 TABLE1_1 = "929da8b8ebf4"
@@ -232,3 +235,76 @@ def test_population_training_with_the_integral_is_bit_reproducible():
     paper = train_population([dataclasses.replace(config, observation="paper")])[0]
     assert paper.model.observation_space.shape == (5,)
     assert not a.curve["return"].equals(paper.curve["return"])
+
+
+def _sse(agent, plant, load: float) -> float:
+    """Mean |e| over the last 10 samples of a 200-sample harness episode under a constant load."""
+    meta = {
+        "agent": agent.config.to_dict(),
+        "agent_hash": agent.config_hash,
+        "trainer": agent.config.trainer,
+        "seed": agent.config.seed,
+        "model_sha256": "",
+    }
+    controller = TD3Controller(plant, agent.model, "test", meta, [])
+    traj = simulate(plant, controller, 200, disturbances=Disturbances(load=np.full((200, 1), load)))
+    return float(np.mean(np.abs(traj.e[-10:, 0])))
+
+
+@pytest.mark.slow
+def test_under_a_constant_load_the_integral_agent_settles_closer_than_the_papers(tmp_path):
+    """Three seeds of each observation, 20 000 steps under a constant load of -30 % of the input
+    bound. Measured once (population, 1 thread): SSE at the training load 0.0039, 0.0007, 0.0003
+    (integral) against 0.0065, 0.0044, 0.0005 (paper); at 4000 steps one seed of three was reversed,
+    so this is the slow tier. With the load the same in every episode the paper's agent can learn
+    its offset too (from the state it observes), so the margin is small; a load drawn per episode
+    (issue 17, item 1) is where the integral is needed."""
+    path = tmp_path / "load-constant.toml"
+    path.write_text(CONSTANT_LOAD)
+    plant, hyper = make_plant("first_order"), TD3Hyperparameters(learning_starts=1000)
+    configs = [
+        dataclasses.replace(
+            default_config(plant, 4.0, total_steps=20_000, hyper=hyper, seed=seed), observation=observation
+        ).trained_under(load_scenario(str(path)), plant)
+        for observation in ("paper", "integral")
+        for seed in (0, 1, 2)
+    ]
+    agents = train_population(configs)
+    sse = {
+        observation: [_sse(a, plant, -0.3) for a in agents if a.config.observation == observation]
+        for observation in ("paper", "integral")
+    }
+    assert np.median(sse["integral"]) < np.median(sse["paper"]), sse
+
+
+def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path, capsys):
+    """Both trainers through the command line, a short training under a constant load; the stored
+    agents observe the integral, and bench run evaluates them under the library's load-step."""
+    from bench.cli import main
+
+    path = tmp_path / "load-constant.toml"
+    path.write_text(CONSTANT_LOAD)
+    store = tmp_path / "store"
+    for trainer in ("population", "sb3"):
+        overrides = ["observation=integral", "learning_starts=1000", "episode.steps=200"]
+        request = resolve_training(
+            "first_order",
+            seed=0,
+            steps=1100,
+            store=store,
+            overrides=overrides,
+            trainer=trainer,
+            scenario=str(path),
+        )
+        args = ["train", "--plant", "first_order", "--seed", "0", "--steps", "1100", "--trainer", trainer]
+        sets = [word for item in overrides for word in ("--set", item)]
+        assert main([*args, *sets, "--scenario", str(path), "--store", str(store), "--no-progress"]) == 0
+        assert request.key.label in capsys.readouterr().out
+        meta = ModelStore(store).metadata(request.key)
+        assert meta["agent"]["observation"] == "integral" and meta["agent_hash"] == request.config.hash()
+        run = ["run", "--plant", "first_order", "--controllers", "td3", "--scenario", "load-step"]
+        out = tmp_path / trainer
+        picks = ["--set", f"td3.store={store}", "--set", f"td3.agent={request.key.label}"]
+        assert main([*run, *picks, "--out", str(out), "--no-progress"]) == 0
+        metrics = pd.read_csv(out / "metrics.csv")
+        assert len(metrics) == 1 and np.isfinite(metrics["SSE"].iloc[0])
