@@ -308,3 +308,19 @@ def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path,
         assert main([*run, *picks, "--out", str(out), "--no-progress"]) == 0
         metrics = pd.read_csv(out / "metrics.csv")
         assert len(metrics) == 1 and np.isfinite(metrics["SSE"].iloc[0])
+
+
+def test_bench_tune_takes_the_observation_as_a_fixed_option(tmp_path):
+    from bench.tune.plan import resolve_tune
+    from bench.tune.study import PARAMETERS
+
+    plan = resolve_tune(
+        "first_order", "Tr<=0.35", out=tmp_path / "tune", overrides=["observation=integral"], store=tmp_path
+    )
+    assert plan.template.observation == "integral" and "observation" not in PARAMETERS
+    assert (
+        plan.candidate({"K": 4.0, "lambda1": 0.0, "lambda2": 0.0, "w1": 1.0, "w2": 1e-3}).observation
+        == "integral"
+    )
+    default = resolve_tune("first_order", "Tr<=0.35", out=tmp_path / "default", store=tmp_path)
+    assert default.template.observation == "paper" and "observation" not in default.template.to_dict()
