@@ -2,9 +2,10 @@
 
 An integrator is held on a step where a command lies on the far side of its bound and the step's
 increment would move that command further out; on every other step it integrates. ``pid``
-(:mod:`controllers.pid`), ``lqi`` (:mod:`controllers.lqi`) and the TD3 agent's integral observation
-(:mod:`controllers.td3.integral`) apply this one test; each says what its command's excess and the
-increment's share of the command are.
+(:mod:`controllers.pid`) and ``lqi`` (:mod:`controllers.lqi`) apply this one test; each says what
+its command's excess and the increment's share of the command are. The TD3 agent's integral
+observation (:mod:`controllers.td3.integral`) cannot know that share (its policy is learned) and
+clamps instead: it holds whenever its command is on a bound.
 
 References
 ----------

@@ -22,7 +22,7 @@ from controllers.antiwindup import holds
 from controllers.td3.agent import default_config, design_name, from_dict, from_preset
 from controllers.td3.controller import TD3Controller
 from controllers.td3.env import ResponseShapingEnv, RewardWeights
-from controllers.td3.integral import AT_BOUND, input_sensitivity
+from controllers.td3.integral import AT_BOUND
 from controllers.td3.population import _Plants, train_population
 from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import ModelStore
@@ -91,15 +91,6 @@ def test_conditional_integration_is_one_rule():
     ]
 
 
-def test_the_input_sensitivity_is_the_steady_state_gains_inverse():
-    # first_order x' = -a x + b u: u_ss = a r / b; second_order: u_ss = r (unit DC gain)
-    assert input_sensitivity(make_plant("first_order"))[0, 0] == pytest.approx(2.0 / 3.0, rel=1e-9)
-    assert input_sensitivity(make_plant("second_order"))[0, 0] == pytest.approx(1.0, rel=1e-9)
-    pendulum = make_plant("pendulum")  # hanging: u_ss = m g l / 2 sin(theta)
-    slope = -pendulum.params["m"] * pendulum.params["g"] * pendulum.params["l"] / 2 * np.cos(np.pi)
-    assert input_sensitivity(pendulum)[0, 0] == pytest.approx(slope, rel=1e-6)
-
-
 def _integral(env: ResponseShapingEnv, obs: np.ndarray) -> float:
     assert env.observer.observation_size == obs.shape[0]
     return float(obs[-1])
@@ -125,14 +116,15 @@ def test_the_integral_is_the_hand_summed_error_and_resets_each_episode():
 @pytest.mark.parametrize(
     ("x0", "action", "held"),
     [
-        (-1.0, 1.0, True),  # e > 0 on the upper bound: integrating drives the command further up
-        (-1.0, -1.0, False),  # e > 0 on the lower bound: integrating pulls it back in
-        (1.0, -1.0, True),  # e < 0 on the lower bound
-        (1.0, 1.0, False),
+        (-1.0, 1.0, True),  # clamping: on either bound z holds, whatever the error's sign
+        (-1.0, -1.0, True),
+        (1.0, -1.0, True),
+        (1.0, 1.0, True),
         (-1.0, 1.0 - 2 * AT_BOUND, False),  # off the bound: integrates
+        (1.0, -1.0 + 2 * AT_BOUND, False),
     ],
 )
-def test_the_integral_holds_where_a_saturated_command_would_wind_up(x0, action, held):
+def test_the_integral_holds_while_the_command_is_on_a_bound(x0, action, held):
     plant = make_plant("first_order").replace(x0=(x0,), y_ref=(0.0,))
     env = ResponseShapingEnv(plant, RewardWeights(K=4.0), observation="integral")
     env.reset()
@@ -191,16 +183,21 @@ def _saturating_controller(config, plant) -> TD3Controller:
 
 def test_the_benchmarks_controller_integrates_its_own_bounded_command():
     """Through the harness (which alone saturates): the controller's observation holds the hand-summed
-    error, held on the steps its command sat on a bound the way the error would wind it up."""
+    error, held on the steps its command sat on either bound (clamping). The actor's actions are
+    scripted on top of its own: 20 steps on the upper bound, 20 on the lower, 40 inside."""
     plant = make_plant("first_order").replace(x0=(-1.0,), y_ref=(0.6,))
     config = dataclasses.replace(default_config(plant, 4.0), observation="integral")
     controller = _saturating_controller(config, plant)
     seen: list[np.ndarray] = []
     original = controller.policy.action
 
+    script = [1.0] * 20 + [-1.0] * 20 + [0.3] * 40
+
     def action(obs: np.ndarray) -> np.ndarray:
         seen.append(np.array(obs))
-        return original(obs)
+        out = np.array(original(obs))
+        out[...] = script[len(seen) - 1]
+        return out
 
     controller.policy.action = action  # type: ignore[method-assign]
     traj = simulate(plant, controller, 80)
@@ -210,11 +207,11 @@ def test_the_benchmarks_controller_integrates_its_own_bounded_command():
     for k in range(len(traj.t)):
         expected.append(z)
         step = plant.dt * traj.e[k, 0]
-        if on_bound[k] * step * (2.0 / 3.0) > 0:  # H = a / b > 0 on first_order
+        if on_bound[k] != 0:
             held += 1
         else:
             z += step
-    assert held > 0 and held < len(traj.t) and np.any(on_bound != 0)
+    assert held == 40 and len(traj.t) == 80
     np.testing.assert_allclose([o[-1] for o in seen], expected, rtol=1e-6, atol=1e-7)
 
 

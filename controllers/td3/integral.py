@@ -15,27 +15,25 @@ whether ``z`` integrates. The environment, the population trainer and the benchm
 build this one observation (:class:`BatchIntegralObserver`; for one agent
 :class:`~controllers.td3.observation.ErrorObserver` with it as its ``batch``).
 
-**Anti-windup: conditional integration**, the rule of ``pid`` and ``lqi``
-(:func:`controllers.antiwindup.holds`): ``z`` holds on a step where a command is saturated and
-integrating would drive it further out. Two facts of a TD3 agent fix what that means here.
+**Anti-windup: clamping**, the simplest form of conditional integration (Åström and Hägglund,
+sec. 3.5): ``z`` holds on every step where the agent's command is saturated, whichever way
+integrating would move it. ``pid`` and ``lqi`` hold only where integrating drives the command further
+out (:func:`controllers.antiwindup.holds`), because they know that direction from their gains
+(``ki``, ``-K_z``). A learned policy's dependence on ``z`` is learned, not designed, and any fixed
+guess of its sign fails somewhere: the steady-state input's sensitivity to the reference (``du_ss /
+dr``) has the open loop's sign, the wrong one at an open-loop unstable reference (the pendulum
+upright), where that rule would let ``z`` wind up through the whole swing-up on its bound. Holding on
+either bound needs no sign; what it costs is that ``z`` does not unwind while the command sits on a
+bound, which a command on its bound cannot act on anyway.
 
 - *Saturated*: the agent's command is bounded by construction (its actor ends in ``tanh``, its
   exploration noise is clipped to the action box, :func:`~controllers.td3.observation.scale_action`
   maps ``[-1, 1]`` onto the bounds), so it never lies beyond a bound, where ``lqi``'s
   ``u - plant.saturate(u)`` would see it; it saturates *on* the bound. The agent tests its own
   normalised action, as ``lqi`` tests its own command rather than reading back what the harness
-  applied: it is saturated on a side where it lies within :data:`AT_BOUND` of ``+-1``. The harness
-  (the only place saturation is applied) passes a controller the measured state and the reference,
-  not the applied input, and the environment has no more: the clip happens inside the trainer.
-- *Further out*: the policy's dependence on ``z`` is learned, not designed (``lqi`` reads its
-  integrator's share of the command, ``-K_z dt e``, off its gain). The share is taken as the
-  integral action a loop needs, the input change that moves the steady state by the integrated
-  error: ``H dt e`` with ``H = du_ss / dr`` (n_u, n_y), the steady-state input's sensitivity to the
-  reference at the plant's reference (central differences of :func:`plants.equilibrium`; on
-  ``first_order`` ``H = a / b``, the PID's ``ki / kp`` direction). On a plant of positive
-  steady-state gain, ``z`` holds while the command sits on its upper bound with ``e > 0`` or on its
-  lower bound with ``e < 0``. At an open-loop unstable reference (the pendulum upright) the open
-  loop's sign is the wrong one for a stabilised loop: there the rule holds when it should integrate.
+  applied: it is saturated where it lies within :data:`AT_BOUND` of ``+-1``. The harness (the only
+  place saturation is applied) passes a controller the measured state and the reference, not the
+  applied input, and the environment has no more: the clip happens inside the trainer.
 
 References
 ----------
@@ -51,10 +49,9 @@ from typing import Any
 import numpy as np
 
 from common import validate
-from controllers.antiwindup import holds
 from controllers.settings import TD3_OBSERVATIONS
 from controllers.td3.observation import BatchErrorObserver
-from plants import Plant, equilibrium
+from plants import Plant
 
 AT_BOUND = 1e-6
 """A normalised action within this of ``+1`` (``-1``) sits on its upper (lower) bound. The clip of
@@ -62,34 +59,11 @@ the exploration noise gives exactly ``+-1``; the actor's float32 ``tanh`` approa
 ``1 - 6e-8`` before it reaches it, and within ``1e-6`` of it (pre-activation above 7.2) its slope is
 below ``2e-6``: a command the network cannot move further, while the pre-activation, and with it
 an integrating ``z``, would wind up."""
-SENSITIVITY_STEP = 1e-4
-"""Relative step of the central differences of :func:`input_sensitivity` (times ``max(1, |r|)``):
-exact on a linear plant, ``O(1e-8)`` relative on the pendulum's sine."""
-
-
-def input_sensitivity(plant: Plant) -> np.ndarray:
-    """``H = du_ss / dr`` (n_u, n_y) at the plant's reference ``plant.y_ref``: how the steady-state
-    input moves with the reference, by central differences of :func:`plants.equilibrium`.
-
-    Raises
-    ------
-    ConfigError
-        Where a steady state near the reference cannot be found (the observer's target fails then too).
-    """
-    r = np.asarray(plant.y_ref, dtype=float)
-    columns = []
-    for i in range(plant.n_y):
-        h = SENSITIVITY_STEP * max(1.0, abs(float(r[i])))
-        step = np.zeros_like(r)
-        step[i] = h
-        high, low = equilibrium(plant, r + step)[1], equilibrium(plant, r - step)[1]
-        columns.append((high - low) / (2 * h))
-    return np.stack(columns, axis=1)
 
 
 def saturated_side(action: np.ndarray) -> np.ndarray:
     """``+1`` where a normalised action (..., n_u) sits on its upper bound (within :data:`AT_BOUND`),
-    ``-1`` on its lower bound, 0 inside: the excess of :func:`controllers.antiwindup.holds`."""
+    ``-1`` on its lower bound, 0 inside."""
     a = np.asarray(action, dtype=float)
     return (a >= 1.0 - AT_BOUND).astype(float) - (a <= -1.0 + AT_BOUND)
 
@@ -117,7 +91,6 @@ class BatchIntegralObserver(BatchErrorObserver):
         super().__init__(plant, K)
         self._paper = self.observation_size
         self.observation_size = self._paper + plant.n_y
-        self._share = input_sensitivity(plant).T  # dt e @ H^T: the increment's share of the command
         self.z = np.zeros((self.batch_size, plant.n_y))
 
     def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
@@ -136,10 +109,9 @@ class BatchIntegralObserver(BatchErrorObserver):
 
     def integrate(self, action: np.ndarray) -> None:
         """Integrate the latest observation's error over one sample, for the normalised actions
-        (B, n_u) taken on it; rows whose action is saturated the way integrating would push it hold."""
-        increment = self.plant.dt * self.e
-        hold = holds(saturated_side(action), increment @ self._share)
-        self.z = self.z + np.where(hold[:, None], 0.0, increment)
+        (B, n_u) taken on it; rows with an input on its bound hold (clamping, module docstring)."""
+        hold = np.any(saturated_side(action) != 0, axis=-1)
+        self.z = self.z + np.where(hold[:, None], 0.0, self.plant.dt * self.e)
 
 
 def observer_class(observation: str) -> type[BatchErrorObserver]:
