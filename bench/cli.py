@@ -121,6 +121,7 @@ def _reader_gone() -> int:
 
 
 def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from common.signals import WorkerDiedError
     from plants import ConfigError
 
     try:
@@ -136,6 +137,9 @@ def _dispatch(args: argparse.Namespace, argv: Sequence[str]) -> int:
         where = f"{exc.filename}: " if exc.filename else ""
         print(f"bench: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_BAD_INPUT if exc.errno in PATH_ERRNOS else EXIT_FAILED
+    except WorkerDiedError as exc:
+        print(f"bench: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
     except MemoryError:
         message = "out of memory; ask for fewer steps or agents, or a shorter horizon"
         print(f"bench: error: {message}", file=sys.stderr)

@@ -245,6 +245,8 @@ def _run_local(
         pending = [(pool.apply_async(train_task, (task, *args)), len(task)) for task in tasks]
         while pending:
             pending[0][0].wait(timeout=0.5)
+            if not pending[0][0].ready():
+                pool.check()  # a worker that died never completes its task
             while not queue.empty():
                 steps_done(queue.get())
             for result, size in [p for p in pending if p[0].ready()]:

@@ -22,11 +22,15 @@ import multiprocessing
 import os
 import signal
 import threading
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from multiprocessing.managers import SyncManager
-from multiprocessing.pool import Pool
+from multiprocessing.pool import AsyncResult, Pool
 from multiprocessing.process import BaseProcess
 from types import FrameType
+from typing import Any, TypeVar
+
+T = TypeVar("T")
+R = TypeVar("R")
 
 INTERRUPT_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 
@@ -98,11 +102,86 @@ def init_worker() -> None:
     _take_interrupts()
 
 
+class WorkerDiedError(RuntimeError):
+    """A worker process of :func:`worker_pool` ended while the pool was open: the task it held is lost."""
+
+
+POLL_S = 0.5
+"""Seconds between two looks at the workers while a :class:`WorkerPool` waits for results."""
+
+
+class WorkerPool:
+    """A ``multiprocessing.Pool`` whose waits notice a worker that died (:class:`WorkerDiedError`).
+
+    ``multiprocessing.Pool`` replaces a worker that dies (a crash in native code that aborts it, an
+    out-of-memory kill) and never completes the task that worker held, so its ``map`` would wait for
+    good (``concurrent.futures`` raises ``BrokenProcessPool`` instead, but cannot stop running tasks:
+    :func:`worker_pool`). Every wait here looks at the workers every :data:`POLL_S` s; a worker of
+    the pool never ends while the pool is open, so one that has an exit status died.
+
+    Parameters
+    ----------
+    pool : multiprocessing.pool.Pool
+    workers : list of multiprocessing.process.BaseProcess
+        The pool's processes, as it started them.
+    """
+
+    def __init__(self, pool: Pool, workers: list[BaseProcess]) -> None:
+        self.pool = pool
+        self.workers = workers
+
+    def check(self) -> None:
+        """Raise :class:`WorkerDiedError` where a worker has ended (call it between waits)."""
+        for process in self.workers:
+            code = process.exitcode
+            if code is not None:
+                how = f"killed by {signal.Signals(-code).name}" if code < 0 else f"exit status {code}"
+                raise WorkerDiedError(
+                    f"a worker process (pid {process.pid}) died ({how}) and took its task with it, so "
+                    "the work stopped here; native code that crashed (a solver, torch) or an "
+                    "out-of-memory kill does this. What was finished is kept: rerun to resume"
+                )
+
+    def map(self, func: Callable[[T], R], items: Iterable[T], chunksize: int = 1) -> list[R]:
+        """``Pool.map``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
+        result = self.pool.map_async(func, items, chunksize)
+        while not result.ready():
+            result.wait(POLL_S)
+            if not result.ready():
+                self.check()
+        return result.get()
+
+    def imap_unordered(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
+        """``Pool.imap_unordered``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
+        results = self.pool.imap_unordered(func, items)
+        while True:
+            try:
+                yield results.next(timeout=POLL_S)
+            except multiprocessing.TimeoutError:
+                self.check()
+            except StopIteration:
+                return
+
+    def apply_async(self, func: Callable[..., R], args: tuple[Any, ...] = ()) -> AsyncResult[R]:
+        """``Pool.apply_async``; a caller that waits on the result calls :meth:`check` between waits."""
+        return self.pool.apply_async(func, args)
+
+    def apply(self, func: Callable[..., R], args: tuple[Any, ...] = ()) -> R:
+        """``Pool.apply``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
+        result = self.pool.apply_async(func, args)
+        while not result.ready():
+            result.wait(POLL_S)
+            if not result.ready():
+                self.check()
+        return result.get()
+
+
 @contextlib.contextmanager
-def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[Pool]:
+def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[WorkerPool]:
     """A ``multiprocessing.Pool`` of ``processes`` workers (initialised by :func:`init_worker`) that
     is closed and joined when the block ends, and terminated at once when it raises, an interrupt
-    included: each worker gets SIGTERM and runs its clean-up.
+    included: each worker gets SIGTERM and runs its clean-up. It comes as a :class:`WorkerPool`,
+    whose waits raise :class:`WorkerDiedError` where a worker dies rather than wait for its task.
 
     ``multiprocessing.Pool`` rather than ``concurrent.futures``: its ``terminate()`` stops running
     tasks, where ``ProcessPoolExecutor``'s workers would finish every queued task after an interrupt.
@@ -116,7 +195,8 @@ def worker_pool(processes: int, *, start_method: str | None = None) -> Iterator[
     try:
         with shielded():
             pool = context.Pool(processes, initializer=init_worker)
-        yield pool
+            workers = [p for p in multiprocessing.active_children() if p not in before]
+        yield WorkerPool(pool, workers)
         pool.close()
     except BaseException:
         if pool is not None:

@@ -10,10 +10,14 @@ worker that does not see its first SIGTERM.
 
 from __future__ import annotations
 
+import faulthandler
+import multiprocessing
+import os
 import signal
 import subprocess
 import sys
 import textwrap
+import time
 
 import pytest
 
@@ -113,3 +117,53 @@ def test_a_worker_that_missed_its_sigterm_gets_another_until_it_is_gone(tmp_path
     done = _child("missed-sigterm", signal.SIGTERM, str(tmp_path / "started"))
     assert done.stdout.splitlines() == ["raised KeyboardInterrupt", "processes left: 0"], done.stderr
     assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
+def _crash_on(item: int) -> int:
+    """A task that kills its worker as native code that crashes does (glibc's abort), on item 1."""
+    if item == 1:
+        faulthandler.disable()  # pytest's, inherited by the fork: no stack dump on the abort
+        os.abort()
+    return item
+
+
+@pytest.mark.parametrize("how", ["map", "imap_unordered", "apply"])
+def test_a_worker_that_dies_raises_worker_died_instead_of_waiting_for_its_task(how):
+    """``multiprocessing.Pool`` replaces a dead worker and never completes the task it held: a plain
+    ``Pool.map`` waited for good (a design tune on the pendulum, one worker aborted by a heap check).
+    Each wait of :class:`common.signals.WorkerPool` raises, and the pool's processes are gone."""
+    from common.signals import POLL_S, WorkerDiedError, worker_pool
+
+    before = set(multiprocessing.active_children())
+    start = time.monotonic()
+    with pytest.raises(WorkerDiedError, match=r"died \(killed by SIGABRT\).*rerun to resume"):
+        with worker_pool(2, start_method="fork") as pool:
+            if how == "map":
+                pool.map(_crash_on, [0, 1, 2])
+            elif how == "imap_unordered":
+                list(pool.imap_unordered(_crash_on, [0, 1, 2]))
+            else:
+                pool.apply(_crash_on, (1,))
+    assert time.monotonic() - start < 20 * POLL_S
+    assert set(multiprocessing.active_children()) <= before
+
+
+def test_the_pool_returns_what_its_workers_computed():
+    from common.signals import worker_pool
+
+    with worker_pool(2, start_method="fork") as pool:
+        assert pool.map(abs, [-1, -2, 3]) == [1, 2, 3]
+        assert sorted(pool.imap_unordered(abs, [-4, 5])) == [4, 5]
+        assert pool.apply(abs, (-6,)) == 6
+
+
+def test_the_command_line_reports_a_dead_worker_in_one_line_with_status_1(monkeypatch, capsys):
+    import bench.cli as cli
+    from common.signals import WorkerDiedError
+
+    def crash(args, argv):
+        raise WorkerDiedError("a worker process (pid 1) died (killed by SIGABRT)")
+
+    monkeypatch.setitem(cli._COMMANDS, "list", crash)
+    assert cli.main(["list"]) == cli.EXIT_FAILED
+    assert capsys.readouterr().err == "bench: error: a worker process (pid 1) died (killed by SIGABRT)\n"
