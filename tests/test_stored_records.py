@@ -56,7 +56,7 @@ def test_a_tune_folder_without_a_readable_record_is_told_what_a_tune_folder_need
 ):
     folder = tmp_path / "tune"
     shutil.copytree(
-        RESULTS / "tune" / "first_order", folder, ignore=shutil.ignore_patterns("best-run", "figures")
+        RESULTS / "tune" / "first_order" / "td3", folder, ignore=shutil.ignore_patterns("best-run", "figures")
     )
     record = folder / "tune.json"
     if damage == "missing":

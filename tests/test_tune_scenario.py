@@ -119,15 +119,17 @@ def test_resuming_with_another_scenario_or_fraction_is_refused(tuned, tmp_path):
 
 
 def test_the_shipped_nominal_tune_keeps_its_identity(tmp_path):
-    """A nominal tune's identity is unchanged by the scenario fields: the shipped tune resumes."""
-    shipped = ROOT / "results" / "tune" / "first_order"
+    """A nominal tune's identity is unchanged by the scenario fields: the shipped comparison's TD3
+    tune (3 seeds, the default fraction) resumes."""
+    shipped = ROOT / "results" / "tune" / "first_order" / "td3"
     (tmp_path / "out").mkdir()
     shutil.copy(shipped / TUNE_FILE, tmp_path / "out" / TUNE_FILE)
     plan = resolve_tune(
         "first_order",
         "Tr<=0.35,O<=2,SSE<=0.5",
-        budget=64,
-        batch=32,
+        budget=32,
+        batch=16,
+        seeds=3,
         out=tmp_path / "out",
         store=tmp_path / "s",
     )
