@@ -167,7 +167,7 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         ``truth``, the drawn parameters.
     observation : str, optional
         ``"paper"`` (default) or ``"integral"``: the paper's observation followed by the integral of
-        the error, integrated conditionally on the action (:mod:`controllers.td3.integral`).
+        the error, held while the action is on a bound (:mod:`controllers.td3.integral`).
 
     Notes
     -----

@@ -8,7 +8,7 @@ paper's ``m = e' + K e`` carries no information about a constant load, so no tra
 agent to take one up; ``z`` does. The integrator is updated as ``lqi``'s (:mod:`controllers.lqi`),
 by forward Euler on the sample, from the error the command was computed from::
 
-    z_0 = 0 at every episode's start,    z_{k+1} = z_k + dt e_k   (held under conditional integration)
+    z_0 = 0 at every episode's start,    z_{k+1} = z_k + dt e_k   (held while the command is on a bound)
 
 so the observation of sample ``k`` holds ``z_k`` and the action taken on it decides, with ``e_k``,
 whether ``z`` integrates. The environment, the population trainer and the benchmark's controller
