@@ -22,7 +22,8 @@ out (:func:`controllers.antiwindup.holds`), because they know that direction fro
 (``ki``, ``-K_z``). A learned policy's dependence on ``z`` is learned, not designed, and any fixed
 guess of its sign fails somewhere: the steady-state input's sensitivity to the reference (``du_ss /
 dr``) has the open loop's sign, the wrong one at an open-loop unstable reference (the pendulum
-upright), where that rule would let ``z`` wind up through the whole swing-up on its bound. Holding on
+upright, ``theta = 0``: the start of its paper task, and a reference a scenario may draw), where that
+rule would let ``z`` wind up while the command sits on its bound. Holding on
 either bound needs no sign; what it costs is that ``z`` does not unwind while the command sits on a
 bound, which a command on its bound cannot act on anyway.
 
