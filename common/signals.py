@@ -144,12 +144,7 @@ class WorkerPool:
 
     def map(self, func: Callable[[T], R], items: Iterable[T], chunksize: int = 1) -> list[R]:
         """``Pool.map``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
-        result = self.pool.map_async(func, items, chunksize)
-        while not result.ready():
-            result.wait(POLL_S)
-            if not result.ready():
-                self.check()
-        return result.get()
+        return self._get(self.pool.map_async(func, items, chunksize))
 
     def imap_unordered(self, func: Callable[[T], R], items: Iterable[T]) -> Iterator[R]:
         """``Pool.imap_unordered``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
@@ -168,7 +163,10 @@ class WorkerPool:
 
     def apply(self, func: Callable[..., R], args: tuple[Any, ...] = ()) -> R:
         """``Pool.apply``, raising :class:`WorkerDiedError` instead of waiting for a lost task."""
-        result = self.pool.apply_async(func, args)
+        return self._get(self.pool.apply_async(func, args))
+
+    def _get(self, result: AsyncResult[R]) -> R:
+        """``result.get()``, looking at the workers every :data:`POLL_S` s while it is not ready."""
         while not result.ready():
             result.wait(POLL_S)
             if not result.ready():

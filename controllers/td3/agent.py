@@ -33,6 +33,7 @@ from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.settings import TD3_OBSERVATIONS, TD3_TRAINERS
 from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
+from controllers.td3.integral import observation_of
 from controllers.td3.presets import Preset, get_preset, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
 from plants import Plant, make_plant
@@ -442,7 +443,7 @@ def from_dict(data: Mapping[str, Any]) -> AgentConfig:
             trainer=data["trainer"],
             threads=data["threads"],
             scenario=data["scenario"],
-            observation=data.get("observation", "paper"),
+            observation=observation_of(data),
         )
     except (KeyError, TypeError, AttributeError) as exc:
         raise ConfigError(f"an agent configuration without a valid field {exc}") from None

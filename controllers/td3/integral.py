@@ -62,11 +62,10 @@ below ``2e-6``: a command the network cannot move further, while the pre-activat
 an integrating ``z``, would wind up."""
 
 
-def saturated_side(action: np.ndarray) -> np.ndarray:
-    """``+1`` where a normalised action (..., n_u) sits on its upper bound (within :data:`AT_BOUND`),
-    ``-1`` on its lower bound, 0 inside."""
-    a = np.asarray(action, dtype=float)
-    return (a >= 1.0 - AT_BOUND).astype(float) - (a <= -1.0 + AT_BOUND)
+def on_bound(action: np.ndarray) -> np.ndarray:
+    """Where a normalised action (..., n_u) sits on either bound (within :data:`AT_BOUND` of ``+-1``):
+    clamping needs no side."""
+    return np.abs(np.asarray(action, dtype=float)) >= 1.0 - AT_BOUND
 
 
 class BatchIntegralObserver(BatchErrorObserver):
@@ -111,7 +110,7 @@ class BatchIntegralObserver(BatchErrorObserver):
     def integrate(self, action: np.ndarray) -> None:
         """Integrate the latest observation's error over one sample, for the normalised actions
         (B, n_u) taken on it; rows with an input on its bound hold (clamping, module docstring)."""
-        hold = np.any(saturated_side(action) != 0, axis=-1)
+        hold = np.any(on_bound(action), axis=-1)
         self.z = self.z + np.where(hold[:, None], 0.0, self.plant.dt * self.e)
 
 
