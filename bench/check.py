@@ -27,8 +27,9 @@ the same values with the same reasons, a test keeps them equal) are:
   rounding of the sample times.
 - ``O``, ``SSE``: abs 0.1, rel 1e-3. Percent of the step: 0.1 percentage point near zero, 0.1 % of the
   value otherwise.
-- ``CE_abs``, ``CE_sq``, ``IAE``: abs 1e-9, rel 1e-3. Sums over the horizon: 0.1 % of the value;
-  ``abs`` only keeps a zero comparable.
+- ``CE_abs``, ``CE_sq``, ``IAE``, and ``IAE_load``, ``TV_u``, ``du_std``: abs 1e-9, rel 1e-3. Sums
+  over the horizon: 0.1 % of the value; ``abs`` only keeps a zero comparable.
+- ``dev_peak`` as ``O`` (percent of the step), ``T_rec`` as ``Ts`` (quantised to the sample time).
 - ``sat_frac``: abs 0.01, rel 0. A fraction of steps: 1 % of them (2 of 200) may change side of the
   bound.
 - ``failed_steps``: abs 0, rel 0. A count: one more or one fewer failed solve is a change.
@@ -106,6 +107,11 @@ DEFAULT_TOLERANCES: Mapping[str, Tolerance] = {
     "CE_abs": _SUM,
     "CE_sq": _SUM,
     "IAE": _SUM,
+    "IAE_load": _SUM,
+    "dev_peak": _PERCENT,
+    "T_rec": _SAMPLE,
+    "TV_u": _SUM,
+    "du_std": _SUM,
     "sat_frac": Tolerance(
         0.01, 0.0, "a fraction of steps: 1 % of them (2 of 200) may change side of the bound"
     ),

@@ -2,7 +2,8 @@
 
 A specification is text such as ``"Ts<=3,O<=10,SSE<=2"``: comma-separated constraints
 ``<metric><op><bound>`` on the columns of ``metrics.csv`` (:data:`METRICS`, in their units: seconds,
-percent of the step, ``u`` s, ``u^2`` s, ``e`` s, a fraction), with the operators :data:`OPERATORS`.
+percent of the step, ``u`` s, ``u^2`` s, ``e`` s, ``u``/s, ``u``, a fraction), with the operators
+:data:`OPERATORS`.
 ``bench robust`` judges every episode against one (``--spec``), and ``bench tune`` turns one into
 Optuna constraints through :meth:`Spec.margins`.
 
@@ -49,6 +50,11 @@ METRICS: Mapping[str, str] = {
     "CE_abs": "u s",
     "CE_sq": "u^2 s",
     "IAE": "e s",
+    "IAE_load": "e s",
+    "dev_peak": "% of the step",
+    "T_rec": "s",
+    "TV_u": "u/s",
+    "du_std": "u",
     "sat_frac": "fraction of the steps",
 }
 """The metrics a constraint may bound, with their units (the columns of ``metrics.csv``)."""

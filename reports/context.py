@@ -9,7 +9,7 @@ from typing import Any
 
 from reports.figures import FigureFile
 from reports.reading import Run
-from reports.schema import METRICS, Metric
+from reports.schema import Metric, metrics_of
 from reports.table import MetricRow, metric_rows
 
 
@@ -57,7 +57,7 @@ def build_report(run: Run, figures: tuple[FigureFile, ...], title: str | None) -
     return Report(
         title=title if title is not None else f"Benchmark report: {config['plant']['name']}",
         summary=_summary(config) + _episode(run),
-        metrics=METRICS,
+        metrics=metrics_of(run.metrics),
         rows=metric_rows(run.metrics),
         figures=figures,
         settings=tuple(Item(name, _settings(config["controllers"][name])) for name in run.controllers),

@@ -109,6 +109,10 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass
 from types import MappingProxyType
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
@@ -153,6 +157,13 @@ METRICS: tuple[Metric, ...] = (
     Metric("CE_abs", "u·s", "control effort ∫|u| dt of the applied input", ".4g"),
     Metric("CE_sq", "u²·s", "control energy ∫u² dt of the applied input", ".4g"),
     Metric("IAE", "e·s", "integral of the absolute tracking error ∫|e| dt", ".4g"),
+    Metric("IAE_load", "e·s", "∫|e| dt from the load's onset (no load: —)", ".4g"),
+    Metric(
+        "dev_peak", "%", "largest distance from the reference after the load's onset, % of the step", ".2f"
+    ),
+    Metric("T_rec", "s", "recovery: from the load's onset into 2 % of the step around the reference", ".3f"),
+    Metric("TV_u", "u/s", "total variation of the applied input per second, Σ|Δu| / T", ".4g"),
+    Metric("du_std", "u", "standard deviation of the applied input's sample-to-sample change Δu", ".4g"),
     Metric("sat_frac", "0–1", "fraction of steps on which the command was clipped to a bound", ".3f"),
     Metric("step_ms_median", "ms", "median controller compute time per step", ".3g"),
     Metric("step_ms_p99", "ms", "99th percentile of the controller compute time per step", ".3g"),
@@ -160,11 +171,28 @@ METRICS: tuple[Metric, ...] = (
 )
 """The metric columns of ``metrics.csv``, in table order."""
 
-METRIC_TABLE_COLUMNS: tuple[str, ...] = ("plant", "controller", *(m.column for m in METRICS), "notes")
+ADDED_METRICS: tuple[str, ...] = ("IAE_load", "dev_peak", "T_rec", "TV_u", "du_std")
+"""The load and noise metrics (issue 17), written by every run since: optional when a table is read,
+so that a folder written before them reads, and renders, as it did (its columns are
+:func:`metrics_of` the table)."""
+
+METRIC_TABLE_COLUMNS: tuple[str, ...] = (
+    "plant",
+    "controller",
+    *(m.column for m in METRICS if m.column not in ADDED_METRICS),
+    "notes",
+)
 """Every column ``metrics.csv`` must have."""
 
-RUN_METRIC_OPTIONAL: tuple[str, ...] = ("scenario", "episode")
-"""Columns of a run's ``metrics.csv`` that newer runs write (the scenario and the episode replayed)."""
+RUN_METRIC_OPTIONAL: tuple[str, ...] = ("scenario", "episode", *ADDED_METRICS)
+"""Columns of a run's ``metrics.csv`` that newer runs write (the scenario and the episode replayed, and
+:data:`ADDED_METRICS`)."""
+
+
+def metrics_of(table: pd.DataFrame) -> tuple[Metric, ...]:
+    """The entries of :data:`METRICS` whose column ``table`` has, in table order."""
+    return tuple(m for m in METRICS if m.column in table.columns)
+
 
 TRAJECTORY_COLUMNS: tuple[str, ...] = (
     "controller",

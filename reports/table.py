@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from reports.schema import METRICS
+from reports.schema import metrics_of
 
 MISSING = "—"
 """What a metric that was not computed (NaN) prints as; the row's notes say why."""
@@ -31,7 +31,8 @@ class Cell:
 
 @dataclass(frozen=True)
 class MetricRow:
-    """One controller's row of the metric table, in the column order of :data:`~reports.schema.METRICS`."""
+    """One controller's row of the metric table, in the column order of :data:`~reports.schema.METRICS`
+    (the metrics its table has: :func:`~reports.schema.metrics_of`)."""
 
     controller: str
     """Controller name."""
@@ -49,11 +50,9 @@ def format_value(value: float, fmt: str) -> str:
 
 def metric_rows(metrics: pd.DataFrame) -> tuple[MetricRow, ...]:
     """Format ``metrics.csv`` (as read by :func:`reports.read_run`) row by row, in file order."""
-    rows = []
+    rows, shown = [], metrics_of(metrics)
     for record in metrics.to_dict("records"):
-        cells = tuple(
-            Cell(format_value(record[m.column], m.fmt), sort_key(record[m.column])) for m in METRICS
-        )
+        cells = tuple(Cell(format_value(record[m.column], m.fmt), sort_key(record[m.column])) for m in shown)
         rows.append(MetricRow(str(record["controller"]), cells, str(record["notes"]).strip()))
     return tuple(rows)
 

@@ -18,7 +18,7 @@ from reports.context import Item, _text
 from reports.figures import FigureFile
 from reports.reading import Run, default_name
 from reports.render import HTML_FILE, MARKDOWN_FILE, _environment
-from reports.schema import METRICS, Metric
+from reports.schema import METRICS, Metric, metrics_of
 from reports.table import MISSING, MetricRow, metric_rows, sort_key
 from reports.tune_figures import draw_tune_figures, history, pareto_front
 from reports.tune_reading import AGENT, PARAMETERS, Tune, is_tune, read_tune
@@ -289,7 +289,7 @@ def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | 
         best_metrics=metric_rows(shown.metrics) if shown is not None else (),
         beside=_beside(shown),
         robust=_robust_success(tune),
-        metrics=METRICS,
+        metrics=metrics_of(shown.metrics) if shown is not None else METRICS,
         trials=_trials_table(tune),
     )
 

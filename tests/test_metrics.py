@@ -22,7 +22,10 @@ def test_first_order_decay_matches_analytic_rise_and_settling(K):
     assert m.Tr_10_90 == pytest.approx(math.log(9) / K, abs=DT)
     assert m.Ts == pytest.approx(math.log(50) / K, abs=DT)
     assert m.O == 0.0
-    assert m.SSE == pytest.approx(100 * math.exp(-K * t[-1]), abs=1e-9)
+    # SSE: the mean of the last 5 % (200 samples) of e^-Kt, a geometric series summed by hand.
+    m_tail, r = 200, math.exp(-K * DT)
+    tail_mean = math.exp(-K * t[-m_tail]) * (1 - r**m_tail) / (m_tail * (1 - r))
+    assert m.SSE == pytest.approx(100 * tail_mean, rel=1e-9, abs=1e-12)
     assert m.notes == ""
 
 
@@ -157,3 +160,107 @@ def test_a_sum_beyond_the_float_range_is_nan_with_a_reason():
     m = evaluate(traj, "p")
     assert m.CE_abs == pytest.approx(n * dt * 1e300) and math.isnan(m.CE_sq)
     assert "CE_sq overflowed the float range: NaN" in m.notes
+
+
+# -- SSE at the end of the horizon, the load and the noise metrics (issue 17) ----------------------
+
+
+def test_sse_is_the_mean_of_the_last_five_percent_not_one_noisy_last_sample():
+    t = np.arange(400) * DT
+    jitter = 0.01 * (-1.0) ** np.arange(400)  # +-1 % of the step on alternate samples, from y0 = 1
+    m = step_metrics(t, (1 - jitter[0]) * np.exp(-5 * t) + jitter, 0.0)
+    # The last sample alone reads 1 % (its jitter); the 20 samples of the last 5 % cancel: e^-5t is
+    # below 1e-7 % there.
+    assert m.SSE == pytest.approx(0.0, abs=1e-6)
+    assert step_metrics(t, 0.99 * np.exp(-5 * t) + 0.01, 0.0).SSE == pytest.approx(1.0, abs=1e-6)
+
+
+def _loaded(y: np.ndarray, onset: int, dt: float = DT, size: float = 0.3) -> Trajectory:
+    """A trajectory toward 0 of outputs ``y`` with a load of ``size`` from sample ``onset`` on."""
+    n = len(y)
+    t, u = np.arange(n) * dt, np.zeros((n, 1))
+    d = np.zeros((n, 1))
+    d[onset:] = size
+    y2 = y[:, None]
+    return Trajectory("c", t, y2, y2, np.zeros((n, 1)), -y2, u, u, ("ok",) * n, np.full(n, 1e-4), dt, d=d)
+
+
+def test_a_known_exponential_recovery_from_a_load():
+    # Settled at the reference (e^-10t) when a load at t = 4 s kicks the output to D and it recovers
+    # as D e^{-a (t - 4)}: dev_peak = 100 D, T_rec = ln(D / 0.02) / a, IAE_load = D dt / (1 - e^{-a dt}).
+    n, onset, D, a = 1200, 400, 0.25, 2.0
+    t = np.arange(n) * DT
+    y = np.exp(-10 * t)
+    y[onset + 1 :] += D * np.exp(-a * (t[onset + 1 :] - t[onset + 1]))
+    m = evaluate(_loaded(y, onset), "p")
+    assert m.dev_peak == pytest.approx(100 * (D + math.exp(-10 * t[onset + 1])), rel=1e-9)
+    # The first sample of the load's effect is t[onset + 1]: recovered DT later than the decay alone.
+    assert m.T_rec == pytest.approx(math.log(D / 0.02) / a + DT, abs=DT)
+    geometric = D * DT / (1 - math.exp(-a * DT))  # the sum of D e^{-a k dt} dt over k >= 0
+    assert m.IAE_load == pytest.approx(geometric + DT * np.sum(np.exp(-10 * t[onset:])), rel=1e-3)
+    # The step metrics are those of e^-10t before the load (Tr = ln 10 / 10), not of the whole episode.
+    assert m.Tr == pytest.approx(math.log(10) / 10, abs=DT) and m.O == 0.0
+    assert m.Ts == pytest.approx(math.log(50) / 10, abs=DT)
+    # SSE: the mean of the last 60 samples (5 %) of D e^{-a (t - t1)}, a geometric series.
+    r, first = math.exp(-a * DT), D * math.exp(-a * (t[-60] - t[onset + 1]))
+    assert m.SSE == pytest.approx(100 * first * (1 - r**60) / (60 * (1 - r)), rel=1e-6) and m.notes == ""
+
+
+def test_an_offset_left_by_a_load_is_not_overshoot_and_does_not_recover():
+    # As pole placement under a load: on the reference, then settled at an offset of 20 % of the step.
+    n, onset = 1000, 300
+    t = np.arange(n) * DT
+    y = np.exp(-5 * t)
+    y[onset + 1 :] += 0.2 * (1 - np.exp(-3 * (t[onset + 1 :] - t[onset])))
+    m = evaluate(_loaded(y, onset), "p")
+    whole = step_metrics(t, y, 0.0)  # what the whole episode would report: the offset as overshoot
+    assert whole.O > 15 and m.O == 0.0
+    assert m.SSE == pytest.approx(20.0, rel=1e-3)
+    assert math.isfinite(m.Ts)  # settled before the load and, at the offset, after it
+    assert math.isnan(m.T_rec) and "not recovered" in m.notes
+    assert m.dev_peak == pytest.approx(20.0, rel=1e-3)
+
+
+def test_an_episode_that_has_not_settled_after_the_load_has_no_settling_time():
+    n, onset = 1000, 500
+    t = np.arange(n) * DT
+    y = np.exp(-5 * t)
+    y[onset + 1 :] += 0.1 * np.sin(4 * t[onset + 1 :])  # still swinging at the end
+    m = evaluate(_loaded(y, onset), "p")
+    assert math.isnan(m.Ts) and "not settled after the load" in m.notes
+    assert m.Tr == pytest.approx(math.log(10) / 5, abs=DT)
+
+
+def test_a_load_from_the_first_sample_leaves_the_step_metrics_of_the_whole_episode():
+    t = np.arange(800) * DT
+    y = np.exp(-2 * t)
+    m = evaluate(_loaded(y, 0), "p")
+    assert m.Tr == step_metrics(t, y, 0.0).Tr and m.T_rec == pytest.approx(math.log(50) / 2, abs=DT)
+    assert m.IAE_load == pytest.approx(m.IAE)
+
+
+def test_without_a_load_the_load_metrics_are_nan_without_a_note():
+    t = np.arange(400) * DT
+    y = np.exp(-2 * t)[:, None]
+    u = np.zeros((400, 1))
+    m = evaluate(
+        Trajectory("c", t, y, y, np.zeros((400, 1)), -y, u, u, ("ok",) * 400, np.full(400, 1e-4), DT), "p"
+    )
+    assert all(math.isnan(v) for v in (m.IAE_load, m.dev_peak, m.T_rec)) and m.notes == ""
+
+
+@pytest.mark.parametrize(("amplitude", "period_samples"), [(0.5, 20), (2.0, 8)])
+def test_a_square_wave_input_has_its_known_total_variation(amplitude, period_samples):
+    dt, n = 0.05, 400
+    k = np.arange(n)
+    u = np.where((k // (period_samples // 2)) % 2 == 0, amplitude, -amplitude)[:, None]
+    t, y = k * dt, np.exp(-k * dt)[:, None]
+    traj = Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u, u, ("ok",) * n, np.full(n, 1e-4), dt)
+    m = evaluate(traj, "p")
+    jumps = 2 * n // period_samples - 1  # one every half period, the first at sample period/2
+    assert m.TV_u == pytest.approx(jumps * 2 * amplitude / (n * dt), rel=1e-12)
+    # Over whole periods that is 4 a / T, less the one jump the window's end cuts off.
+    assert m.TV_u == pytest.approx(4 * amplitude / (period_samples * dt), rel=2 * period_samples / n)
+    # du: `jumps` changes of 2a, alternating in sign (the first down), zero elsewhere.
+    mean = -2 * amplitude * (jumps % 2) / (n - 1)
+    assert m.du_std == pytest.approx(math.sqrt(jumps * (2 * amplitude) ** 2 / (n - 1) - mean**2), rel=1e-9)
