@@ -30,6 +30,8 @@ the same values with the same reasons, a test keeps them equal) are:
 - ``CE_abs``, ``CE_sq``, ``IAE``, and ``IAE_load``, ``TV_u``, ``du_std``: abs 1e-9, rel 1e-3. Sums
   over the horizon: 0.1 % of the value; ``abs`` only keeps a zero comparable.
 - ``dev_peak`` as ``O`` (percent of the step), ``T_rec`` as ``Ts`` (quantised to the sample time).
+  These five load and noise metrics are compared where both tables have them; a table written before
+  them leaves them uncompared, and the report says so.
 - ``sat_frac``: abs 0.01, rel 0. A fraction of steps: 1 % of them (2 of 200) may change side of the
   bound.
 - ``failed_steps``: abs 0, rel 0. A count: one more or one fewer failed solve is a change.
@@ -57,6 +59,7 @@ import pandas as pd
 from bench.metrics import Metrics
 from common import paths, stored, validate
 from plants import ConfigError
+from reports.schema import ADDED_METRICS  # the load and noise metrics: compared where both tables have them
 
 KEY_COLUMNS = ("plant", "controller")
 """Columns that identify a row in every metric table."""
@@ -135,6 +138,8 @@ class CheckResult:
     """The baseline it was checked against."""
     ignored_keys: Mapping[str, str] = dataclasses.field(default_factory=dict)
     """Key columns present in one table only, with the single value that table holds (not paired)."""
+    uncompared: tuple[str, ...] = ()
+    """:data:`reports.schema.ADDED_METRICS` that one table lacks (written before them): not compared."""
 
     @property
     def regressions(self) -> pd.DataFrame:
@@ -400,6 +405,8 @@ def check(
     paths = (path, baseline)
     new, base = load_table(path, "table"), load_table(baseline, "baseline")
     tol = _checked(tol, new, base, paths)
+    uncompared = tuple(m for m in ADDED_METRICS if m in tol and (m in new) != (m in base))
+    tol = {m: t for m, t in tol.items() if m not in ADDED_METRICS or (m in new and m in base)}
     _require_columns(new, [*KEY_COLUMNS, *tol], path)
     _require_columns(base, [*KEY_COLUMNS, *tol], baseline)
     keys, ignored = key_columns(new, base, paths)
@@ -407,7 +414,7 @@ def check(
         names = parse_controllers(controllers)
         new, base = select_controllers(new, names, path), select_controllers(base, names, baseline)
     ours, theirs = align(new, base, keys, paths)
-    return CheckResult(compare(ours, theirs, tol), path, baseline, ignored)
+    return CheckResult(compare(ours, theirs, tol), path, baseline, ignored, uncompared)
 
 
 def format_report(result: CheckResult) -> str:
@@ -423,6 +430,11 @@ def format_report(result: CheckResult) -> str:
     if result.ignored_keys:
         pairs = ", ".join(f"{c} = {v!r}" for c, v in result.ignored_keys.items())
         lines.append(f"ignored key column(s) that one table holds with a single value: {pairs}")
+    if result.uncompared:
+        lines.append(
+            f"not compared: {', '.join(result.uncompared)}, which one table lacks (written before those "
+            "metrics; regenerate the baseline to check them)"
+        )
     n_values, n_bad = len(table), len(result.regressions)
     against = f"{result.table} against {result.baseline}"
     if n_bad:

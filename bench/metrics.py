@@ -64,6 +64,7 @@ import control
 import numpy as np
 
 from bench.harness import Trajectory
+from reports.schema import LOAD_METRICS  # the metrics of the response to a load: NaN without one
 
 SETTLING_BAND = 0.02
 """Settling band, as a fraction of the step size."""
@@ -75,8 +76,6 @@ BELOW_MIN_STEP = "is below the minimum step size"
 """Marker in ``notes`` of a response whose step was too small to be measured (:func:`step_metrics`)."""
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p99")
 """Columns that measure the machine rather than the closed loop: they differ between identical runs."""
-LOAD_METRICS = ("IAE_load", "dev_peak", "T_rec")
-"""The metrics of the response to a load (NaN, with no note, in an episode without one)."""
 
 
 @dataclass(frozen=True)

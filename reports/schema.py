@@ -189,9 +189,18 @@ RUN_METRIC_OPTIONAL: tuple[str, ...] = ("scenario", "episode", *ADDED_METRICS)
 :data:`ADDED_METRICS`)."""
 
 
+LOAD_METRICS: tuple[str, ...] = ("IAE_load", "dev_peak", "T_rec")
+"""The metrics of the response to a load: empty in every row of a table without one."""
+
+
 def metrics_of(table: pd.DataFrame) -> tuple[Metric, ...]:
-    """The entries of :data:`METRICS` whose column ``table`` has, in table order."""
-    return tuple(m for m in METRICS if m.column in table.columns)
+    """The entries of :data:`METRICS` that ``table`` shows, in table order: those whose column it has,
+    less the :data:`LOAD_METRICS` where no row has a value (no episode of it had a load)."""
+    return tuple(
+        m
+        for m in METRICS
+        if m.column in table.columns and not (m.column in LOAD_METRICS and table[m.column].isna().all())
+    )
 
 
 TRAJECTORY_COLUMNS: tuple[str, ...] = (

@@ -17,6 +17,7 @@ import pytest
 from playwright.sync_api import Browser, ConsoleMessage, Error, Page, Request, Route, sync_playwright
 
 from bench.cli import main
+from reports.schema import LOAD_METRICS
 
 CHROMIUM = shutil.which("chromium")
 # CI runs as root, where Chromium refuses its sandbox; no GPU, no first-run or background traffic.
@@ -133,8 +134,10 @@ def test_metric_table_has_one_row_per_controller(visit: Visit, metrics: pd.DataF
     page = visit.page
     assert _controllers(page) == list(metrics["controller"]) == list(CONTROLLERS)
     columns = _headers(page)
-    # The plant, and the scenario and episode a run replays, are shown above the table, not in it.
-    assert columns == [c for c in metrics.columns if c not in ("plant", "scenario", "episode")]
+    # The plant, and the scenario and episode a run replays, are shown above the table, not in it; so
+    # are the load metrics of a run without a load (empty in every row).
+    hidden = ("plant", "scenario", "episode", *(c for c in LOAD_METRICS if metrics[c].isna().all()))
+    assert columns == [c for c in metrics.columns if c not in hidden]
     run = page.locator("#run").inner_text()
     assert "scenario\nnominal" in run.replace("\t", "\n") and "episode\n0" in run.replace("\t", "\n")
     # Each numeric cell sorts by the value stored in metrics.csv, exactly.

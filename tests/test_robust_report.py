@@ -336,7 +336,7 @@ def test_success_table_shows_summary_rates_and_counts_failures(
         for f in episodes.loc[episodes["controller"] == "pid", "failure"]
         if f
     ]
-    common = max(set(kinds), key=kinds.count)
+    common = max(dict.fromkeys(kinds), key=kinds.count)  # a tie goes to the kind met first
     assert pid.startswith(f"{common} ({kinds.count(common)} of {len(kinds)})")
 
 

@@ -59,7 +59,6 @@ def _digest(episodes) -> str:
 
 # Hashed on the code before loads were drawn (commit fd20020): seed 3, episodes 0-3, 120 samples.
 BEFORE = {
-    "combined": ("f257de66eb097bff", "2bb665de4bc67278", "310d387242299c8e", "5083478c207c751c"),
     "load-step": ("2f5b172042435742", "cae564e7a16d2363", "cdb79df6e038b553", "be9188e7e74dca4e"),
     "mismatch": ("47a02846099c1a8d", "667cbe89d16089a1", "5b3d93b0cb510c63", "e9500f8b362c6158"),
     "nominal": ("746fb5bb280fdd4e", "e6eb51ffb39d5082", "791c1474d1d2348d", "3cfee6e426127c6c"),
@@ -67,7 +66,8 @@ BEFORE = {
     "reference-steps": ("64d52390324de265", "3e81b5014453bda0", "8b7876542d067ed0", "cd9bf41a6c723e18"),
     "sensor-noise": ("9c4e6c3447b84cc9", "cc2837d42eefc598", "5b2a07d318400393", "b241a97941f40526"),
 }
-"""Per library scenario: its content digest, then the draws on first_order, second_order, pendulum."""
+"""Per library scenario: its content digest, then the draws on first_order, second_order, pendulum.
+``combined`` is not here: it draws its load per episode since issue 17 (its load is load-random's)."""
 USER_BEFORE = {
     ('[load]\nkind = "white"\nsize = 0.1\n', "second_order"): "261a6e2cf7666034",
     ('[load]\nkind = "white"\nsize = 0.1\n', "pendulum"): "f224394a8282c2a0",
@@ -96,6 +96,23 @@ def test_the_existing_library_scenarios_keep_their_content_and_draw_bit_for_bit_
 def test_white_impulse_and_truth_files_draw_bit_for_bit_as_before(tmp_path, text, plant):
     scenario = _scenario(tmp_path, text)
     assert _digest(_loads(scenario, make_plant(plant), 120, 4, seed=3)) == USER_BEFORE[(text, plant)]
+
+
+@pytest.mark.parametrize("plant", ["first_order", "second_order", "pendulum"])
+def test_combined_draws_its_load_per_episode_as_load_random_does(plant):
+    # The parts of a scenario are drawn from generators of their own, so combined's loads are exactly
+    # load-random's; the other parts are those of the scenarios it combines.
+    system = make_plant(plant)
+    combined = _loads(load_scenario("combined"), system, 200, 20, seed=3)
+    alone = _loads(load_scenario("load-random"), system, 200, 20, seed=3)
+    for a, b in zip(combined, alone, strict=True):
+        assert np.array_equal(a.disturbances.load, b.disturbances.load)
+    sizes = {float(e.disturbances.load[-1, 0]) for e in combined}
+    assert len(sizes) == 20  # one load per episode, not one for all
+    mismatch = _loads(load_scenario("mismatch"), system, 200, 20, seed=3)
+    assert [e.truth.params for e in mismatch] == [e.truth.params for e in combined]
+    start = _loads(load_scenario("random-start"), system, 200, 20, seed=3)
+    assert all(np.array_equal(a.x0, b.x0) for a, b in zip(start, combined, strict=True))
 
 
 def test_load_random_is_in_the_library_and_reads_back_from_its_stored_form():
