@@ -14,9 +14,12 @@ definitions below fix its thresholds so that every figure is in percent of the s
 - ``Ts``: time after which ``p`` stays within 2 % of the step size around its final value. A response
   that is still outside that band during the last 10 % of the horizon has not settled: NaN.
 - ``O``: overshoot of the final value, in percent of the step size.
-- ``SSE``: ``|y_r - y_final|`` in percent of the step size, where ``y_final`` is the mean of the last
-  :data:`SSE_TAIL` (5 %) of the horizon's samples: under sensor noise the last sample alone is one
-  noise draw (the paper does not say which it used).
+- ``SSE``: ``|y_r - y_final|`` in percent of the step size.
+
+The *final value* ``y_final`` of every figure is the mean of the last :data:`SSE_TAIL` (5 %) of the
+samples measured (:func:`final_value`), not the last sample: under sensor noise that is one noise
+draw, and a settling band drawn around it can exclude a response that has settled (the paper does not
+say which it used).
 - ``CE_abs = sum |u| dt`` and ``CE_sq = sum u^2 dt`` over the applied input (the exact integrals for a
   zero-order hold; the paper does not say which it used); ``IAE = sum |e| dt``.
 - ``TV_u``: total variation of the applied input per second, ``sum |u_k+1 - u_k| / (n dt)`` over the
@@ -155,10 +158,16 @@ def _tail(n: int, fraction: float, least: int = 1) -> int:
     return min(n, max(least, math.ceil(fraction * n)))
 
 
+def final_value(p: np.ndarray) -> float:
+    """The final value of a response ``p``: the mean of its last :data:`SSE_TAIL` of samples (at least
+    one), so that one noise draw on the last sample does not make it."""
+    return float(np.mean(p[-_tail(len(p), SSE_TAIL) :]))
+
+
 def _settled(p: np.ndarray) -> bool:
-    """Whether the last :data:`SETTLED_TAIL` of ``p`` lies within the band around its last sample."""
+    """Whether the last :data:`SETTLED_TAIL` of ``p`` lies within the band around its final value."""
     tail = _tail(len(p), SETTLED_TAIL, least=2)
-    return bool(np.all(np.abs(p[-tail:] - p[-1]) < SETTLING_BAND))
+    return bool(np.all(np.abs(p[-tail:] - final_value(p)) < SETTLING_BAND))
 
 
 def _recovery(t: np.ndarray, p: np.ndarray, onset: int) -> tuple[float, float, str]:
@@ -216,7 +225,7 @@ def step_metrics(
         why = f"step |y_r - y0| = {abs(step):.3g} {BELOW_MIN_STEP} {min_step:g}: step metrics undefined"
         return StepMetrics(*(math.nan,) * 5, why)
     p = progress(y, y[0], y_ref)
-    sse = abs(1 - float(np.mean(p[-_tail(len(p), SSE_TAIL) :]))) * 100
+    sse = abs(1 - final_value(p)) * 100
     notes: list[str] = []
     dev_peak = t_rec = math.nan
     if onset is not None:
@@ -236,9 +245,9 @@ _UNSETTLED = f"leaves the {SETTLING_BAND:.0%} band in the last {SETTLED_TAIL:.0%
 def _before_load(t: np.ndarray, p: np.ndarray, sse: float, *, loaded: bool) -> StepMetrics:
     """Rise, settling and overshoot of the progress ``p`` (the part before a load where ``loaded``)."""
     part = " before the load" if loaded else ""
-    p_final = float(p[-1])
     if len(p) < 2:
         return StepMetrics(math.nan, math.nan, math.nan, math.nan, sse, "fewer than two samples")
+    p_final = final_value(p)
     if p_final <= 0:
         why = f"never rises{part}: the output ends no closer to the reference than it started"
         return StepMetrics(math.nan, math.nan, math.nan, math.nan, sse, why)

@@ -21,7 +21,8 @@ def test_first_order_decay_matches_analytic_rise_and_settling(K):
     assert m.Tr == pytest.approx(math.log(10) / K, abs=DT)
     assert m.Tr_10_90 == pytest.approx(math.log(9) / K, abs=DT)
     assert m.Ts == pytest.approx(math.log(50) / K, abs=DT)
-    assert m.O == 0.0
+    # A monotone decay passes its final value (the mean of the last 5 %) by what it still decays there.
+    assert m.O == pytest.approx(0.0, abs=1e-4)
     # SSE: the mean of the last 5 % (200 samples) of e^-Kt, a geometric series summed by hand.
     m_tail, r = 200, math.exp(-K * DT)
     tail_mean = math.exp(-K * t[-m_tail]) * (1 - r**m_tail) / (m_tail * (1 - r))
@@ -199,7 +200,7 @@ def test_a_known_exponential_recovery_from_a_load():
     geometric = D * DT / (1 - math.exp(-a * DT))  # the sum of D e^{-a k dt} dt over k >= 0
     assert m.IAE_load == pytest.approx(geometric + DT * np.sum(np.exp(-10 * t[onset:])), rel=1e-3)
     # The step metrics are those of e^-10t before the load (Tr = ln 10 / 10), not of the whole episode.
-    assert m.Tr == pytest.approx(math.log(10) / 10, abs=DT) and m.O == 0.0
+    assert m.Tr == pytest.approx(math.log(10) / 10, abs=DT) and m.O == pytest.approx(0.0, abs=1e-4)
     assert m.Ts == pytest.approx(math.log(50) / 10, abs=DT)
     # SSE: the mean of the last 60 samples (5 %) of D e^{-a (t - t1)}, a geometric series.
     r, first = math.exp(-a * DT), D * math.exp(-a * (t[-60] - t[onset + 1]))
@@ -214,7 +215,7 @@ def test_an_offset_left_by_a_load_is_not_overshoot_and_does_not_recover():
     y[onset + 1 :] += 0.2 * (1 - np.exp(-3 * (t[onset + 1 :] - t[onset])))
     m = evaluate(_loaded(y, onset), "p")
     whole = step_metrics(t, y, 0.0)  # what the whole episode would report: the offset as overshoot
-    assert whole.O > 15 and m.O == 0.0
+    assert whole.O > 15 and m.O == pytest.approx(0.0, abs=1e-4)
     assert m.SSE == pytest.approx(20.0, rel=1e-3)
     assert math.isfinite(m.Ts)  # settled before the load and, at the offset, after it
     assert math.isnan(m.T_rec) and "not recovered" in m.notes
