@@ -33,7 +33,13 @@ def test_a_shipped_combined_trained_agent_verifies_and_records_its_scenario(plan
         scenario = meta["agent"]["scenario"]
         # What the library file says, read here with tomllib rather than through the scenario loader.
         assert scenario["name"] == toml["name"] == "combined"
-        assert scenario["load"]["size"] == [toml["load"]["size"]] and scenario["load"]["time"] == 5.0
+        # The load is drawn per episode (issue 17): uniform size within the bound's share, uniform time
+        # in a share of the horizon, as the file says.
+        load = scenario["load"]
+        assert load["size"]["distribution"] == toml["load"]["size"]["distribution"] == "uniform"
+        assert load["size"]["spread"] == [toml["load"]["size"]["spread"]] == [0.3]
+        assert load["time_unit"] == toml["load"]["time_unit"] == "horizon"
+        assert load["time"]["center"] == toml["load"]["time"]["center"] == 0.5
         assert scenario["noise"]["std"] == [toml["noise"]["std"]] and scenario["initial"]["spread"] == [0.5]
         assert scenario["truth"]["*"]["spread"] == toml["truth"]["*"]["spread"] == 0.3
         # The nominal agent of the same preset, trainer and seed differs only in the scenario.
@@ -61,11 +67,10 @@ def test_bench_robust_evaluates_the_shipped_combined_trained_agent_by_label(tmp_
     )
     metrics = pd.read_csv(out / "metrics.csv")
     success = metrics.groupby(["scenario", "controller"])["success"].mean()
-    # Measured at 100 episodes for seeds 0-4 (README): under combined the nominal-trained agent fails
-    # every episode (SSE 26 %: the load step) and the combined-trained one meets SSE <= 2 % in every
-    # one, and the other way round on the nominal re-runs, where the combined-trained agent's offset
-    # for the load it learned is left uncancelled (SSE 7.5 %). Margins of 100 points; 10 episodes here.
-    assert success["combined", trained] >= 0.9 and success["combined", nominal] <= 0.1
-    assert success["nominal", trained] <= 0.1 and success["nominal", nominal] >= 0.9
+    # Trained under a load drawn per episode (issue 17), the combined-trained agent carries no learned
+    # offset any more: on the nominal re-runs it meets SSE <= 2 % as the nominal-trained agent does
+    # (the agents trained under the old fixed load failed every nominal re-run, SSE 7.5 %). Measured at
+    # 100 episodes (results/robustness/first_order/): both 100 % nominal; under combined 14 % and 12 %.
+    assert success["nominal", trained] >= 0.9 and success["nominal", nominal] >= 0.9
     report = (out / "report.md").read_text(encoding="utf-8")
     assert "| td3 (trained: combined) |" in report and "| td3 (trained: nominal) |" in report
