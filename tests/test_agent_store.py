@@ -399,7 +399,7 @@ def test_a_user_scenario_of_a_shipped_scenarios_name_is_its_own_design(tmp_path,
     assert main([*args, "--steps", "1200", "--label", "table1-1+combined", "--no-progress"]) == 2
     err = capsys.readouterr().err
     assert "the design name 'table1-1+combined' of plant first_order is taken" in err
-    assert "scenario.load (stored: {kind, relative, size, time}, new: null)" in err
+    assert "scenario.load (stored: {kind, relative, size, time, time_unit}, new: null)" in err
     assert err.count("\n") == 1
     assert [p.name for p in (user_root() / "first_order").iterdir()] == [stored.name]  # nothing more written
 

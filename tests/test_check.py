@@ -352,7 +352,7 @@ def test_a_fresh_run_passes_its_committed_baseline(tmp_path, capsys):
     out = _run(tmp_path, "--controllers", ",".join(CONTROLLERS))
     capsys.readouterr()
     assert main(["check", str(out), "--baseline", str(BASELINES / "first_order.csv")]) == 0
-    assert "OK: 50 values within tolerance" in capsys.readouterr().out
+    assert "OK: 75 values within tolerance" in capsys.readouterr().out
 
 
 def test_a_perturbed_controller_fails_the_check_against_the_committed_baseline(tmp_path, capsys):

@@ -42,7 +42,7 @@ def test_the_imc_pi_on_first_order_gives_the_rise_time_of_e_dot_plus_k_e(K):
     assert np.all(traj.u_cmd == traj.u), "the test condition must not saturate"
     m = evaluate(traj, plant.name)
     assert m.Tr == pytest.approx(math.log(10) / K, rel=0.05)
-    assert m.SSE < 0.5 and m.O == 0.0
+    assert m.SSE < 0.5 and m.O == pytest.approx(0.0, abs=1e-4)  # monotone: past the final mean only
 
 
 @pytest.mark.parametrize("K", [1.0, 4.0])

@@ -169,7 +169,7 @@ def test_enabling_one_component_does_not_change_the_draws_of_another():
     for plant in PLANTS:
         combined = draws("combined", plant, 10)
         parts = {
-            name: draws(name, plant, 10) for name in ("mismatch", "random-start", "sensor-noise", "load-step")
+            name: draws(name, plant, 10) for name in ("mismatch", "random-start", "sensor-noise", "load-random")
         }
         for i, e in enumerate(combined):
             assert dict(e.truth.params) == dict(parts["mismatch"][i].truth.params)
@@ -177,7 +177,7 @@ def test_enabling_one_component_does_not_change_the_draws_of_another():
             np.testing.assert_array_equal(
                 e.disturbances.noise_z, parts["sensor-noise"][i].disturbances.noise_z
             )
-            np.testing.assert_array_equal(e.disturbances.load, parts["load-step"][i].disturbances.load)
+            np.testing.assert_array_equal(e.disturbances.load, parts["load-random"][i].disturbances.load)
 
 
 def test_narrowing_one_parameter_does_not_move_another_parameters_draw(tmp_path):

@@ -349,6 +349,7 @@ def test_the_train_command_of_a_scenario_trained_design_is_the_one_that_made_the
     key = model_key("first_order", "table1-1+combined", 3, "population")
     entry = DEFAULT_STORE / "first_order" / "table1-1+combined" / "population-seed3" / "metadata.json"
     recorded = options(json.loads(entry.read_text())["provenance"]["command"])
+    recorded.pop("--store", None)  # where it was stored (the shipped store, models/), not what made it
     suggested = options(key.train_command())
     assert suggested.pop("--seed") in recorded.pop("--seed").split(",")
     assert suggested == recorded

@@ -59,7 +59,10 @@ def test_every_shipped_agent_keeps_its_recorded_hash():
     for path in metadata:
         meta = json.loads(path.read_text())
         config = from_dict(meta["agent"])
-        assert config.observation == "paper" and config.hash() == meta["agent_hash"], path
+        # The paper's observation, but for the integral agents shipped under load-random (issue 17).
+        integral = "+load-random" in path.parent.parent.name and path.parent.parent.name.startswith("k")
+        assert config.observation == ("integral" if integral else "paper"), path
+        assert config.hash() == meta["agent_hash"], path
 
 
 def test_the_integral_option_is_another_agent_with_another_label():
