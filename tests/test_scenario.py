@@ -169,7 +169,8 @@ def test_enabling_one_component_does_not_change_the_draws_of_another():
     for plant in PLANTS:
         combined = draws("combined", plant, 10)
         parts = {
-            name: draws(name, plant, 10) for name in ("mismatch", "random-start", "sensor-noise", "load-random")
+            name: draws(name, plant, 10)
+            for name in ("mismatch", "random-start", "sensor-noise", "load-random")
         }
         for i, e in enumerate(combined):
             assert dict(e.truth.params) == dict(parts["mismatch"][i].truth.params)
