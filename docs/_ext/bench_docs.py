@@ -76,7 +76,7 @@ def metrics_rst() -> list[str]:
             f"     - {_escape(m.unit) or '—'}",
             f"     - {_escape(m.definition)}",
         ]
-    return lines + [""]
+    return [*lines, ""]
 
 
 def robustness_rst() -> list[str]:
