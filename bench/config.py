@@ -29,14 +29,14 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from bench.scenario import Scenario, check_fixed_truth, load_scenario
 from common import validate
 from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS, MIN_STEPS
 from controllers import Specification, get_controller, list_controllers
 from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
-from scenarios.library import identified
+from scenarios.library import check_fixed_truth, identified, load_scenario
+from scenarios.model import Scenario
 
 PLANT_STEPS: Mapping[str, int] = types.MappingProxyType(
     {"first_order": 200, "second_order": 400, "pendulum": 200}

@@ -26,13 +26,15 @@ from tqdm import tqdm
 
 from bench.harness import Disturbances, Trajectory, simulate
 from bench.metrics import evaluate
-from bench.scenario import Episode, Scenario, check_fixed_truth, draw_episodes
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_GRID
 from common.signals import worker_pool
 from controllers import Controller
 from plants import Plant
+from scenarios.episodes import Episode, draw_episodes
+from scenarios.library import check_fixed_truth
+from scenarios.model import Scenario
 
 PREFIX = "plant."
 """The grid varies a plant parameter, named as ``--set`` names it: ``plant.<parameter>``."""

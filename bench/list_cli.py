@@ -75,10 +75,10 @@ def run_cli(args: argparse.Namespace) -> int:
 
 def _overview() -> None:
     from bench.config import FALLBACK_STEPS, PLANT_STEPS, default_k
-    from bench.scenario import describe_scenarios
     from controllers import CONTROLLERS
     from controllers.td3.presets import DEFAULT_PRESETS, presets
     from plants import list_plants, make_plant
+    from scenarios.library import describe_scenarios
 
     print("plants:")
     for name in list_plants():

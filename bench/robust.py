@@ -39,7 +39,6 @@ from bench.config import RunConfig, resolve, setting_owner
 from bench.grid import PREFIX, Drawn, Vary, draw_grid, loops_of, parse_vary, run_loops
 from bench.harness import Trajectory
 from bench.runner import build_controllers, trajectory_table
-from bench.scenario import Scenario
 from bench.spec import DEFAULT_SPEC, METRICS, Spec, parse_spec
 from common import validate
 from common.atomic import StagedDirectory, write_json
@@ -47,6 +46,7 @@ from common.errors import ConfigError
 from common.limits import MAX_EPISODES, MAX_THREADS
 from plants import Plant
 from scenarios import library
+from scenarios.model import Scenario
 
 TRAJECTORY_FORMAT = "%.7g"
 """Number format of ``trajectories.csv.gz`` (the metrics are computed at full precision before)."""

@@ -33,10 +33,10 @@ from bench import provenance
 from bench.config import RunConfig
 from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
-from bench.scenario import Episode, draw_episodes
 from common.atomic import StagedDirectory, write_json
 from controllers import Controller, Learned, make_controller
 from plants import Plant
+from scenarios.episodes import Episode, draw_episodes
 
 
 @dataclass(frozen=True)

@@ -19,7 +19,6 @@ from bench.config import (
     parse_value,
     split_assignments,
 )
-from bench.scenario import load_scenario
 from common import validate
 from common.limits import MAX_POPULATION, MAX_ROUNDS, MAX_STEPS, MAX_TRAIN_STEPS, MIN_STEPS
 from controllers.settings import TD3_OBSERVATIONS
@@ -35,6 +34,7 @@ from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from controllers.td3.store import ModelKey, ModelStore, key_of
 from plants import ConfigError, Plant, make_plant
+from scenarios.library import load_scenario
 
 if TYPE_CHECKING:
     from controllers.td3.train import TrainedAgent

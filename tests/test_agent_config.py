@@ -8,7 +8,6 @@ import json
 
 import pytest
 
-from bench.scenario import load_scenario
 from controllers.td3.agent import (
     AgentConfig,
     default_config,
@@ -18,6 +17,7 @@ from controllers.td3.agent import (
 from controllers.td3.env import EnvSettings, RewardWeights
 from controllers.td3.identity import flat
 from plants import make_plant
+from scenarios.library import load_scenario
 
 
 def _base() -> AgentConfig:

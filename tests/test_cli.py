@@ -32,7 +32,7 @@ def _without(path: Path, columns: tuple[str, ...]) -> str:
 
 
 def test_list_shows_plants_controllers_and_scenarios(capsys):
-    from bench.scenario import describe_scenarios
+    from scenarios.library import describe_scenarios
 
     assert main(["list"]) == 0
     out = capsys.readouterr().out

@@ -11,17 +11,11 @@ import numpy as np
 import pytest
 
 from bench.harness import Disturbances, simulate
-from bench.scenario import (
-    Episode,
-    Scenario,
-    describe_scenarios,
-    draw_episodes,
-    list_scenarios,
-    load_scenario,
-    parse_scenario,
-)
 from controllers import Specification, make_controller
 from plants import ConfigError, Plant, make_plant
+from scenarios.episodes import Episode, draw_episodes
+from scenarios.library import describe_scenarios, list_scenarios, load_scenario
+from scenarios.model import Scenario, parse_scenario
 
 PLANTS = ("first_order", "second_order", "pendulum")
 LIBRARY = (
@@ -73,7 +67,7 @@ def test_the_library_holds_the_named_scenarios_each_with_a_description():
         scenario = load_scenario(name)
         assert scenario.name == name and described[name] == scenario.description
         assert scenario.description and "\n" not in scenario.description
-        assert scenario.source.endswith(f"scenarios/{name}.toml")
+        assert scenario.source.endswith(f"scenarios/library/{name}.toml")
 
 
 @pytest.mark.parametrize("plant", PLANTS)

@@ -16,13 +16,12 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.scenario import load_scenario
 from bench.training import resolve_training
 from common.errors import ConfigError
 from controllers.td3.agent import scenario_field, scenario_label
-from scenarios.library import identified, library_names, scenario_identity
+from scenarios.library import identified, library_names, load_scenario, scenario_identity
 
-COMBINED = (Path(__file__).parents[1] / "bench" / "scenarios" / "combined.toml").read_text(encoding="utf-8")
+COMBINED = (Path(__file__).parents[1] / "scenarios" / "library" / "combined.toml").read_text(encoding="utf-8")
 
 
 def _file(tmp_path: Path, name: str, text: str) -> str:

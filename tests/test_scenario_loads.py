@@ -21,10 +21,9 @@ import pytest
 from scipy import stats
 
 from bench.cli import main
-from bench.scenario import load_scenario
 from plants import ConfigError, Plant, make_plant
 from scenarios import EVALUATION, TRAINING, draw_episodes, episode_generators
-from scenarios.library import library_names, library_scenario, scenario_identity
+from scenarios.library import library_names, library_scenario, load_scenario, scenario_identity
 
 QUIET = ["--no-progress"]
 

@@ -13,7 +13,6 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.scenario import load_scenario
 from bench.training import resolve_training, train_population_and_store
 from controllers.td3.agent import from_preset
 from controllers.td3.env import ResponseShapingEnv
@@ -22,6 +21,7 @@ from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import ModelStore
 from plants import make_plant
 from scenarios.episodes import TRAINING, draw_episodes
+from scenarios.library import load_scenario
 
 SHORT = ["learning_starts=200", "episode.steps=250"]
 """A real but short training: 1500 steps, six episodes of 250 steps, learning from step 200."""

@@ -16,7 +16,7 @@ from controllers.td3.store import DEFAULT_STORE, ModelStore, parse_label
 
 SHIPPED = (("first_order", "table1-1"), ("second_order", "table2-2"), ("pendulum", "table3-3"))
 """Plant and default preset of every shipped ``combined``-trained population (seeds 0-4)."""
-SCENARIO_FILE = Path(__file__).parents[1] / "bench" / "scenarios" / "combined.toml"
+SCENARIO_FILE = Path(__file__).parents[1] / "scenarios" / "library" / "combined.toml"
 
 
 @pytest.mark.parametrize(("plant", "preset"), SHIPPED)

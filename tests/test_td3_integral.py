@@ -15,7 +15,6 @@ import pytest
 import torch
 
 from bench.harness import simulate
-from bench.scenario import load_scenario
 from bench.training import resolve_training
 from common.errors import ConfigError
 from controllers.antiwindup import holds
@@ -29,6 +28,7 @@ from controllers.td3.store import ModelStore
 from controllers.td3.train import build_model, make_env
 from plants import make_plant
 from scenarios.disturbances import Disturbances
+from scenarios.library import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 TABLE1_1 = "929da8b8ebf4"

@@ -214,8 +214,8 @@ def test_bad_scenario_input_exits_2(tmp_path, capsys):
 def test_train_scenario_trains_the_candidates_under_it(tmp_path):
     """``--train-scenario``: the candidates' configuration (and so the tune's identity) carries the
     training scenario, as ``bench train --scenario`` records it; without it the nominal plant."""
-    from bench.scenario import load_scenario
     from controllers.td3.agent import scenario_field
+    from scenarios.library import load_scenario
 
     args = {"budget": 2, "out": tmp_path / "out", "store": tmp_path / "s", **TINY}
     plan = resolve_tune("first_order", SPEC, train_scenario="mismatch", **(args | SCENARIO))

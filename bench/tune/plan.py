@@ -178,7 +178,7 @@ def _template(
 def _trained_under(template: AgentConfig, plant: Plant, scenario: str) -> AgentConfig:
     """The template trained under ``scenario`` (``--train-scenario``, as ``bench train --scenario``:
     :attr:`~controllers.td3.agent.AgentConfig.scenario`); refused where the plant cannot draw it."""
-    from bench.scenario import load_scenario
+    from scenarios.library import load_scenario
 
     return template.trained_under(load_scenario(validate.text(scenario, "--train-scenario")), plant)
 
@@ -250,7 +250,7 @@ def resolve_tune(
         ``[1, MAX_SEEDS]`` or seeds beyond the largest, or ``batch x seeds`` agents above
         ``MAX_POPULATION`` (:func:`bench.tune.seeds.check_population`).
     """
-    from bench.scenario import load_scenario
+    from scenarios.library import load_scenario
 
     parsed = parse_spec(spec)
     budget = validate.integer(budget, "--budget", low=1, high=MAX_BUDGET)

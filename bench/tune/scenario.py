@@ -123,8 +123,7 @@ def resolve_scenario(
     import json
 
     from bench.grid import draw_grid
-    from bench.scenario import load_scenario
-    from scenarios.library import identified
+    from scenarios.library import identified, load_scenario
 
     if scenario is None:
         if episodes is not None or fraction is not None:

@@ -1,8 +1,8 @@
-"""The library of named scenarios, and what identifies a scenario: its content, not its ``name``.
+"""The library of named scenarios, a scenario by name or path (:func:`load_scenario`), and what
+identifies a scenario: its content, not its ``name``.
 
-The library is the TOML files of ``bench/scenarios/`` (package data of ``bench``, read here as data:
-no code of ``bench`` is imported, so the import order ``plants`` -> ``scenarios`` -> ``controllers``
--> ``bench`` holds). A library name stands for that file's content. A user's file may carry any
+The library is the TOML files beside this module (``scenarios/library/*.toml``, package data). A
+library name stands for that file's content. A user's file may carry any
 ``name``, a library one included; what it does is its content, so every place that names a scenario
 (a store label ``<design>+<scenario>``, the ``scenario`` column and title of a robust folder, the name
 a report shows for an agent trained under it, a tune's scenario) names it by
@@ -20,19 +20,27 @@ import functools
 import hashlib
 import json
 import tomllib
+from collections.abc import Mapping
 from dataclasses import dataclass
 from importlib import resources
+from pathlib import Path
 from typing import Any
 
-from common.errors import ConfigError
+from common import paths, validate
+from common.errors import ConfigError, PathError
+from plants import Plant
 from scenarios.model import Scenario, parse_scenario
 
 __all__ = [
     "NOMINAL",
     "ScenarioIdentity",
+    "check_fixed_truth",
+    "describe_scenarios",
     "identified",
     "library_names",
     "library_scenario",
+    "list_scenarios",
+    "load_scenario",
     "parse_toml",
     "scenario_identity",
 ]
@@ -46,7 +54,7 @@ _NOT_CONTENT = ("name", "description", "source")
 
 
 def _entries() -> dict[str, Any]:
-    folder = resources.files("bench") / "scenarios"
+    folder = resources.files(__name__)
     return {entry.name[: -len(".toml")]: entry for entry in folder.iterdir() if entry.name.endswith(".toml")}
 
 
@@ -61,7 +69,7 @@ def library_scenario(name: str) -> Scenario | None:
     entry = _entries().get(name)
     if entry is None:
         return None
-    return parse_toml(entry.read_text(encoding="utf-8"), f"bench/scenarios/{entry.name}", name)
+    return parse_toml(entry.read_text(encoding="utf-8"), f"scenarios/library/{entry.name}", name)
 
 
 def parse_toml(content: str, source: str, default_name: str) -> Scenario:
@@ -154,3 +162,66 @@ def identified(scenario: Scenario, plant_name: str) -> Scenario:
     library's."""
     resolved = scenario.for_plant(plant_name)
     return dataclasses.replace(resolved, name=str(scenario_identity(resolved, plant_name)))
+
+
+def list_scenarios() -> list[str]:
+    """Names of the library's scenarios, sorted."""
+    return library_names()
+
+
+def describe_scenarios() -> dict[str, str]:
+    """Library name -> one-line description, sorted by name (``bench list``)."""
+    return {name: load_scenario(name).description for name in list_scenarios()}
+
+
+def load_scenario(name_or_path: str | Path) -> Scenario:
+    """A library scenario by name, or a user's scenario from a ``.toml`` file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A name from :func:`list_scenarios`, or a path (anything ending in ``.toml`` or holding a
+        path separator is read as a path).
+
+    Raises
+    ------
+    ConfigError
+        Unknown name (the message lists the valid ones), unreadable file (:class:`PathError`),
+        malformed TOML, or a key or value the schema refuses (named with the file).
+    """
+    text_value = str(name_or_path)
+    shipped = None if isinstance(name_or_path, Path) else library_scenario(text_value)
+    if shipped is not None:
+        return shipped
+    path = validate.path(name_or_path, "scenario")
+    if not (isinstance(name_or_path, Path) or path.suffix == ".toml" or len(path.parts) > 1):
+        raise ConfigError(
+            f"unknown scenario {text_value!r}; valid: {', '.join(library_names())}, or a path to a .toml file"
+        )
+    paths.require(path, "scenario file", kind="file")
+    try:
+        content = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise PathError.from_os(exc, path, "read the scenario file") from None
+    except UnicodeDecodeError as exc:
+        raise ConfigError(f"scenario file {path} is not UTF-8 text ({exc.reason})") from None
+    return parse_toml(content, str(path), path.stem)
+
+
+def check_fixed_truth(nominal: Plant, values: Mapping[str, float], option: str) -> dict[str, float]:
+    """``values`` (parameters of the truth fixed by ``option``: ``--truth``, a ``--vary`` value), if
+    the plant takes them on their own; else the error names the option and the value.
+
+    Raises
+    ------
+    ConfigError
+        If the nominal plant with ``values`` is refused (a mass of 0, a negative time constant).
+    """
+    if not values:
+        return dict(values)
+    try:
+        nominal.with_params(**values)
+    except ConfigError as exc:
+        given = ", ".join(f"plant.{name}={value:g}" for name, value in values.items())
+        raise ConfigError(f"{option} {given}: plant {nominal.name!r} refuses it ({exc})") from None
+    return dict(values)
