@@ -24,7 +24,7 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from bench.harness import Disturbances, Trajectory, simulate
+from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
 from common import validate
 from common.errors import ConfigError
@@ -32,6 +32,7 @@ from common.limits import MAX_GRID
 from common.signals import worker_pool
 from controllers import Controller
 from plants import Plant
+from scenarios.disturbances import Disturbances
 from scenarios.episodes import Episode, draw_episodes
 from scenarios.library import check_fixed_truth
 from scenarios.model import Scenario

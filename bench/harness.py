@@ -39,8 +39,6 @@ __all__ = [
     "CLIP_TOLERANCE",
     "DIVERGENCE_CEILING",
     "DIVERGENCE_FACTOR",
-    "NO_DISTURBANCES",
-    "Disturbances",
     "Trajectory",
     "divergence_limit",
     "simulate",

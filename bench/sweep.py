@@ -29,7 +29,8 @@ from common.signals import sync_manager, worker_pool
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, require_learning
-from controllers.td3.store import ModelKey, ModelStore, model_key
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import ModelKey, model_key
 from plants import ConfigError
 
 TRAINERS = TD3_TRAINERS
@@ -343,7 +344,7 @@ def to_dict(plan: SweepPlan) -> dict[str, Any]:
 def store_label(root: Path) -> str:
     """A store's path as recorded: relative to the project for a store inside it (``models``), so
     that shipped results name no path of the machine that made them; as given otherwise."""
-    from controllers.td3.store import shipped_root
+    from controllers.td3.store_roots import shipped_root
 
     try:
         return Path(root).resolve().relative_to(shipped_root().parent).as_posix()

@@ -32,7 +32,8 @@ from controllers.td3.agent import (
 )
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import ModelKey, ModelStore, key_of
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import ModelKey, key_of
 from plants import ConfigError, Plant, make_plant
 from scenarios.library import load_scenario
 

@@ -27,7 +27,7 @@ import os
 import re
 import shutil
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from types import TracebackType
 
@@ -278,3 +278,14 @@ def replace_directory(source: Path, target: Path) -> None:
         except OSError as exc:
             raise PathError.from_os(exc, target, "replace") from None
         _remove(old)
+
+
+def replace_folder(target: Path, write: Callable[[Path], Path]) -> None:
+    """Write a result folder with ``write(staged)`` (which returns where it published it) beside
+    ``target``, then put it at ``target`` in place of the previous one (:func:`replace_directory`): a
+    reader finds the old folder or the new one, whole. A staging folder left by an interrupted call is
+    removed first."""
+    staged = target.with_name(f"{target.name}.new")
+    if staged.exists():
+        shutil.rmtree(staged)
+    replace_directory(write(staged), target)

@@ -8,7 +8,7 @@ from collections.abc import Iterator
 
 import pytest
 
-from controllers.td3.store import STORE_ENV, USER_STORE_ENV
+from controllers.td3.store_roots import STORE_ENV, USER_STORE_ENV
 
 
 def _isolate(patch: pytest.MonkeyPatch, factory: pytest.TempPathFactory) -> None:

@@ -13,16 +13,9 @@ import pytest
 from bench.cli import main
 from controllers.td3.agent import design_name, from_legacy, from_preset
 from controllers.td3.settings import TD3Hyperparameters
-from controllers.td3.store import (
-    DEFAULT_STORE,
-    STORE_ENV,
-    USER_STORE_ENV,
-    ModelKey,
-    ModelStore,
-    default_root,
-    migrate,
-    user_root,
-)
+from controllers.td3.store import DEFAULT_STORE, ModelStore, migrate
+from controllers.td3.store_keys import ModelKey
+from controllers.td3.store_roots import STORE_ENV, USER_STORE_ENV, default_root, user_root
 from plants import Plant, make_plant, register_plant, unregister_plant
 
 TINY = ["--steps", "600", "--set", "learning_starts=100"]

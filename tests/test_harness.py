@@ -12,11 +12,12 @@ import pytest
 
 import reports
 from bench.cli import main
-from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, Disturbances, divergence_limit, simulate
+from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
 from controllers import STATUS_OK, Specification, make_controller
 from plants import Plant, make_plant
 from plants.ops import Ops
 from reports.schema import LOAD_METRICS
+from scenarios.disturbances import Disturbances
 
 
 class Constant:

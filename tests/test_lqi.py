@@ -20,13 +20,14 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from bench.harness import Disturbances, simulate
+from bench.harness import simulate
 from bench.metrics import evaluate
 from common.errors import ConfigError
 from controllers import LQISettings, LQRSettings, Specification, get_controller, make_controller
 from controllers.lqi import INTEGRATOR_WEIGHT
 from plants import Plant, make_plant
 from plants.ops import Ops
+from scenarios.disturbances import Disturbances
 
 DRAWS = 50
 """Seeded points drawn from each plant's search space."""

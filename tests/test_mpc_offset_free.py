@@ -12,13 +12,14 @@ import pytest
 import scipy.linalg
 
 from bench.cli import main
-from bench.harness import Disturbances, Trajectory, simulate
+from bench.harness import Trajectory, simulate
 from bench.metrics import evaluate
 from controllers import STATUS_OK, Feedforward, MPCSettings, make_controller
 from controllers.estimation import KalmanFilter, augmented, require_detectable, steady_state_gain
 from controllers.ofmpc import OffsetFreeMPC, noise_model, target
 from controllers.settings import OffsetFreeMPCSettings
 from plants import ConfigError, Linearisation, Plant, equilibrium, linearise, make_plant
+from scenarios.disturbances import Disturbances
 
 STEPS = {"first_order": 200, "second_order": 300, "pendulum": 200}
 """Samples per episode: 10 s, 15 s, 10 s; each settles well within (an MPC step costs milliseconds)."""

@@ -18,7 +18,8 @@ from controllers.td3.population import TRAINER, train_population
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import ModelKey, ModelStore
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import ModelKey
 from controllers.td3.train import build_model, make_env, train
 from plants import ConfigError, make_plant
 

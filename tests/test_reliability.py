@@ -131,7 +131,7 @@ def test_a_signal_during_a_sweep_stops_it_promptly_and_keeps_only_whole_agents(
 
 
 def _sweep_keys(trainer: str) -> list:
-    from controllers.td3.store import ModelKey
+    from controllers.td3.store_keys import ModelKey
 
     return [ModelKey("first_order", p, s, trainer, 1100) for p in ("table1-1", "table1-2") for s in (3, 4)]
 

@@ -10,9 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.harness import Disturbances, simulate
+from bench.harness import simulate
 from controllers import Specification, make_controller
 from plants import ConfigError, Plant, make_plant
+from scenarios.disturbances import Disturbances
 from scenarios.episodes import Episode, draw_episodes
 from scenarios.library import describe_scenarios, list_scenarios, load_scenario
 from scenarios.model import Scenario, parse_scenario

@@ -65,7 +65,8 @@ def test_every_preset_ships_five_population_seeds_and_auto_takes_the_stored_defa
     import json
 
     from controllers.td3.presets import presets
-    from controllers.td3.store import DEFAULT_STORE, DEFAULTS_FILE, ModelKey, ModelStore
+    from controllers.td3.store import DEFAULT_STORE, DEFAULTS_FILE, ModelStore
+    from controllers.td3.store_keys import ModelKey
 
     store = ModelStore()
     for name, preset in presets().items():

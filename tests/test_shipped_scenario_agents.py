@@ -12,7 +12,8 @@ import pandas as pd
 import pytest
 
 from controllers.td3.agent import from_dict
-from controllers.td3.store import DEFAULT_STORE, ModelStore, parse_label
+from controllers.td3.store import DEFAULT_STORE, ModelStore
+from controllers.td3.store_keys import parse_label
 
 SHIPPED = (("first_order", "table1-1"), ("second_order", "table2-2"), ("pendulum", "table3-3"))
 """Plant and default preset of every shipped ``combined``-trained population (seeds 0-4)."""

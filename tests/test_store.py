@@ -19,7 +19,8 @@ from common.atomic import is_temporary
 from common.stored import sha256
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import DEFAULT_STORE, ModelKey, ModelStore, ModelStoreError, config_hash
+from controllers.td3.store import DEFAULT_STORE, ModelStore, config_hash
+from controllers.td3.store_keys import ModelKey, ModelStoreError
 from controllers.td3.train import preset_config
 from plants import make_plant
 
@@ -62,7 +63,7 @@ def test_a_short_reproduction_never_replaces_a_stored_full_length_agent(tmp_path
 
 
 def test_the_key_of_a_full_length_training_is_the_shipped_layout():
-    from controllers.td3.store import model_key
+    from controllers.td3.store_keys import model_key
 
     full = get_preset("table1-1").total_steps
     assert model_key("first_order", "table1-1", 0, "sb3", full) == model_key("first_order", "table1-1", 0)
@@ -340,7 +341,8 @@ def test_the_train_command_of_a_scenario_trained_design_is_the_one_that_made_the
     import json
     import shlex
 
-    from controllers.td3.store import DEFAULT_STORE, model_key
+    from controllers.td3.store import DEFAULT_STORE
+    from controllers.td3.store_keys import model_key
 
     def options(command: str) -> dict[str, str]:
         words = [w for w in shlex.split(command) if w != "--no-progress"][2:]

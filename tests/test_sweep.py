@@ -12,7 +12,7 @@ from scipy import stats
 from bench.cli import main
 from bench.stats import interval, iqm, summarise
 from bench.sweep import _tasks, make_plan, missing, parse_seeds, select_presets, train_missing
-from controllers.td3.store import ModelKey
+from controllers.td3.store_keys import ModelKey
 
 STEPS = "1100"
 

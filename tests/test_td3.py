@@ -14,7 +14,8 @@ from controllers.td3.agent import from_preset
 from controllers.td3.env import ErrorObserver, scale_action
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
-from controllers.td3.store import ModelKey, ModelStore, ModelStoreError
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import ModelKey, ModelStoreError
 from controllers.td3.train import build_model, make_env, train
 from plants import ConfigError, make_plant
 

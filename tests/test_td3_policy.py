@@ -22,7 +22,7 @@ from bench.runner import run
 from controllers import Specification, make_controller
 from controllers.td3.controller import ActorNetwork, TD3Controller
 from controllers.td3.presets import get_preset
-from controllers.td3.store import ModelStoreError
+from controllers.td3.store_keys import ModelStoreError
 from plants import make_plant
 
 DEFAULT_AGENTS = {"first_order": "table1-1", "second_order": "table2-2", "pendulum": "table3-3"}

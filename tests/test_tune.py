@@ -24,7 +24,9 @@ from bench.tune.study import STUDY_NAME
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION, MAX_THREADS
 from common.signals import Terminated
-from controllers.td3.store import MODEL_FILE, ModelStore, parse_label
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import parse_label
+from controllers.td3.store_records import MODEL_FILE
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
 TINY = {"steps_per_candidate": 1000, "overrides": ["learning_starts=500"]}
@@ -188,7 +190,7 @@ def test_an_interrupted_batch_is_asked_again(tuned, monkeypatch):
     def stop(self, n):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(tune_loop._Bar, "on_steps", stop)
+    monkeypatch.setattr(tune_loop.TuneBar, "on_steps", stop)
     with pytest.raises(KeyboardInterrupt):
         _run(tmp, done + 1)
     failed = [t for t in _study(out).trials if t.state == optuna.trial.TrialState.FAIL]

@@ -250,7 +250,7 @@ def test_a_driver_whose_lease_was_taken_stops_without_touching_the_study(tmp_pat
             taker.append(StudyLease(open_storage(url), url, tmp_path / "taker", STUDY_NAME))
             taker[0].acquire()
 
-    monkeypatch.setattr(tune_loop._Bar, "on_steps", taken_meanwhile)
+    monkeypatch.setattr(tune_loop.TuneBar, "on_steps", taken_meanwhile)
     args = {"budget": 2, "batch": 2, "storage": url, "out": tmp_path / "out", "store": tmp_path / "store"}
     with pytest.raises(ConfigError, match=r"this tune lost the study in .* to another driver"):
         tune("first_order", SPEC, **args, **TINY)

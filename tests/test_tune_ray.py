@@ -16,7 +16,8 @@ import pytest
 import bench.tune.run
 from bench.cli import main
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, tune
-from controllers.td3.store import ModelStore, parse_label
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import parse_label
 from plants import Plant, register_plant, unregister_plant
 
 ray = pytest.importorskip("ray")
@@ -106,7 +107,7 @@ def test_a_tune_of_two_seeds_on_ray_gives_the_local_trials_and_counts_every_agen
     counted = {"on_steps": 0, "batch_done": 0}  # the local trainer's callbacks, a Ray batch's return
 
     def counting(name):
-        real = getattr(loop._Bar, name)
+        real = getattr(loop.TuneBar, name)
 
         def method(bar, n):
             counted[name] += n
@@ -115,7 +116,7 @@ def test_a_tune_of_two_seeds_on_ray_gives_the_local_trials_and_counts_every_agen
         return method
 
     for name in counted:
-        monkeypatch.setattr(loop._Bar, name, counting(name))
+        monkeypatch.setattr(loop.TuneBar, name, counting(name))
     _tune(tmp_path, "local", 2, seeds=2)
     _tune(tmp_path, "ray", 2, seeds=2, executor="ray", workers=1)
     assert counted == {"on_steps": 2 * 2 * 1000, "batch_done": 2 * 2 * 1000}  # candidates x seeds x steps

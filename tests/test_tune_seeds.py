@@ -30,7 +30,8 @@ from bench.tune.storage import storage_url
 from bench.tune.study import STUDY_NAME
 from common.errors import ConfigError
 from common.limits import MAX_POPULATION, MAX_SEED
-from controllers.td3.store import ModelStore, parse_label
+from controllers.td3.store import ModelStore
+from controllers.td3.store_keys import parse_label
 
 SPEC = "Tr<=2,O<=5,SSE<=20"
 TINY = {"steps_per_candidate": 1000, "overrides": ["learning_starts=500"]}

@@ -41,7 +41,7 @@ from typing import TYPE_CHECKING, Any
 from bench.spec import Spec
 from bench.tune.designs import DesignPlan, DesignResult, check_folder, run_design_tune
 from bench.tune.judge import Judge
-from bench.tune.plan import API_COMMAND, TunePlan, TuneResult, parse_overrides, resolve_tune
+from bench.tune.plan import API_COMMAND, TD3, TunePlan, TuneResult, parse_overrides, resolve_tune
 from common import stored, validate
 from common.atomic import make_directories, require_fresh, write_json
 from common.errors import ConfigError
@@ -49,7 +49,6 @@ from common.errors import ConfigError
 if TYPE_CHECKING:
     from bench.executors import TuneExecutor
 
-TD3 = "td3"
 COMPARISON_FILE = "tune.json"
 """The comparison's record in ``out`` (its evaluation, spec, plant and storage)."""
 COMPARISON_FORMAT = 1

@@ -25,12 +25,11 @@ from bench.tune.plan import TunePlan
 from bench.tune.seeds import per_seed, pool
 from bench.tune.study import abandon, completed, set_constraints, trial_value, violation
 from common.signals import shielded
-from controllers.td3.store import key_of
+from controllers.td3.store_keys import key_of
 
 if TYPE_CHECKING:
     import optuna
 
-    from bench.executors import TuneExecutor
     from bench.grid import Loop
     from bench.tune.lease import StudyLease
     from controllers import Controller
@@ -70,7 +69,7 @@ def _controller(plan: TunePlan, agent: PopulationAgent) -> Controller:
     return TD3Controller(plan.plant, agent.model, f"candidate {agent.config_hash[:8]}", metadata, [])
 
 
-class _Bar:
+class TuneBar:
     """The progress bar: trials done, feasible so far, best CE so far, agent-steps/s."""
 
     def __init__(self, plan: TunePlan, study: optuna.Study, enabled: bool) -> None:
@@ -145,19 +144,11 @@ def run_batches(
     *,
     progress: bool,
     command: str,
-    executor: TuneExecutor | None = None,
 ) -> Work:
-    """Run batches until the study holds ``plan.budget`` completed trials: one after another here, or
-    up to ``executor.workers`` at once on Ray workers (:func:`bench.tune.ray_batches.run_ray_batches`), with
-    the study's ``lease`` held (renewed before every ask and tell)."""
-    bar = _Bar(plan, study, progress)
-    if executor is not None and executor.kind == "ray":
-        from bench.tune.ray_batches import run_ray_batches
-
-        try:
-            return run_ray_batches(plan, study, lease, bar, command, executor)
-        finally:
-            bar.bar.close()
+    """Run batches until the study holds ``plan.budget`` completed trials, one after another here, with
+    the study's ``lease`` held (renewed before every ask and tell). On Ray workers the loop is
+    :func:`bench.tune.ray_batches.run_ray_batches`; :func:`bench.tune.run.run_tune` chooses."""
+    bar = TuneBar(plan, study, progress)
     work = Work(0, 0, 0.0)
     try:
         while (done := len(completed(study))) < plan.budget:
@@ -252,7 +243,7 @@ def tell_batch(
     lease: StudyLease,
     trials: Sequence[optuna.Trial],
     batch: BatchResult,
-    bar: _Bar,
+    bar: TuneBar,
     command: str,
     told: set[int],
 ) -> None:
@@ -283,7 +274,7 @@ def abandon_untold(
 
 
 def _batch(
-    plan: TunePlan, study: optuna.Study, lease: StudyLease, size: int, bar: _Bar, command: str
+    plan: TunePlan, study: optuna.Study, lease: StudyLease, size: int, bar: TuneBar, command: str
 ) -> float:
     """One batch: ask, train as one population, evaluate, store a new best, tell; returns the training
     time. A trial not told when something stops the batch is marked FAIL and its candidate enqueued

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import shlex
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -19,7 +19,7 @@ from bench.spec import SETTLED
 from bench.tune.judge import OBJECTIVE, RESULT_METRICS, finite
 from bench.tune.plan import BEST_FILE, TRIALS_FILE, TunePlan
 from bench.tune.study import PARAMETERS, completed, trial_value, violation
-from common.atomic import write_atomic, write_json
+from common.atomic import replace_folder, write_atomic, write_json
 
 if TYPE_CHECKING:
     import optuna
@@ -144,7 +144,7 @@ def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str 
 def _default_store(plan: TunePlan) -> bool:
     """Whether the default store finds the tune's agents: they are stored in it (``$BENCH_MODEL_STORE``,
     else the user store) or in the shipped store, which the user store reads through to."""
-    from controllers.td3.store import default_root, read_through
+    from controllers.td3.store_roots import default_root, read_through
 
     return plan.store.root.resolve() in {layer.resolve() for layer in read_through(default_root())}
 
@@ -325,27 +325,45 @@ def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
     replace_folder(plan.out / BEST_RUN_DIR, written)
 
 
-def replace_folder(target: Path, write: Callable[[Path], Path]) -> None:
-    """Write a result folder with ``write(staged)`` (which returns where it published it) beside
-    ``target``, then put it at ``target`` in place of the previous one: a reader finds the old folder
-    or the new one, whole. A staging folder left by an interrupted call is removed first."""
-    import shutil
-
-    from common.atomic import replace_directory
-
-    staged = target.with_name(f"{target.name}.new")
-    if staged.exists():
-        shutil.rmtree(staged)
-    replace_directory(write(staged), target)
-
-
 def write_outputs(plan: TunePlan, study: optuna.Study) -> tuple[pd.DataFrame, dict[str, Any] | None]:
     """Write ``trials.csv`` and ``best.json`` (atomically) from the study."""
-    from bench.tune.outputs import best_record, trials_table
-
     table = trials_table(plan, study)
     write_atomic(plan.out / TRIALS_FILE, table.to_csv(index=False))
     best = best_record(plan, study)
     if best is not None:
         write_json(plan.out / BEST_FILE, best)
     return table, best
+
+
+BEST_ROBUST_DIR = "best-robust"
+"""A scenario tune's finishing ``bench robust`` folder (:func:`write_best_robust`)."""
+
+
+def write_best_robust(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
+    """``best-robust/``: the best agent beside pid, place, lqr and mpc on the tune's scenario, episodes
+    and seed (best.json's ``robust_command``), a robust folder written atomically (replacing the
+    previous one); nothing for a nominal tune or where no agent is stored."""
+    from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
+    from bench.tune.scenario import robust_command
+    from controllers.td3.agent import from_dict
+
+    if plan.scenario is None or best is None or not best.get("label"):
+        return
+    arguments = run_arguments(plan, from_dict(best["agent"]), str(best["label"]))
+    s = plan.scenario
+    command = robust_command(arguments, s, plan.template.seed, plan.spec)
+    config = resolve_robust(
+        arguments.plant,
+        arguments.controllers,
+        scenario=s.arg,
+        episodes=s.episodes,
+        seed=plan.template.seed,
+        spec=plan.spec.text,
+        steps=arguments.steps,
+        overrides=arguments.overrides,
+        workers=WORKERS,
+    )
+    replace_folder(
+        plan.out / BEST_ROBUST_DIR,
+        lambda staged: write_robust(simulate_robust(config), staged, command=command),
+    )

@@ -34,6 +34,10 @@ if TYPE_CHECKING:
     pass
 
 
+TD3 = "td3"
+"""The registry name of the learned controller, whose tune is this module's (the others' are design
+tunes, :mod:`bench.tune.designs`)."""
+
 MAX_BUDGET = 10_000
 """Candidates of one tune (``--budget``): every one is a training."""
 TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
@@ -315,7 +319,7 @@ def _check_store(plan: TunePlan) -> None:
     """The agents the study stored must be in ``plan.store``: ``best.json`` and ``best-run/`` name the
     tune's store, and a tune resumed with another would point them to a store without its agents."""
     from bench.tune.study import stored_agents
-    from controllers.td3.store import parse_label
+    from controllers.td3.store_keys import parse_label
 
     missing = []
     for number, label, agent in stored_agents(plan.storage):

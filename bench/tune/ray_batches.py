@@ -31,8 +31,8 @@ from typing import TYPE_CHECKING, Any
 from bench.executors import TuneExecutor, cancel, ray_session
 from bench.tune.loop import (
     BatchResult,
+    TuneBar,
     Work,
-    _Bar,
     abandon_untold,
     ask_batch,
     tell_batch,
@@ -73,7 +73,13 @@ def train_on_worker(plan: TunePlan, configs: list[AgentConfig], plant: Plant) ->
 
 
 def run_ray_batches(
-    plan: TunePlan, study: optuna.Study, lease: StudyLease, bar: _Bar, command: str, executor: TuneExecutor
+    plan: TunePlan,
+    study: optuna.Study,
+    lease: StudyLease,
+    *,
+    progress: bool,
+    command: str,
+    executor: TuneExecutor,
 ) -> Work:
     """Run batches on Ray until the study holds ``plan.budget`` completed trials (see the module).
 
@@ -81,6 +87,16 @@ def run_ray_batches(
     killed), marks their trials FAIL and enqueues their candidates again
     (:func:`~bench.tune.loop.abandon_untold`), shuts down a Ray instance started here, and raises.
     """
+    bar = TuneBar(plan, study, progress)
+    try:
+        return _ray_loop(plan, study, lease, bar, command, executor)
+    finally:
+        bar.bar.close()
+
+
+def _ray_loop(
+    plan: TunePlan, study: optuna.Study, lease: StudyLease, bar: TuneBar, command: str, executor: TuneExecutor
+) -> Work:
     from plants import make_plant
 
     threads = plan.template.threads

@@ -140,6 +140,7 @@ def run_tune(
     (on ``executor``; default: here, one batch after another). The call drives the study alone
     (:func:`bench.tune.study.held_study`): a study that another tune drives is refused."""
     from bench.tune.loop import run_batches
+    from bench.tune.ray_batches import run_ray_batches
     from bench.tune.study import held_study, quiet_optuna
 
     quiet_optuna()
@@ -164,7 +165,10 @@ def run_tune(
                 write_json(plan.out / TUNE_FILE, record)
             if not study.trials:
                 enqueue_default(plan, study)
-            work = run_batches(plan, study, lease, progress=progress, command=command, executor=where)
+            if where.kind == "ray":
+                work = run_ray_batches(plan, study, lease, progress=progress, command=command, executor=where)
+            else:
+                work = run_batches(plan, study, lease, progress=progress, command=command)
             trials, best = write_outputs(plan, study)
             finish(plan, study, best)
     seconds, training = time.perf_counter() - start, work.training_seconds
@@ -184,7 +188,7 @@ def finish(plan: TunePlan, study: optuna.Study, best: Mapping[str, Any] | None) 
     write_importances(plan, study)
     write_best_run(plan, best)
     if plan.scenario is not None:
-        from bench.tune.scenario import write_best_robust
+        from bench.tune.outputs import write_best_robust
 
         write_best_robust(plan, best)
     reports.render_tune(plan.out)

@@ -62,7 +62,6 @@ from common.limits import MAX_EPISODES
 if TYPE_CHECKING:
     from bench.grid import Loop
     from bench.tune.outputs import RunArguments
-    from bench.tune.plan import TunePlan
     from controllers import Controller
     from plants import Plant
     from scenarios.model import Scenario
@@ -259,37 +258,3 @@ def robust_command(arguments: RunArguments, scenario: TuneScenario, seed: int, s
     same agent beside pid, place, lqr and mpc on the tune's scenario, episodes and seed, judged on the
     tune's spec."""
     return shlex.join(["bench", "robust", *arguments.words(), *robust_words(scenario, seed, spec)])
-
-
-BEST_ROBUST_DIR = "best-robust"
-"""A scenario tune's finishing ``bench robust`` folder (:func:`write_best_robust`)."""
-
-
-def write_best_robust(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
-    """``best-robust/``: the best agent beside pid, place, lqr and mpc on the tune's scenario, episodes
-    and seed (best.json's ``robust_command``), a robust folder written atomically (replacing the
-    previous one); nothing for a nominal tune or where no agent is stored."""
-    from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
-    from bench.tune.outputs import replace_folder, run_arguments
-    from controllers.td3.agent import from_dict
-
-    if plan.scenario is None or best is None or not best.get("label"):
-        return
-    arguments = run_arguments(plan, from_dict(best["agent"]), str(best["label"]))
-    s = plan.scenario
-    command = robust_command(arguments, s, plan.template.seed, plan.spec)
-    config = resolve_robust(
-        arguments.plant,
-        arguments.controllers,
-        scenario=s.arg,
-        episodes=s.episodes,
-        seed=plan.template.seed,
-        spec=plan.spec.text,
-        steps=arguments.steps,
-        overrides=arguments.overrides,
-        workers=WORKERS,
-    )
-    replace_folder(
-        plan.out / BEST_ROBUST_DIR,
-        lambda staged: write_robust(simulate_robust(config), staged, command=command),
-    )

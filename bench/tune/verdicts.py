@@ -30,13 +30,14 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from bench.tune.compare import TD3, ComparisonPlan
 from bench.tune.judge import finite
+from bench.tune.plan import TD3
 from common import stored
-from common.atomic import write_atomic, write_json
+from common.atomic import replace_folder, write_atomic, write_json
 
 if TYPE_CHECKING:
     from bench.config import RunConfig
+    from bench.tune.compare import ComparisonPlan
 
 VERDICTS_FILE, COMPARISON_JSON, COST_FILE = "verdicts.csv", "comparison.json", "cost.json"
 BEST_RUN_DIR, DEFAULT_RUN_DIR = "best-run", "default-run"
@@ -208,7 +209,6 @@ def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> 
 def _write_runs(plan: ComparisonPlan, bests: Mapping[str, Mapping[str, Any]], command: str) -> None:
     """``best-run/`` (the tuned winners) and ``default-run/`` (the defaults at K), atomically."""
     from bench.runner import run
-    from bench.tune.outputs import replace_folder
     from controllers.registry import get_controller
     from controllers.settings import TD3Settings
 

@@ -35,15 +35,9 @@ from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.identity import differences, listed, plant_overrides
 from controllers.td3.integral import observation_of, observer_class
 from controllers.td3.presets import Preset, default_preset, get_preset
-from controllers.td3.store import (
-    ModelKey,
-    ModelStore,
-    ModelStoreError,
-    check_reward,
-    find,
-    model_key,
-    parse_label,
-)
+from controllers.td3.store import ModelStore, find
+from controllers.td3.store_keys import ModelKey, ModelStoreError, model_key, parse_label
+from controllers.td3.store_records import check_reward
 from plants import Plant, make_plant
 
 Layer = Callable[[torch.Tensor], torch.Tensor]

@@ -10,7 +10,8 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from controllers.td3.store import migrate, shipped_root
+from controllers.td3.store import migrate
+from controllers.td3.store_roots import shipped_root
 
 
 def main(argv: list[str] | None = None) -> int:

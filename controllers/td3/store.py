@@ -49,7 +49,7 @@ Modules
 Keys and labels are :mod:`controllers.td3.store_keys`'s; what an entry holds, its checks and the
 writing of its files :mod:`controllers.td3.store_records`'s; where stores are
 :mod:`controllers.td3.store_roots`'s; this module finds, publishes and reads entries
-(:class:`ModelStore`). Every public name of the four is importable from here.
+(:class:`ModelStore`). Each name is imported from the module that defines it.
 """
 
 from __future__ import annotations
@@ -76,7 +76,7 @@ from common.signals import shielded
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.agent import AgentConfig, from_legacy
 from controllers.td3.identity import config_hash, design_of, differences, listed, show
-from controllers.td3.store_keys import ModelKey, ModelStoreError, find, key_of, model_key, parse_label
+from controllers.td3.store_keys import ModelKey, ModelStoreError, key_of, parse_label
 from controllers.td3.store_records import (
     CURVE_COLUMNS,
     CURVE_FILE,
@@ -85,18 +85,13 @@ from controllers.td3.store_records import (
     MODEL_FILE,
     check_metadata,
     check_plant,
-    check_reward,
     design_conflict,
     stage,
 )
 from controllers.td3.store_roots import (
-    PACKAGE,
-    STORE_ENV,
-    USER_STORE_ENV,
     default_root,
     read_through,
     shipped_root,
-    user_root,
 )
 
 if TYPE_CHECKING:
@@ -104,32 +99,7 @@ if TYPE_CHECKING:
 
     from plants import Plant
 
-__all__ = [
-    "CURVE_COLUMNS",
-    "CURVE_FILE",
-    "DEFAULTS_FILE",
-    "DEFAULT_STORE",
-    "FORMAT",
-    "METADATA_FILE",
-    "MODEL_FILE",
-    "PACKAGE",
-    "STORE_ENV",
-    "USER_STORE_ENV",
-    "ModelKey",
-    "ModelStore",
-    "ModelStoreError",
-    "check_plant",
-    "check_reward",
-    "default_root",
-    "find",
-    "key_of",
-    "migrate",
-    "model_key",
-    "parse_label",
-    "read_through",
-    "shipped_root",
-    "user_root",
-]
+__all__ = ["DEFAULTS_FILE", "DEFAULT_STORE", "ModelStore", "find", "migrate"]
 
 DEFAULT_STORE = shipped_root()
 """The store shipped with the project (the agents of the paper's presets); read-only unless named
@@ -407,6 +377,32 @@ class ModelStore:
         except StoredFileError as exc:
             raise self._damaged(key, f"its training curve cannot be used ({exc})") from None
         return frame.astype({"episode": int, "steps": int})
+
+
+def find(store: ModelStore, plant: str, digest: str) -> ModelKey:
+    """The key of the verified agent of ``plant`` whose ``agent_hash`` (or, for a migrated one, whose
+    format-1 ``config_hash``) starts with ``digest`` (8 to 64 hex digits).
+
+    Raises
+    ------
+    ModelStoreError
+        If none or several agents match.
+    """
+    digest = digest.lower()
+    matches = [
+        key
+        for key, meta in store.entries(plant)
+        if str(meta.get("agent_hash", "")).startswith(digest)
+        or str(meta.get("config_hash", "")).startswith(digest)
+    ]
+    if len(matches) != 1:
+        what = "no stored agent" if not matches else f"{len(matches)} stored agents"
+        shown = f" ({listed([k.label for k in matches])})" if matches else ""
+        raise ModelStoreError(
+            f"{what} of plant {plant!r} in {store.describe()} has a hash starting with {digest}{shown}; give "
+            f"more digits, or a label <name>/<trainer>-seed<S> (the folders under {store.root / plant})"
+        )
+    return matches[0]
 
 
 def migrate(root: Path) -> list[Path]:

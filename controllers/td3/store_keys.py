@@ -1,7 +1,7 @@
 """Keys of the model store: where an agent lives (:class:`ModelKey`, its label
 ``<name>/<trainer>-seed<seed>[-steps<N>]``), made from a configuration (:func:`key_of`,
-:func:`model_key`), read from a label (:func:`parse_label`) or found by a hash prefix
-(:func:`find`); and the store's error, :class:`ModelStoreError`.
+:func:`model_key`) or read from a label (:func:`parse_label`); and the store's error,
+:class:`ModelStoreError`. A key found by a hash prefix is :func:`controllers.td3.store.find`'s.
 
 The layout and the rules of the store are :mod:`controllers.td3.store`'s.
 """
@@ -9,16 +9,12 @@ The layout and the rules of the store are :mod:`controllers.td3.store`'s.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.agent import AgentConfig, default_length
-from controllers.td3.identity import listed
 from plants import ConfigError
 from scenarios.library import library_names
-
-if TYPE_CHECKING:
-    from controllers.td3.store import ModelStore
 
 
 class ModelStoreError(ConfigError):
@@ -132,29 +128,3 @@ def parse_label(plant: str, label: str) -> ModelKey:
             f"{' or '.join(TD3_TRAINERS)}, e.g. table1-1/population-seed0) nor a hash"
         ) from None
     return ModelKey(plant, name, seed, trainer, steps)
-
-
-def find(store: ModelStore, plant: str, digest: str) -> ModelKey:
-    """The key of the verified agent of ``plant`` whose ``agent_hash`` (or, for a migrated one, whose
-    format-1 ``config_hash``) starts with ``digest`` (8 to 64 hex digits).
-
-    Raises
-    ------
-    ModelStoreError
-        If none or several agents match.
-    """
-    digest = digest.lower()
-    matches = [
-        key
-        for key, meta in store.entries(plant)
-        if str(meta.get("agent_hash", "")).startswith(digest)
-        or str(meta.get("config_hash", "")).startswith(digest)
-    ]
-    if len(matches) != 1:
-        what = "no stored agent" if not matches else f"{len(matches)} stored agents"
-        shown = f" ({listed([k.label for k in matches])})" if matches else ""
-        raise ModelStoreError(
-            f"{what} of plant {plant!r} in {store.describe()} has a hash starting with {digest}{shown}; give "
-            f"more digits, or a label <name>/<trainer>-seed<S> (the folders under {store.root / plant})"
-        )
-    return matches[0]
