@@ -74,45 +74,14 @@ def test_bench_help_loads_neither_torch_nor_pandas():
     assert done.stdout.strip().splitlines()[-1] == "[]"
 
 
-def _cycles(graph, modules: set[str]) -> list[list[str]]:
-    """The strongly connected components of more than one module (Tarjan's algorithm, iterative)."""
-    index: dict[str, int] = {}
-    low: dict[str, int] = {}
-    stack: list[str] = []
-    on_stack: set[str] = set()
-    found: list[list[str]] = []
-    for root in sorted(modules):
-        if root in index:
-            continue
-        work = [(root, iter(sorted(graph.find_modules_directly_imported_by(root))))]
-        index[root] = low[root] = len(index)
-        stack.append(root)
-        on_stack.add(root)
-        while work:
-            node, children = work[-1]
-            child = next(children, None)
-            if child is not None:
-                if child not in index:
-                    index[child] = low[child] = len(index)
-                    stack.append(child)
-                    on_stack.add(child)
-                    work.append((child, iter(sorted(graph.find_modules_directly_imported_by(child)))))
-                elif child in on_stack:
-                    low[node] = min(low[node], index[child])
-                continue
-            work.pop()
-            if work:
-                low[work[-1][0]] = min(low[work[-1][0]], low[node])
-            if low[node] == index[node]:
-                component = []
-                while True:
-                    member = stack.pop()
-                    on_stack.discard(member)
-                    component.append(member)
-                    if member == node:
-                        break
-                if len(component) > 1:
-                    found.append(sorted(component))
+def _cycles(graph) -> list[tuple[str, ...]]:
+    """Every import ``a -> b`` that closes a circle, with the way back: ``(a, b, ..., a)``."""
+    found = []
+    for importer in sorted(graph.modules):
+        for imported in sorted(graph.find_modules_directly_imported_by(importer)):
+            back = graph.find_shortest_chain(importer=imported, imported=importer)
+            if back is not None:
+                found.append((importer, *back))
     return found
 
 
@@ -122,6 +91,6 @@ def test_no_module_imports_itself_through_others():
     import grimp
 
     graph = grimp.build_graph(*PACKAGES, exclude_type_checking_imports=True)
-    assert _cycles(graph, set(graph.modules)) == []
+    assert _cycles(graph) == []
     graph.add_import(importer="plants.base", imported="bench.tune.loop")
-    assert any("plants.base" in c and "bench.tune.loop" in c for c in _cycles(graph, set(graph.modules)))
+    assert ("plants.base", "bench.tune.loop") in {c[:2] for c in _cycles(graph)}
