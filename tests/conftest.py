@@ -1,9 +1,15 @@
-"""Every test runs with a user store of its own: what a command writes where no store is named goes
-to a temporary folder, never to the user data folder of whoever runs the tests, nor to another
-test's."""
+"""Shared fixtures and markers of the suite.
+
+- Every test runs with a user store of its own: what a command writes where no store is named goes to
+  a temporary folder, never to the user data folder of whoever runs the tests, nor to another test's.
+- A test that runs the command line end to end (its body calls ``main(`` of :mod:`bench.cli`, or the
+  ``bench`` script) is marked ``cli``, so that ``pytest -m "not cli"`` is the fast unit tier.
+"""
 
 from __future__ import annotations
 
+import inspect
+import re
 from collections.abc import Iterator
 
 import pytest
@@ -29,3 +35,20 @@ def session_user_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Non
 def user_store(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFactory) -> None:
     """Each test's own, empty user store."""
     _isolate(monkeypatch, tmp_path_factory)
+
+
+_RUNS_THE_CLI = re.compile(r"\bmain\(\[|\bmain\(\*?args|\bmain\(\w+\)|\"bench\",|bin/bench")
+"""How a test body runs the command line: ``main([...])``, ``main(args)``, a ``bench`` subprocess."""
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    for item in items:
+        function = getattr(item, "function", None)
+        if function is None:
+            continue
+        try:
+            source = inspect.getsource(function)
+        except (OSError, TypeError):
+            continue
+        if _RUNS_THE_CLI.search(source):
+            item.add_marker(pytest.mark.cli)

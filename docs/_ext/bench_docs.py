@@ -4,6 +4,7 @@ typed twice by hand:
 - ``bench-cli``: every subcommand of ``bench`` with its usage, description and options, walked from
   the parser that the command line itself runs (:func:`bench.cli._parser`);
 - ``bench-metrics``: the metric catalogue of ``metrics.csv`` (:data:`reports.schema.METRICS`);
+- ``bench-tests``: the map of the test suite, each file with the first sentence of its docstring;
 - ``bench-robustness``: per plant, the success rates and medians of the shipped
   ``results/robustness/<plant>-load-random/`` and ``<plant>/`` folders, read from their CSV files.
 """
@@ -128,6 +129,18 @@ def robustness_rst() -> list[str]:
     return lines
 
 
+def tests_rst() -> list[str]:
+    """The map of the test suite: every ``tests/test_*.py`` with the first sentence of its docstring."""
+    import ast
+
+    lines = [".. list-table::", "   :header-rows: 1", "", "   * - file", "     - what it checks"]
+    for path in sorted((ROOT / "tests").glob("test_*.py")):
+        doc = ast.get_docstring(ast.parse(path.read_text(encoding="utf-8"))) or ""
+        first = " ".join(doc.split("\n\n")[0].split())
+        lines += [f"   * - ``tests/{path.name}``", f"     - {_escape(first) or '—'}"]
+    return [*lines, ""]
+
+
 class _Generated(SphinxDirective):
     has_content = False
     make: Any = None
@@ -146,4 +159,5 @@ def setup(app: Any) -> dict[str, Any]:
     app.add_directive("bench-cli", _directive(cli_rst))
     app.add_directive("bench-metrics", _directive(metrics_rst))
     app.add_directive("bench-robustness", _directive(robustness_rst))
+    app.add_directive("bench-tests", _directive(tests_rst))
     return {"parallel_read_safe": True, "parallel_write_safe": True}
