@@ -31,7 +31,7 @@ from typing import Any
 
 from common import validate
 from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS, MIN_STEPS
-from controllers import Specification, get_controller, list_controllers
+from controllers import DecayTarget, get_controller, list_controllers
 from controllers.registry import VARIANT
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
@@ -68,7 +68,7 @@ class RunConfig:
     """Registry names of the controllers, in the order they run and are reported."""
     steps: int
     """Closed-loop horizon in samples."""
-    spec: Specification
+    spec: DecayTarget
     """The response specification (K) the controllers are designed for."""
     preset: str | None = None
     """Paper preset named with ``--preset``: it sets K, the horizon and the TD3 policy."""
@@ -336,7 +336,7 @@ def resolve(
     steps = validate.integer(
         default_steps if steps is None else steps, "--steps", low=MIN_STEPS, high=MAX_STEPS
     )
-    spec = Specification(K=run["K"])
+    spec = DecayTarget(K=run["K"])
     config = RunConfig(plant, names, steps, spec, preset, 0, run["threads"], plant_overrides, settings)
     nominal = config.build_plant()  # validate the overrides now, before anything runs
     fields = _episode_fields(nominal, run["seed"], seed, scenario, episode, truth)

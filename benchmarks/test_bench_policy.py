@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 import torch
 
-from controllers import Specification, make_controller
+from controllers import DecayTarget, make_controller
 from controllers.td3.controller import TD3Controller, scale_action
 from plants import make_plant
 
@@ -28,7 +28,7 @@ ROUNDS = 4000
 """Timed steps per path: 20 episodes."""
 MEDIANS: dict[str, float] = {}
 """Path: median seconds per step, filled as the paths are measured."""
-DEFAULT_SPEC = Specification(K=4.0)
+DEFAULT_SPEC = DecayTarget(K=4.0)
 """first_order's default K: its default agent (table1-1) is the one measured."""
 
 

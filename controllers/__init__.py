@@ -1,7 +1,7 @@
 """Controllers behind one interface: pole placement, LQR, LQR with integral action, MPC, PID and the
 learned TD3 agent."""
 
-from controllers.base import STATUS_OK, Controller, Feedforward, Learned, Specification
+from controllers.base import STATUS_OK, Controller, DecayTarget, Feedforward, Learned
 from controllers.registry import (
     CLASSICAL,
     CONTROLLERS,
@@ -29,6 +29,7 @@ __all__ = [
     "STATUS_OK",
     "Controller",
     "ControllerEntry",
+    "DecayTarget",
     "Feedforward",
     "LQISettings",
     "LQRSettings",
@@ -36,7 +37,6 @@ __all__ = [
     "MPCSettings",
     "PIDSettings",
     "PlaceSettings",
-    "Specification",
     "TD3Settings",
     "get_controller",
     "list_controllers",

@@ -80,7 +80,7 @@ import control
 import numpy as np
 
 from controllers.antiwindup import holds
-from controllers.base import STATUS_OK, Feedforward, Specification
+from controllers.base import STATUS_OK, DecayTarget, Feedforward
 from controllers.linear import design_point, lqr_design
 from controllers.lqr import STATE_WEIGHTS, pole_summary, weight_parameters
 from controllers.lqr import weights as lqr_weights
@@ -213,7 +213,7 @@ class LQI:
         return np.zeros_like(increment) if holds(excess, -self._kz @ increment) else increment
 
 
-def make(plant: Plant, settings: LQISettings, spec: Specification) -> LQI:
+def make(plant: Plant, settings: LQISettings, spec: DecayTarget) -> LQI:
     """LQI on the augmented linearisation at the reference (the pendulum: hanging at ``theta = pi``).
 
     The specification's K is not used: the weights trade error, its integral and effort instead.
@@ -245,7 +245,7 @@ def make(plant: Plant, settings: LQISettings, spec: Specification) -> LQI:
     return LQI(plant, gain, settings.antiwindup, tt, summary)
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """Diagonal ``Q`` of the states (``lqr``'s bands, :func:`controllers.lqr.weight_parameters`) and
     of the integrators (:data:`INTEGRATOR_WEIGHTS`), and ``R``, log-uniform; the default weights are
     its default point. ``spec`` is not used: neither is it by the design."""

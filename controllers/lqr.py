@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import Specification
+from controllers.base import DecayTarget
 from controllers.linear import StateFeedback, design_point, lqr_design
 from controllers.search import LogUniform, SearchSpace
 from controllers.settings import LQRSettings
@@ -50,7 +50,7 @@ def weights(
     return np.diag(q), np.diag(r)
 
 
-def make(plant: Plant, settings: LQRSettings, spec: Specification) -> StateFeedback:
+def make(plant: Plant, settings: LQRSettings, spec: DecayTarget) -> StateFeedback:
     """LQR on the linearisation at the reference (the pendulum: hanging at ``theta = pi``).
 
     The specification's K is not used: LQR trades error against effort through Q and R instead.
@@ -100,7 +100,7 @@ def default_weight_point(plant: Plant) -> dict[str, float]:
     return point | {f"R{j + 1}": float(r) for j, r in enumerate(np.diag(R))}
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """Diagonal ``Q`` and ``R``, log-uniform (:func:`weight_parameters`); the default weights are its
     default point where they lie in the bands. ``spec`` is not used: neither is it by the design."""
     parameters = weight_parameters(plant)

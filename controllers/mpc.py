@@ -43,7 +43,7 @@ import casadi as ca
 import numpy as np
 
 from common.limits import MAX_NLP_HORIZON
-from controllers.base import STATUS_OK, Feedforward, Specification
+from controllers.base import STATUS_OK, DecayTarget, Feedforward
 from controllers.linear import design_point, lqr_design
 from controllers.lqr import default_weight_point, weight_overrides, weight_parameters, weights
 from controllers.search import Categorical, IntRange, SearchSpace
@@ -396,7 +396,7 @@ class MPC:
         return u_ss.copy()
 
 
-def make(plant: Plant, settings: MPCSettings, spec: Specification) -> MPC:
+def make(plant: Plant, settings: MPCSettings, spec: DecayTarget) -> MPC:
     """MPC for ``plant``: a condensed QP for an affine plant, a shooting NLP (SQP) otherwise.
 
     The weights default as LQR's (:func:`controllers.lqr.weights`); the terminal cost and the fallback
@@ -454,7 +454,7 @@ def build(plant: Plant, settings: MPCSettings, *, disturbance: bool = False) -> 
     return MPC(plant, backend, gain, design)
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """Diagonal ``Q`` and ``R`` as LQR's (:func:`controllers.lqr.weight_parameters`), the horizon
     (:data:`HORIZONS`, at most :data:`~common.limits.MAX_NLP_HORIZON`) and the terminal cost
     (:data:`TERMINALS`); the default settings are its default point where they lie in the bands.

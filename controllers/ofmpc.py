@@ -62,7 +62,7 @@ from typing import Any
 
 import numpy as np
 
-from controllers.base import STATUS_OK, Feedforward, Specification
+from controllers.base import STATUS_OK, DecayTarget, Feedforward
 from controllers.estimation import (
     KalmanFilter,
     NoiseModel,
@@ -167,7 +167,7 @@ def noise_model(plant: Plant, settings: OffsetFreeMPCSettings) -> NoiseModel:
     return NoiseModel(values["noise_x"], values["noise_d"], values["noise_y"])
 
 
-def make(plant: Plant, settings: OffsetFreeMPCSettings, spec: Specification) -> OffsetFreeMPC:
+def make(plant: Plant, settings: OffsetFreeMPCSettings, spec: DecayTarget) -> OffsetFreeMPC:
     """Offset-free MPC for ``plant``: the MPC of ``settings`` with the input disturbance in its model,
     and the estimator ``settings.estimator``.
 
@@ -212,7 +212,7 @@ def make(plant: Plant, settings: OffsetFreeMPCSettings, spec: Specification) -> 
     return OffsetFreeMPC(plant, mpc, filt, design)
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """The MPC's space (:func:`controllers.mpc.search_space`: ``Q``, ``R``, horizon, terminal cost)
     and the estimator's variances ``noise_x<i>`` (:data:`STATE_NOISE`) and ``noise_d<j>``
     (:data:`DISTURBANCE_NOISE`), log-uniform. ``noise_y`` is not searched: only the ratios of the

@@ -78,7 +78,7 @@ import control
 import numpy as np
 
 from controllers.antiwindup import holds
-from controllers.base import STATUS_OK, Specification
+from controllers.base import STATUS_OK, DecayTarget
 from controllers.linear import design_point
 from controllers.place import FASTEST_POLE, SLOWEST, default_poles
 from controllers.search import Categorical, LogUniform, SearchSpace
@@ -287,7 +287,7 @@ class PID:
         return 0.0 if holds(excess, np.array([increment])) else increment  # never deeper into saturation
 
 
-def make(plant: Plant, settings: PIDSettings, spec: Specification) -> PID:
+def make(plant: Plant, settings: PIDSettings, spec: DecayTarget) -> PID:
     """Build the PID for ``plant``: the gains left ``None`` from ``settings.rule`` and ``spec.K``.
 
     Raises
@@ -340,7 +340,7 @@ def gain_scale(plant: Plant) -> float:
     return span / error if error > 0 else span
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """``kp``, ``ki``, ``kd`` and the derivative filter ``tf`` (log-uniform) and the anti-windup
     scheme; the gains are all given, so the tuning rule is not used (nor is the model read).
 
@@ -375,7 +375,7 @@ def search_space(plant: Plant, spec: Specification) -> SearchSpace:
     return SearchSpace(parameters, compose, _default_point(plant, spec, parameters))
 
 
-def _default_point(plant: Plant, spec: Specification, parameters: Mapping[str, Any]) -> dict[str, Any] | None:
+def _default_point(plant: Plant, spec: DecayTarget, parameters: Mapping[str, Any]) -> dict[str, Any] | None:
     """The point of the default design (:func:`make` with default settings), or ``None`` where it
     has none: no rule derives its gains, or a value lies outside the bands."""
     try:

@@ -16,7 +16,7 @@ import control
 import numpy as np
 
 from common import validate
-from controllers.base import Specification
+from controllers.base import DecayTarget
 from controllers.linear import DESIGN_ERRORS, StateFeedback, design_point, require_finite
 from controllers.search import LogUniform, SearchSpace, Uniform
 from controllers.settings import PlaceSettings
@@ -55,7 +55,7 @@ def default_poles(n_x: int, K: float) -> tuple[float, ...]:
     return tuple(-K * (1 + 0.5 * i) for i in range(n_x))
 
 
-def make(plant: Plant, settings: PlaceSettings, spec: Specification) -> StateFeedback:
+def make(plant: Plant, settings: PlaceSettings, spec: DecayTarget) -> StateFeedback:
     """Place the continuous-time closed-loop poles of the linearisation at the reference.
 
     The gain is designed in continuous time (the specification is ``e' + K e = 0``) and applied to
@@ -129,7 +129,7 @@ def _mode(slow: float, fast: float) -> tuple[float, float]:
     return wn, (slow + fast) / (2 * wn)
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """Closed-loop poles for ``plant``: one mode ``wn<i>``, ``zeta<i>`` per pair of states, and a real
     pole at ``-rate`` for an odd state left over (the only parameter of a first-order plant).
 

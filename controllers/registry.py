@@ -40,7 +40,7 @@ from importlib.metadata import EntryPoint, entry_points
 from typing import Any
 
 from common import validate
-from controllers.base import Controller, Specification
+from controllers.base import Controller, DecayTarget
 from controllers.search import SearchSpace
 from controllers.settings import (
     LQISettings,
@@ -55,8 +55,8 @@ from plants import ConfigError, Plant
 
 ENTRY_POINT_GROUP = "response_shaping_bench.controllers"
 
-Factory = Callable[[Plant, Any, Specification], Controller]
-SpaceFactory = Callable[[Plant, Specification], SearchSpace]
+Factory = Callable[[Plant, Any, DecayTarget], Controller]
+SpaceFactory = Callable[[Plant, DecayTarget], SearchSpace]
 """``space(plant, spec) -> SearchSpace``: a family's search space on a plant (its bands read the
 plant; its default point, the family's default design for ``spec``)."""
 
@@ -109,8 +109,8 @@ class ControllerEntry:
         factory: Factory = _imported(self.factory, f"factory of controller {self.name!r}")
         return factory
 
-    def space(self, plant: Plant, spec: Specification | None = None) -> SearchSpace | None:
-        """The controller's search space on ``plant`` (``spec``: ``Specification()``, K = 1, if
+    def space(self, plant: Plant, spec: DecayTarget | None = None) -> SearchSpace | None:
+        """The controller's search space on ``plant`` (``spec``: ``DecayTarget()``, K = 1, if
         ``None``; it places the default point of a family whose default design reads K), or ``None``
         where it declares none.
 
@@ -126,7 +126,7 @@ class ControllerEntry:
             return declared
         what = f"search space of controller {self.name!r}"
         factory = _imported(declared, what) if isinstance(declared, str) else declared
-        space = factory(plant, spec or Specification())
+        space = factory(plant, spec or DecayTarget())
         if not isinstance(space, SearchSpace):
             raise ConfigError(
                 f"the {what} gives {type(space).__name__}, not a controllers.search.SearchSpace"
@@ -389,7 +389,7 @@ CONTROLLERS: Mapping[str, ControllerEntry] = _Controllers()
 
 
 def make_controller(
-    name: str, plant: Plant, settings: Any = None, spec: Specification | None = None
+    name: str, plant: Plant, settings: Any = None, spec: DecayTarget | None = None
 ) -> Controller:
     """Build controller ``name`` for ``plant`` with ``settings`` (defaults if ``None``).
 
@@ -404,7 +404,7 @@ def make_controller(
     settings = entry.settings() if settings is None else settings
     if not isinstance(settings, entry.settings):
         raise ConfigError(f"{name} needs {entry.settings.__name__}, got {type(settings).__name__}")
-    controller = entry.load()(plant, settings, spec or Specification())
+    controller = entry.load()(plant, settings, spec or DecayTarget())
     if not isinstance(controller, Controller):
         raise ConfigError(
             f"the factory of controller {name!r} returned {type(controller).__name__}, which lacks "

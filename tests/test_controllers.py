@@ -14,9 +14,9 @@ from bench.harness import CLIP_TOLERANCE, simulate
 from bench.metrics import evaluate
 from controllers import (
     CONTROLLERS,
+    DecayTarget,
     LQRSettings,
     PlaceSettings,
-    Specification,
     list_controllers,
     make_controller,
 )
@@ -28,7 +28,7 @@ STEPS = {"first_order": 200, "second_order": 400, "pendulum": 200}
 
 
 def _run(plant: Plant, name: str, steps: int, settings: Any = None, K: float = 1.0):
-    controller = make_controller(name, plant, settings, Specification(K=K))
+    controller = make_controller(name, plant, settings, DecayTarget(K=K))
     traj = simulate(plant, controller, steps)
     return traj, evaluate(traj, plant.name, angle=plant.angle_outputs[0])
 
@@ -46,7 +46,7 @@ def test_place_puts_the_closed_loop_eigenvalues_on_the_requested_poles(name):
 
 def test_place_default_poles_come_from_k():
     plant = make_plant("second_order")
-    ctrl = make_controller("place", plant, spec=Specification(K=2.0))
+    ctrl = make_controller("place", plant, spec=DecayTarget(K=2.0))
     lin = linearise(plant)
     np.testing.assert_allclose(np.sort(np.linalg.eigvals(lin.A - lin.B @ ctrl.gain).real), [-3.0, -2.0])
 
@@ -206,7 +206,7 @@ def test_invalid_settings_are_refused():
     with pytest.raises(ConfigError, match="2 and R 1"):
         make_controller("lqr", plant, LQRSettings(Q=(1.0,)))
     with pytest.raises(ConfigError, match="K must be"):
-        Specification(K=0.0)
+        DecayTarget(K=0.0)
     with pytest.raises(ConfigError, match="valid: place, lqr, mpc, ofmpc, pid, td3"):
         make_controller("pd", plant)
 

@@ -13,7 +13,7 @@ import pytest
 import reports
 from bench.cli import main
 from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
-from controllers import STATUS_OK, Specification, make_controller
+from controllers import STATUS_OK, DecayTarget, make_controller
 from plants import Plant, make_plant
 from plants.ops import Ops
 from reports.schema import LOAD_METRICS
@@ -81,7 +81,7 @@ def test_a_controller_that_never_returns_a_number_leaves_the_initial_sample():
 
 def _place_at_dt_10() -> tuple[Plant, Any]:
     plant = make_plant("first_order").replace(dt=10.0)
-    return plant, make_controller("place", plant, spec=Specification(K=4.0))
+    return plant, make_controller("place", plant, spec=DecayTarget(K=4.0))
 
 
 def test_place_at_dt_10_diverges_and_is_stopped_at_the_analytic_sample():
@@ -241,7 +241,7 @@ def test_process_noise_is_added_after_each_update():
 
 def test_no_disturbances_is_bit_identical_to_the_plain_loop():
     plant = make_plant("pendulum")
-    ctrl = make_controller("lqr", plant, spec=Specification(K=1.0))
+    ctrl = make_controller("lqr", plant, spec=DecayTarget(K=1.0))
     plain = simulate(plant, ctrl, 100)
     off = simulate(plant, ctrl, 100, disturbances=Disturbances())
     for name in ("x", "y", "e", "u_cmd", "u"):

@@ -23,7 +23,7 @@ import scipy.signal
 from bench.harness import simulate
 from bench.metrics import evaluate
 from common.errors import ConfigError
-from controllers import LQISettings, LQRSettings, Specification, get_controller, make_controller
+from controllers import DecayTarget, LQISettings, LQRSettings, get_controller, make_controller
 from controllers.lqi import INTEGRATOR_WEIGHT
 from plants import Plant, make_plant
 from plants.ops import Ops
@@ -188,7 +188,7 @@ def test_a_reference_step_overshoots_as_the_closed_loop_transfer_function_predic
 
 @pytest.mark.parametrize("plant_name", ["first_order", "second_order", "pendulum"])
 def test_every_sampled_point_gives_a_design_or_a_clear_refusal_and_the_default_lies_inside(plant_name):
-    plant, spec = make_plant(plant_name), Specification(K=4.0)
+    plant, spec = make_plant(plant_name), DecayTarget(K=4.0)
     entry = get_controller("lqi")
     space = entry.space(plant, spec)
     assert space is not None and space.default is not None and space.contains(space.default)

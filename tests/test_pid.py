@@ -14,14 +14,14 @@ import pytest
 
 from bench.harness import simulate
 from bench.metrics import evaluate
-from controllers import PIDSettings, Specification, make_controller
+from controllers import DecayTarget, PIDSettings, make_controller
 from controllers.pid import derive_gains, transfer_function
 from plants import ConfigError, Plant, make_plant
 from plants.ops import Ops
 
 
 def _pid(plant: Plant, K: float, **settings: Any):
-    return make_controller("pid", plant, PIDSettings(**settings), Specification(K=K))
+    return make_controller("pid", plant, PIDSettings(**settings), DecayTarget(K=K))
 
 
 def _from_rest(step: float = 0.5) -> Plant:

@@ -20,7 +20,7 @@ from controllers import (
     ENTRY_POINT_GROUP,
     STATUS_OK,
     ControllerEntry,
-    Specification,
+    DecayTarget,
     get_controller,
     list_controllers,
     make_controller,
@@ -55,7 +55,7 @@ class Proportional:
         return self.gain * self.plant.error(r, self.plant.output(x)) + self.offset
 
 
-def make_proportional(plant: Plant, settings: GainSettings, spec: Specification) -> Proportional:
+def make_proportional(plant: Plant, settings: GainSettings, spec: DecayTarget) -> Proportional:
     return Proportional(plant, settings)
 
 

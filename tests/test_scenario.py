@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from bench.harness import simulate
-from controllers import Specification, make_controller
+from controllers import DecayTarget, make_controller
 from plants import ConfigError, Plant, make_plant
 from scenarios.disturbances import Disturbances
 from scenarios.episodes import Episode, draw_episodes
@@ -105,10 +105,10 @@ def test_nominal_is_the_plant_itself_with_no_disturbances():
 def test_a_nominal_episode_runs_exactly_as_the_plain_harness(plant):
     nominal = make_plant(plant)
     episode = draws("nominal", nominal, episodes=[0])[0]
-    plain = simulate(nominal, make_controller("lqr", nominal, spec=Specification(K=2.0)), 100)
+    plain = simulate(nominal, make_controller("lqr", nominal, spec=DecayTarget(K=2.0)), 100)
     ran = simulate(
         episode.truth,
-        make_controller("lqr", nominal, spec=Specification(K=2.0)),
+        make_controller("lqr", nominal, spec=DecayTarget(K=2.0)),
         100,
         x0=episode.x0,
         reference=episode.reference,

@@ -23,7 +23,7 @@ from common.errors import ConfigError
 from controllers import (
     ENTRY_POINT_GROUP,
     ControllerEntry,
-    Specification,
+    DecayTarget,
     get_controller,
     list_controllers,
     make_controller,
@@ -58,8 +58,8 @@ def _points(space: SearchSpace, seed: int, n: int = SAMPLES) -> list[dict]:
     return points
 
 
-def _space(name: str, plant_name: str) -> tuple[SearchSpace, Specification]:
-    spec = Specification(K=default_k(plant_name))
+def _space(name: str, plant_name: str) -> tuple[SearchSpace, DecayTarget]:
+    spec = DecayTarget(K=default_k(plant_name))
     space = get_controller(name).space(make_plant(plant_name), spec)
     assert space is not None, f"{name} declares no search space"
     return space, spec

@@ -20,7 +20,7 @@ from bench.spec import (
     Spec,
     parse_spec,
 )
-from controllers import STATUS_OK, Specification, make_controller
+from controllers import STATUS_OK, DecayTarget, make_controller
 from plants import ConfigError, make_plant
 
 SETTLED_ROW = {
@@ -195,13 +195,13 @@ def _judged(traj, spec: str = DEFAULT_SPEC, **kwargs: float) -> tuple[bool | Non
 
 def test_verdicts_on_real_episodes():
     plant = make_plant("first_order")
-    lqr = make_controller("lqr", plant, spec=Specification(K=4.0))
+    lqr = make_controller("lqr", plant, spec=DecayTarget(K=4.0))
     assert _judged(simulate(plant, lqr, 200)) == (True, "")
     ok, why = _judged(simulate(plant, lqr, 200), "Tr<=0.01")
     assert ok is False and why.startswith("Tr = ") and why.endswith(" > 0.01")
     # place at dt = 10 s diverges (test_harness derives the sample at which it stops)
     coarse = plant.replace(dt=10.0)
-    place = make_controller("place", coarse, spec=Specification(K=4.0))
+    place = make_controller("place", coarse, spec=DecayTarget(K=4.0))
     ok, why = _judged(simulate(coarse, place, 30))
     assert ok is False and why.startswith("diverged: diverged at t = 50 s (step 5 of 30)")
     ok, why = _judged(simulate(plant, _Constant(0.5, bad_at=3), 10))

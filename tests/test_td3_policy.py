@@ -19,7 +19,7 @@ import controllers.td3.controller as td3_controller
 from bench.config import resolve
 from bench.harness import simulate
 from bench.runner import run
-from controllers import Specification, make_controller
+from controllers import DecayTarget, make_controller
 from controllers.td3.controller import ActorNetwork, TD3Controller
 from controllers.td3.presets import get_preset
 from controllers.td3.store_keys import ModelStoreError
@@ -56,7 +56,7 @@ class PredictTD3(TD3Controller):
 @functools.cache
 def _controller(plant_name: str) -> TD3Controller:
     # The default agent is the one of the plant's default K (a run's default): its default preset's.
-    spec = Specification(K=get_preset(DEFAULT_AGENTS[plant_name]).K)
+    spec = DecayTarget(K=get_preset(DEFAULT_AGENTS[plant_name]).K)
     controller = make_controller("td3", make_plant(plant_name), spec=spec)
     assert isinstance(controller, TD3Controller)
     return controller

@@ -207,7 +207,7 @@ def resolve_comparison(
     from bench.spec import parse_spec
     from bench.tune.plan import spec_slug
     from bench.tune.storage import storage_url
-    from controllers.base import Specification
+    from controllers.base import DecayTarget
     from controllers.registry import get_controller
     from controllers.search import SETTINGS
 
@@ -245,7 +245,7 @@ def resolve_comparison(
     for name in names:
         if name == TD3:
             continue
-        space = get_controller(name).space(judge.plant, Specification(K=K))
+        space = get_controller(name).space(judge.plant, DecayTarget(K=K))
         assert space is not None  # parse_compared kept the controllers that declare one
         if space.target != SETTINGS:
             raise ConfigError(

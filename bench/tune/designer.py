@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any
 from bench.tune.judge import Evaluation, Judge
 from common.errors import ConfigError
 from common.signals import worker_pool
-from controllers.base import Specification
+from controllers.base import DecayTarget
 
 if TYPE_CHECKING:
     from bench.grid import Loop
@@ -50,7 +50,7 @@ class Designer:
         builds it)."""
         from controllers.registry import get_controller
 
-        space = get_controller(self.controller).space(self.judge.plant, Specification(K=self.K))
+        space = get_controller(self.controller).space(self.judge.plant, DecayTarget(K=self.K))
         if space is None:
             raise ConfigError(f"controller {self.controller!r} declares no search space")
         return space
@@ -72,7 +72,7 @@ class Designer:
         from controllers.registry import make_controller
 
         return make_controller(
-            self.controller, self.judge.plant, self.settings(space, point), Specification(K=self.K)
+            self.controller, self.judge.plant, self.settings(space, point), DecayTarget(K=self.K)
         )
 
     def evaluate(

@@ -199,10 +199,10 @@ def enqueue_default(plan: TunePlan, study: optuna.Study) -> None:
     (:func:`controllers.td3.search.search_space`'s default point; its pinned parameters left out),
     as every family's default is the first trial of its study (:mod:`bench.tune.designs`). Nothing
     where the plant has no preset or its reward lies outside the space."""
-    from controllers.base import Specification
+    from controllers.base import DecayTarget
     from controllers.td3.search import search_space
 
-    default = search_space(plan.plant, Specification()).default
+    default = search_space(plan.plant, DecayTarget()).default
     if default is None:
         return
     study.enqueue_trial({name: value for name, value in default.items() if name not in plan.space.pinned})

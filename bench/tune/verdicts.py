@@ -74,11 +74,11 @@ def _default_row(plan: ComparisonPlan, controller: str, trials: pd.DataFrame) ->
     where the family's default lies outside its space."""
     complete = trials[trials["state"] == "COMPLETE"]
     if controller == TD3:
-        from controllers.base import Specification
+        from controllers.base import DecayTarget
         from controllers.td3.search import search_space
 
         assert plan.td3 is not None
-        space = search_space(plan.judge.plant, Specification(K=plan.K))
+        space = search_space(plan.judge.plant, DecayTarget(K=plan.K))
         if space.default is None:
             return None
         values = space.values(space.default)
@@ -199,10 +199,10 @@ def _budget(plan: ComparisonPlan) -> tuple[int, int]:
 def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> RunConfig:
     """A ``bench run`` of ``settings`` (controller: settings) at the comparison's test condition."""
     from bench.config import resolve
-    from controllers.base import Specification
+    from controllers.base import DecayTarget
 
     base = resolve(plan.judge.plant.name, ",".join(settings), steps=plan.judge.horizon)
-    config = dataclasses.replace(base, spec=Specification(K=K), settings=dict(settings))
+    config = dataclasses.replace(base, spec=DecayTarget(K=K), settings=dict(settings))
     return dataclasses.replace(config, plant_overrides=dict(plan.plant_overrides))
 
 

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch.nn import functional
 
-from controllers.base import STATUS_OK, Specification
+from controllers.base import STATUS_OK, DecayTarget
 from controllers.settings import TD3Settings
 from controllers.td3.agent import close, default_length, plant_identity, scenario_label
 from controllers.td3.env import ErrorObserver, observation_space, scale_action
@@ -309,7 +309,7 @@ def select(
     return _by_k(store, plant, K, settings), None
 
 
-def make(plant: Plant, settings: TD3Settings, spec: Specification) -> TD3Controller:
+def make(plant: Plant, settings: TD3Settings, spec: DecayTarget) -> TD3Controller:
     """Load the stored policy that :func:`select` picks for ``plant``, ``settings`` and ``spec.K``.
 
     Raises

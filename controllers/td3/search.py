@@ -13,7 +13,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
 
-from controllers.base import Specification
+from controllers.base import DecayTarget
 from controllers.search import TRAINING, LogUniform, SearchSpace
 from plants import Plant
 
@@ -54,7 +54,7 @@ PARAMETERS: Mapping[str, Parameter] = {
 """The searched parameters of eq. (5) and their ranges (see :mod:`bench.tune.study`)."""
 
 
-def search_space(plant: Plant, spec: Specification) -> SearchSpace:
+def search_space(plant: Plant, spec: DecayTarget) -> SearchSpace:
     """K and the reward weights, drawn as ``bench tune`` draws them (:data:`PARAMETERS`, in order);
     the default point is the reward of the plant's default preset where the plant has one and its
     values are points of the space. ``spec`` is not used: K is searched."""
