@@ -2,7 +2,7 @@
 
 A specification is text such as ``"Ts<=3,O<=10,SSE<=2"``: comma-separated constraints
 ``<metric><op><bound>`` on the columns of ``metrics.csv`` (:data:`METRICS`, in their units: seconds,
-percent of the step, ``u`` s, ``u^2`` s, ``e`` s, ``u``/s, ``u``, a fraction), with the operators
+percent of the step, ``u·s``, ``u²·s``, ``e·s``, ``u/s``, ``u``, a fraction), with the operators
 :data:`OPERATORS`.
 ``bench robust`` judges every episode against one (``--spec``), and ``bench tune`` turns one into
 Optuna constraints through :meth:`Spec.margins`.
@@ -40,24 +40,11 @@ import pandas as pd
 from bench.metrics import BELOW_MIN_STEP
 from common import validate
 from common.errors import ConfigError
+from reports.schema import METRICS as CATALOGUE
 
-METRICS: Mapping[str, str] = {
-    "Tr": "s",
-    "Tr_10_90": "s",
-    "Ts": "s",
-    "O": "% of the step",
-    "SSE": "% of the step",
-    "CE_abs": "u s",
-    "CE_sq": "u^2 s",
-    "IAE": "e s",
-    "IAE_load": "e s",
-    "dev_peak": "% of the step",
-    "T_rec": "s",
-    "TV_u": "u/s",
-    "du_std": "u",
-    "sat_frac": "fraction of the steps",
-}
-"""The metrics a constraint may bound, with their units (the columns of ``metrics.csv``)."""
+METRICS: Mapping[str, str] = {m.column: m.unit for m in CATALOGUE if m.bounded}
+"""The metrics a constraint may bound, with their units: the bounded entries of the one metric
+catalogue, :data:`reports.schema.METRICS`."""
 _RANGE: Mapping[str, tuple[float, float]] = {"sat_frac": (0.0, 1.0)}
 """The values a metric can take, where not ``[0, inf)``: every metric is a time, a magnitude or a sum
 of magnitudes, so none is negative."""

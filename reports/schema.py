@@ -141,6 +141,9 @@ class Metric:
     """One-line definition for the report's glossary."""
     fmt: str
     """Format specification of a value, e.g. ``".3f"``."""
+    bounded: bool = True
+    """Whether a specification may bound it (``bench.spec``): a property of the closed loop, not of
+    the machine or of a count of failures."""
 
     @property
     def header(self) -> str:
@@ -165,11 +168,15 @@ METRICS: tuple[Metric, ...] = (
     Metric("TV_u", "u/s", "total variation of the applied input per second, Σ|Δu| / T", ".4g"),
     Metric("du_std", "u", "standard deviation of the applied input's sample-to-sample change Δu", ".4g"),
     Metric("sat_frac", "0–1", "fraction of steps on which the command was clipped to a bound", ".3f"),
-    Metric("step_ms_median", "ms", "median controller compute time per step", ".3g"),
-    Metric("step_ms_p99", "ms", "99th percentile of the controller compute time per step", ".3g"),
-    Metric("failed_steps", "", 'number of steps whose controller status was not "ok"', ".0f"),
+    Metric("step_ms_median", "ms", "median controller compute time per step", ".3g", bounded=False),
+    Metric(
+        "step_ms_p99", "ms", "99th percentile of the controller compute time per step", ".3g", bounded=False
+    ),
+    Metric("failed_steps", "", 'number of steps whose controller status was not "ok"', ".0f", bounded=False),
 )
-"""The metric columns of ``metrics.csv``, in table order."""
+"""The metric catalogue: the metric columns of ``metrics.csv``, in table order, each with its unit,
+definition and format; the specification's metrics (:data:`bench.spec.METRICS`) and the reports'
+tables are read from it."""
 
 ADDED_METRICS: tuple[str, ...] = ("IAE_load", "dev_peak", "T_rec", "TV_u", "du_std")
 """The load and noise metrics (issue 17), written by every run since: optional when a table is read,
