@@ -9,7 +9,7 @@ from __future__ import annotations
 import subprocess
 import sys
 
-from bench.harness import simulate
+from bench.core.harness import simulate
 from controllers import make_controller
 from plants import make_plant
 

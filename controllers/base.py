@@ -31,7 +31,7 @@ STATUS_OK = "ok"
 @dataclass(frozen=True)
 class DecayTarget:
     """The decay target a controller is designed (or trained) for: not a specification, which is a set
-    of constraints on the metrics (:class:`bench.spec.Spec`) that a design is judged against.
+    of constraints on the metrics (:class:`bench.core.spec.Spec`) that a design is judged against.
 
     The paper asks the closed-loop error to follow ``e' + K e = 0``: a first-order decay with rate
     ``K`` (rise time ``ln 10 / K`` from the start to 90 %).

@@ -1,7 +1,7 @@
 """Estimating the state and a constant input disturbance from the measured output.
 
 The model is the plant's own discrete update, augmented with a disturbance ``d`` (n_u) that enters
-where the harness's load does, added to the saturated input (:mod:`bench.harness`), and stays
+where the harness's load does, added to the saturated input (:mod:`bench.core.harness`), and stays
 constant:
 
     x_{k+1} = x_next(x_k, sat(u_k) + d_k) + w_x,    d_{k+1} = d_k + w_d,    y_k = g(x_k) + v

@@ -65,7 +65,7 @@ Robust folder
     ...}}``, ``bench robust``'s choice of each controller's worst episode and the ``bench run``
     command that replays it (the report shows these; without them it chooses by the same rule);
     :data:`SUMMARY_PROVENANCE` (as ``provenance``) where ``summary.csv`` was computed again from
-    ``metrics.csv`` after the run (``python -m bench.resummarise``).
+    ``metrics.csv`` after the run (``python -m bench.workflows.resummarise``).
 
 ``episodes.csv``
     One row per episode (and grid value): :data:`EPISODE_COLUMNS`, optionally ``vary_value``, then
@@ -142,7 +142,7 @@ class Metric:
     fmt: str
     """Format specification of a value, e.g. ``".3f"``."""
     bounded: bool = True
-    """Whether a specification may bound it (``bench.spec``): a property of the closed loop, not of
+    """Whether a specification may bound it (``bench.core.spec``): a property of the closed loop, not of
     the machine or of a count of failures."""
 
     @property
@@ -175,7 +175,7 @@ METRICS: tuple[Metric, ...] = (
     Metric("failed_steps", "", 'number of steps whose controller status was not "ok"', ".0f", bounded=False),
 )
 """The metric catalogue: the metric columns of ``metrics.csv``, in table order, each with its unit,
-definition and format; the specification's metrics (:data:`bench.spec.METRICS`) and the reports'
+definition and format; the specification's metrics (:data:`bench.core.spec.METRICS`) and the reports'
 tables are read from it."""
 
 ADDED_METRICS: tuple[str, ...] = ("IAE_load", "dev_peak", "T_rec", "TV_u", "du_std")

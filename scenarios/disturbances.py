@@ -1,7 +1,7 @@
 """The random inputs of one episode (:class:`Disturbances`), drawn before it starts.
 
 They sit below ``controllers`` with the scenarios that draw them (:mod:`scenarios.episodes`): the
-closed-loop harness (:func:`bench.harness.simulate`, which re-exports them) and the TD3 trainers,
+closed-loop harness (:func:`bench.core.harness.simulate`, which re-exports them) and the TD3 trainers,
 training under a scenario, apply them with the same arithmetic.
 """
 

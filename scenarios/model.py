@@ -234,7 +234,7 @@ class Scenario:
     process: ProcessNoise | None = None
     """Process noise; None: none."""
     min_step: float = DEFAULT_MIN_STEP
-    """Smallest ``|y_r - y0|`` (output units) with step metrics (:func:`bench.metrics.evaluate`)."""
+    """Smallest ``|y_r - y0|`` (output units) with step metrics (:func:`bench.core.metrics.evaluate`)."""
     plants: Mapping[str, PlantOverride] = field(default_factory=dict)
     """Per-plant overrides by plant name."""
     source: str = ""

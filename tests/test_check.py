@@ -9,8 +9,14 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from bench.check import DEFAULT_TOLERANCES, METRIC_COLUMNS, Tolerance, load_tolerances, read_tolerances
 from bench.cli import main
+from bench.workflows.check import (
+    DEFAULT_TOLERANCES,
+    METRIC_COLUMNS,
+    Tolerance,
+    load_tolerances,
+    read_tolerances,
+)
 
 BASELINES = Path(__file__).resolve().parents[1] / "baselines"
 PLANTS = ("first_order", "second_order", "pendulum")

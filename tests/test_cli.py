@@ -14,9 +14,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench import runner
 from bench.cli import main
-from bench.metrics import TIMING_COLUMNS
+from bench.core import runner
+from bench.core.metrics import TIMING_COLUMNS
 
 FAST = ["--plant", "first_order", "--controllers", "place,lqr", "--steps", "60", "--no-progress"]
 

@@ -57,8 +57,8 @@ def least_effort_pole(tr: float) -> tuple[float, float]:
 
 def test_the_least_effort_pole_by_hand_matches_the_harness():
     """The hand calculation agrees with ``bench run`` at that pole (the test's reference is right)."""
-    from bench.config import resolve
-    from bench.runner import run
+    from bench.core.config import resolve
+    from bench.core.runner import run
 
     lam, ce = least_effort_pole(0.35)
     config = resolve("first_order", "place", overrides=[f"place.poles={-lam * (1 + 1e-9)!r}"], steps=1000)
@@ -91,7 +91,7 @@ def test_a_small_place_tune_finds_the_least_effort_pole_within_2_percent(place_t
 
 
 def result_spec():
-    from bench.spec import parse_spec
+    from bench.core.spec import parse_spec
 
     return parse_spec(SPEC)
 

@@ -10,8 +10,8 @@ import control
 import numpy as np
 import pytest
 
-from bench.harness import CLIP_TOLERANCE, simulate
-from bench.metrics import evaluate
+from bench.core.harness import CLIP_TOLERANCE, simulate
+from bench.core.metrics import evaluate
 from controllers import (
     CONTROLLERS,
     DecayTarget,

@@ -125,7 +125,7 @@ def test_a_design_that_is_fine_is_unchanged():
 
 
 def test_steps_beyond_the_bound_exit_2_before_anything_runs(capsys, tmp_path, monkeypatch):
-    from bench import runner
+    from bench.core import runner
 
     def no_run(*args: object, **kwargs: object) -> None:
         raise AssertionError("the run started")

@@ -12,7 +12,7 @@ import pytest
 
 import reports
 from bench.cli import main
-from bench.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
+from bench.core.harness import DIVERGENCE_CEILING, DIVERGENCE_FACTOR, divergence_limit, simulate
 from controllers import STATUS_OK, DecayTarget, make_controller
 from plants import Plant, make_plant
 from plants.ops import Ops

@@ -33,7 +33,7 @@ def _copy(tmp_path: Path) -> Path:
 def test_the_layering_contracts_hold_on_the_tree():
     done = _lint(ROOT)
     assert done.returncode == 0, done.stdout + done.stderr
-    assert "2 kept, 0 broken" in done.stdout
+    assert "3 kept, 0 broken" in done.stdout
 
 
 @pytest.mark.parametrize(
@@ -41,7 +41,8 @@ def test_the_layering_contracts_hold_on_the_tree():
     [
         ("plants/__init__.py", "import scenarios.episodes", "layers: common <- plants"),
         ("common/atomic.py", "from bench import metrics", "layers: common <- plants"),
-        ("reports/table.py", "import bench.metrics", "reports imports nothing of bench"),
+        ("reports/table.py", "import bench.core.metrics", "reports imports nothing of bench"),
+        ("bench/core/metrics.py", "import bench.workflows.robust", "bench by job"),
     ],
 )
 def test_an_upward_import_breaks_a_contract(tmp_path, module, line, contract):

@@ -20,8 +20,8 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from bench.harness import simulate
-from bench.metrics import evaluate
+from bench.core.harness import simulate
+from bench.core.metrics import evaluate
 from common.errors import ConfigError
 from controllers import DecayTarget, LQISettings, LQRSettings, get_controller, make_controller
 from controllers.lqi import INTEGRATOR_WEIGHT

@@ -8,8 +8,8 @@ import control
 import numpy as np
 import pytest
 
-from bench.harness import Trajectory
-from bench.metrics import evaluate, step_metrics
+from bench.core.harness import Trajectory
+from bench.core.metrics import evaluate, step_metrics
 
 DT = 0.01
 

@@ -12,8 +12,8 @@ import pytest
 import scipy.linalg
 
 from bench.cli import main
-from bench.harness import Trajectory, simulate
-from bench.metrics import evaluate
+from bench.core.harness import Trajectory, simulate
+from bench.core.metrics import evaluate
 from controllers import STATUS_OK, Feedforward, MPCSettings, make_controller
 from controllers.estimation import KalmanFilter, augmented, require_detectable, steady_state_gain
 from controllers.ofmpc import OffsetFreeMPC, noise_model, target

@@ -12,8 +12,8 @@ from typing import Any
 import numpy as np
 import pytest
 
-from bench.harness import simulate
-from bench.metrics import evaluate
+from bench.core.harness import simulate
+from bench.core.metrics import evaluate
 from controllers import DecayTarget, PIDSettings, make_controller
 from controllers.pid import derive_gains, transfer_function
 from plants import ConfigError, Plant, make_plant

@@ -253,12 +253,12 @@ def test_a_short_population_training_learns_about_as_well_as_sb3():
 @pytest.mark.parametrize("preset", ["table1-1", "table1-3", "table2-2"])
 def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, preset):
     """Full-length training of 5 seeds by each trainer (SB3: about 7 minutes per seed), compared by
-    :func:`bench.stats.same_spread` per metric (Tr with one sample of slack, SSE with 0.1 point, as
+    :func:`bench.core.stats.same_spread` per metric (Tr with one sample of slack, SSE with 0.1 point, as
     both are quantised). ``test_shipped_population_agents_lie_within_sb3s_spread`` applies the same
     criterion to the shipped agents of the same presets."""
-    from bench.config import resolve
-    from bench.runner import run
-    from bench.stats import same_spread
+    from bench.core.config import resolve
+    from bench.core.runner import run
+    from bench.core.stats import same_spread
 
     seeds = range(5)
     plant = make_plant(get_preset(preset).plant)
@@ -287,9 +287,9 @@ def test_full_population_training_matches_sb3s_spread_of_tr_and_sse(tmp_path, pr
 def test_shipped_population_agents_lie_within_sb3s_spread(preset):
     """The shipped agents of both trainers (5 seeds each, ``bench sweep``), evaluated afresh under the
     paper's test condition, meet the criterion of the slow test above."""
-    from bench.config import resolve
-    from bench.runner import run
-    from bench.stats import same_spread
+    from bench.core.config import resolve
+    from bench.core.runner import run
+    from bench.core.stats import same_spread
 
     plant = get_preset(preset).plant
 
@@ -311,7 +311,7 @@ def _meta(agent) -> dict[str, object]:
 
 def test_bench_train_population_stores_every_seed_where_bench_run_finds_it(tmp_path, capsys):
     from bench.cli import main
-    from bench.metrics import TIMING_COLUMNS
+    from bench.core.metrics import TIMING_COLUMNS
 
     store = tmp_path / "store"
     args = ["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,1", "--steps", "1100"]

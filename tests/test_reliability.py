@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from bench.cli import main
-from bench.metrics import Metrics
+from bench.core.metrics import Metrics
 from controllers.td3.store import ModelStore
 from reports import read_run
 
@@ -218,7 +218,7 @@ def test_a_bad_output_path_is_exit_2_with_the_path_and_reason_before_any_work(
     tmp_path, capsys, monkeypatch, where, reason
 ):
     (tmp_path / "file").write_text("x")
-    monkeypatch.setattr("bench.runner.simulate_all", lambda *a, **k: pytest.fail("ran before the check"))
+    monkeypatch.setattr("bench.core.runner.simulate_all", lambda *a, **k: pytest.fail("ran before the check"))
     assert main([*RUN, "--out", str(where(tmp_path))]) == 2
     err = capsys.readouterr().err
     assert reason in err and "Traceback" not in err

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.reproduce import TOLERANCES, compare
+from bench.workflows.reproduce import TOLERANCES, compare
 from controllers import CLASSICAL
 from controllers.td3.presets import get_preset
 
@@ -74,10 +74,12 @@ def test_reproduce_writes_the_tables_and_bench_report_renders_them_again(tmp_pat
     assert metrics.loc[metrics.controller == "td3", "seed"].tolist() == [0, 1] * 7
     assert metrics.loc[metrics.controller != "td3", "seed"].isna().all()
     # The classical rows are bench run's rows for the same preset.
-    import bench.config
-    import bench.runner
+    import bench.core.config
+    import bench.core.runner
 
-    lqr = bench.runner.run(bench.config.resolve("first_order", "lqr", preset="table1-3")).metrics.iloc[0]
+    lqr = bench.core.runner.run(
+        bench.core.config.resolve("first_order", "lqr", preset="table1-3")
+    ).metrics.iloc[0]
     ours = metrics[(metrics.preset == "table1-3") & (metrics.controller == "lqr")].iloc[0]
     assert ours["Tr"] == lqr["Tr"] and ours["IAE"] == pytest.approx(lqr["IAE"], rel=1e-12)
     comparison = pd.read_csv(out / "comparison.csv")

@@ -13,9 +13,9 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.config import resolve
-from bench.metrics import TIMING_COLUMNS
-from bench.robust import resolve_robust, simulate_robust
+from bench.core.config import resolve
+from bench.core.metrics import TIMING_COLUMNS
+from bench.workflows.robust import resolve_robust, simulate_robust
 from controllers import make_controller
 from plants import make_plant
 
@@ -190,7 +190,7 @@ def test_the_worst_episode_is_replayed_by_its_command(tmp_path, capsys):
 
 
 def test_a_replay_keeps_its_own_settings_also_when_a_variant_label_holds_dots():
-    from bench.robust import replay_command
+    from bench.workflows.robust import replay_command
 
     config = resolve_robust(
         "first_order",

@@ -558,14 +558,14 @@ def test_a_summary_computed_again_says_so_in_the_provenance(tmp_path: Path) -> N
     config["summary_provenance"] = {
         "created": "2030-01-02T03:04:05+00:00",
         "git_revision": "4567def",
-        "command": "python -m bench.resummarise robust",
+        "command": "python -m bench.workflows.resummarise robust",
     }
     (folder / "config.json").write_text(json.dumps(config))
     reports.render_robust(folder)
     markdown = (folder / "report.md").read_text(encoding="utf-8")
     assert (
         "- **summary.csv**: computed again from metrics.csv (created 2030-01-02T03:04:05+00:00, "
-        "git_revision 4567def): python -m bench.resummarise robust\n"
+        "git_revision 4567def): python -m bench.workflows.resummarise robust\n"
     ) in markdown
 
 

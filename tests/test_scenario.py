@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bench.harness import simulate
+from bench.core.harness import simulate
 from controllers import DecayTarget, make_controller
 from plants import ConfigError, Plant, make_plant
 from scenarios.disturbances import Disturbances

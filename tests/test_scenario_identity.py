@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.training import resolve_training
+from bench.workflows.training import resolve_training
 from common.errors import ConfigError
 from controllers.td3.agent import scenario_field, scenario_label
 from scenarios.library import identified, library_names, load_scenario, scenario_identity

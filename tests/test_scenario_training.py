@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.training import resolve_training, train_population_and_store
+from bench.workflows.training import resolve_training, train_population_and_store
 from controllers.td3.agent import from_preset
 from controllers.td3.env import ResponseShapingEnv
 from controllers.td3.population import train_population

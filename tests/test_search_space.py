@@ -16,7 +16,7 @@ from test_registry import GainSettings, make_proportional
 
 import controllers.registry as registry
 from bench.cli import main
-from bench.config import default_k, resolve
+from bench.core.config import default_k, resolve
 from bench.tune.study import SearchSpace as RewardSpace
 from common import validate
 from common.errors import ConfigError

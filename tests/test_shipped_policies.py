@@ -2,7 +2,7 @@
 
 Each preset is run through the same harness and metrics as every controller, for the preset's test
 horizon (its episode length), and compared with the paper's published figures at the tolerances
-README.md states for the reproduction (:data:`bench.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
+README.md states for the reproduction (:data:`bench.workflows.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
 O within +-5 points, SSE within +-1 point on the linear plants and at most the paper's + 1 point on
 the pendulum). Where a shipped policy (seed 0, the default trainer) misses one of them the miss is
 listed in ``KNOWN_MISSES`` with its size, rather than hidden behind a wider tolerance.
@@ -14,9 +14,9 @@ import functools
 
 import pytest
 
-from bench.config import resolve
-from bench.reproduce import TOLERANCES, plant_class
-from bench.runner import run
+from bench.core.config import resolve
+from bench.core.runner import run
+from bench.workflows.reproduce import TOLERANCES, plant_class
 from controllers.td3.presets import get_preset
 
 PRESETS = ("table1-1", "table1-3", "table2-2", "table2-4", "table3-3")

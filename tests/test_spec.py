@@ -9,9 +9,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from bench.harness import simulate
-from bench.metrics import evaluate
-from bench.spec import (
+from bench.core.harness import simulate
+from bench.core.metrics import evaluate
+from bench.core.spec import (
     DEFAULT_SPEC,
     METRICS,
     OPERATORS,
@@ -174,7 +174,7 @@ def test_a_step_too_small_to_measure_is_not_judged(note):
     assert ok is None and why == f"not judged: {note}"
 
 
-# The closed loops below are real: the notes come from the harness and bench.metrics, not from this file.
+# The closed loops below are real: the notes come from the harness and bench.core.metrics, not from this file.
 
 
 class _Constant:

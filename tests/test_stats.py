@@ -11,7 +11,7 @@ import pandas as pd
 import pytest
 from scipy import stats as sps
 
-from bench.stats import (
+from bench.core.stats import (
     BOOTSTRAP,
     INTERVAL_COLUMN,
     SUMMARY_COLUMNS,

@@ -14,7 +14,7 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.sweep import SweepPlan, _tasks, missing
+from bench.workflows.sweep import SweepPlan, _tasks, missing
 from common.atomic import is_temporary
 from common.stored import sha256
 from controllers.td3.presets import get_preset
@@ -91,7 +91,7 @@ class _Model:
 def _metadata(steps: int = 1100, **plant_params: float) -> dict[str, object]:
     plant = make_plant("first_order")
     if plant_params:
-        from bench.config import apply_plant_overrides
+        from bench.core.config import apply_plant_overrides
 
         plant = apply_plant_overrides(plant, plant_params)
     settings = TrainSettings("table1-1", 0, steps, 1, TD3Hyperparameters())

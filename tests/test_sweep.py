@@ -10,8 +10,8 @@ import pytest
 from scipy import stats
 
 from bench.cli import main
-from bench.stats import interval, iqm, summarise
-from bench.sweep import _tasks, make_plan, missing, parse_seeds, select_presets, train_missing
+from bench.core.stats import interval, iqm, summarise
+from bench.workflows.sweep import _tasks, make_plan, missing, parse_seeds, select_presets, train_missing
 from controllers.td3.store_keys import ModelKey
 
 STEPS = "1100"
@@ -146,7 +146,7 @@ def test_population_sweep_stores_what_the_next_sweep_finds(tmp_path):
 def test_a_task_reports_every_agent_step_it_trains_for_the_progress_bar(tmp_path, trainer):
     import queue
 
-    from bench.sweep import train_task
+    from bench.workflows.sweep import train_task
 
     keys = [ModelKey("first_order", "table1-1", s, trainer, int(STEPS)) for s in (0, 1)]
     reports: queue.Queue[int] = queue.Queue()
@@ -210,7 +210,7 @@ def test_bad_sweep_input_exits_2(tmp_path, capsys):
 
 
 def test_same_spread_needs_the_median_in_range_and_no_rank_test_rejection():
-    from bench.stats import same_spread
+    from bench.core.stats import same_spread
 
     assert same_spread([1.0, 2.0, 3.0], [3.0, 1.0, 2.0])[0]
     low, high = [0.0, 1.0, 2.0, 3.0, 4.0], [10.0, 11.0, 12.0, 13.0, 14.0]

@@ -200,8 +200,8 @@ def test_corrupted_truncated_or_mismatched_models_are_refused(store, tmp_path, c
 
 @pytest.mark.slow
 def test_full_training_of_table1_1_meets_the_papers_rise_time(tmp_path):
-    from bench.config import resolve
-    from bench.runner import run
+    from bench.core.config import resolve
+    from bench.core.runner import run
 
     assert _train_cli("table1-1", tmp_path) == 0
     config = resolve("first_order", "td3", preset="table1-1", overrides=[f"td3.store={tmp_path}"])

@@ -13,7 +13,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
-from bench.harness import simulate
+from bench.core.harness import simulate
 from controllers.td3.env import (
     ENV_ID,
     EnvSettings,

@@ -14,8 +14,8 @@ import pandas as pd
 import pytest
 import torch
 
-from bench.harness import simulate
-from bench.training import resolve_training
+from bench.core.harness import simulate
+from bench.workflows.training import resolve_training
 from common.errors import ConfigError
 from controllers.antiwindup import holds
 from controllers.td3.agent import default_config, design_name, from_dict, from_preset

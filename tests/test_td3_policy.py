@@ -3,7 +3,7 @@
 The second method here is SB3 itself: every action of :class:`controllers.td3.controller.ActorNetwork`
 is compared bit for bit (``np.array_equal``, dtype included) with ``model.predict(obs,
 deterministic=True)`` on the shipped default agents of the three plants, over the observations of a
-real closed-loop episode and over random ones, and a whole ``bench.runner.run`` is compared with the
+real closed-loop episode and over random ones, and a whole ``bench.core.runner.run`` is compared with the
 same run stepped through ``predict``.
 """
 
@@ -16,9 +16,9 @@ import pytest
 import torch
 
 import controllers.td3.controller as td3_controller
-from bench.config import resolve
-from bench.harness import simulate
-from bench.runner import run
+from bench.core.config import resolve
+from bench.core.harness import simulate
+from bench.core.runner import run
 from controllers import DecayTarget, make_controller
 from controllers.td3.controller import ActorNetwork, TD3Controller
 from controllers.td3.presets import get_preset

@@ -15,9 +15,9 @@ import optuna
 import pandas as pd
 import pytest
 
-from bench.spec import SETTLED, parse_spec
+from bench.cli import tune as tune_cli
+from bench.core.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, MAX_BUDGET, TRIALS_FILE, TUNE_FILE, tune, write_outputs
-from bench.tune import cli as tune_cli
 from bench.tune import loop as tune_loop
 from bench.tune.storage import DB_FILE, storage_url
 from bench.tune.study import STUDY_NAME
@@ -144,8 +144,8 @@ def test_a_tune_stopped_in_its_second_batch_keeps_the_outputs_of_its_first(tmp_p
 
 
 def test_bench_run_of_the_stored_best_agent_gives_the_metrics_of_its_trial(tuned):
-    from bench.config import resolve
-    from bench.runner import run
+    from bench.core.config import resolve
+    from bench.core.runner import run
 
     tmp, _, trials = tuned
     best = json.loads((tmp / "out" / BEST_FILE).read_text())

@@ -268,7 +268,7 @@ def _closed_port() -> int:
 def test_an_address_where_no_cluster_answers_exits_2_at_once_naming_it(tmp_path):
     """A real ``bench tune --executor ray --address A`` (a process of its own, so that no Ray session
     of this module is connected) where nothing listens at ``A``: exit 2 within 30 s (the bound is
-    behaviour, not speed: the probe waits at most bench.executors.CONNECT_TIMEOUT, where Ray retried
+    behaviour, not speed: the probe waits at most bench.core.executors.CONNECT_TIMEOUT, where Ray retried
     for minutes) with one line naming the address, and no output folder."""
     import os
     import subprocess
@@ -295,7 +295,7 @@ def test_an_address_where_no_cluster_answers_exits_2_at_once_naming_it(tmp_path)
 
 @pytest.mark.parametrize("listening", [False, True], ids=["nothing-listens", "ray-init-fails"])
 def test_a_ray_session_that_cannot_connect_is_one_error_naming_the_address(monkeypatch, listening):
-    """:func:`bench.executors.ray_session` (bench sweep's and bench tune's) on a Ray Client address:
+    """:func:`bench.core.executors.ray_session` (bench sweep's and bench tune's) on a Ray Client address:
     refused before ``ray.init`` where nothing listens; where ``ray.init`` fails (here as it does
     without ``ray[client]``), its ``ValueError`` becomes a ConfigError naming the address; either way
     the caller's SIGTERM handler is left in force. (This module's Ray session is hidden from it.)"""
@@ -303,7 +303,7 @@ def test_a_ray_session_that_cannot_connect_is_one_error_naming_the_address(monke
     import signal
     import socket
 
-    from bench.executors import ray_session
+    from bench.core.executors import ray_session
     from common.errors import ConfigError
 
     def init(**kwargs):

@@ -13,8 +13,8 @@ import pytest
 
 import reports
 from bench.cli import main
-from bench.config import resolve
-from bench.runner import run
+from bench.core.config import resolve
+from bench.core.runner import run
 from reports.tune_figures import history, pareto_front
 from reports.tune_reading import PARAMETERS, TRIAL_METRICS, read_tune
 

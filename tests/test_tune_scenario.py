@@ -16,7 +16,7 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.spec import SETTLED, parse_spec
+from bench.core.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, resolve_tune, tune
 from bench.tune.scenario import SUCCESS, judge_episodes, quantile_margin, required_count, scenario_margins
 from common.errors import ConfigError
@@ -74,7 +74,7 @@ def test_a_scenario_tune_writes_its_columns_record_and_report(tuned):
 def test_success_means_and_margins_are_those_of_bench_robust_of_the_stored_agent(tuned):
     """Second method: ``bench robust`` of the stored agent (loaded from the store, run by the robust
     command's own code path) on the same scenario, episodes and seed."""
-    from bench.robust import resolve_robust, simulate_robust
+    from bench.workflows.robust import resolve_robust, simulate_robust
 
     tmp, _, trials = tuned
     best = json.loads((tmp / "out" / BEST_FILE).read_text())

@@ -21,7 +21,7 @@ import pytest
 import bench.tune.run
 import controllers.td3.population
 from bench.cli import main
-from bench.spec import SETTLED, parse_spec
+from bench.core.spec import SETTLED, parse_spec
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, resolve_tune, tune
 from bench.tune.judge import RESULT_METRICS, Judge
 from bench.tune.scenario import SUCCESS, required_count
@@ -112,8 +112,8 @@ def test_feasibility_objective_and_margins_follow_from_the_per_seed_results(tune
 
 
 def test_every_seeds_agent_of_the_best_is_stored_and_runs_to_its_metrics(tuned):
-    from bench.config import resolve
-    from bench.runner import run
+    from bench.core.config import resolve
+    from bench.core.runner import run
 
     tmp, _, _, trials = tuned
     best = json.loads((tmp / "out" / BEST_FILE).read_text())

@@ -261,7 +261,7 @@ def test_bench_train_refuses_steps_below_learning_starts_and_stores_nothing(tmp_
 
 
 def test_bench_train_accepts_a_short_training_with_a_lower_learning_starts():
-    from bench.training import resolve_training
+    from bench.workflows.training import resolve_training
 
     request = resolve_training("first_order", "table1-1", steps=300, overrides=["learning_starts=100"])
     assert request.config.total_steps == 300 and request.config.hyper.learning_starts == 100
@@ -286,7 +286,7 @@ def test_the_environment_validates_through_the_one_validator():
 
 def test_sweep_lists_are_strict_and_duplicates_refused():
     """#6: a duplicated preset or seed would train one agent twice in parallel."""
-    from bench.sweep import make_plan, parse_seeds, select_presets
+    from bench.workflows.sweep import make_plan, parse_seeds, select_presets
 
     assert parse_seeds("4,2") == (4, 2)
     with pytest.raises(ConfigError, match="--seeds lists 7 more than once; give each once"):
@@ -413,7 +413,7 @@ def test_a_key_given_twice_is_refused_not_overwritten(tmp_path, capsys, command,
 
 
 def test_a_training_reward_weight_given_twice_is_refused_under_either_name():
-    from bench.training import parse_changes
+    from bench.workflows.training import parse_changes
 
     with pytest.raises(ConfigError, match="--set gives K twice"):
         parse_changes(["K=2", "K=3"])

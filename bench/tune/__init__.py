@@ -2,7 +2,7 @@
 
 The paper names its open problem: "a mapping between the performance parameters and the reward
 parameters to directly achieve the control system design specifications". A tune searches that
-mapping for one plant and one specification (:func:`bench.spec.parse_spec`, e.g.
+mapping for one plant and one specification (:func:`bench.core.spec.parse_spec`, e.g.
 ``"Tr<=0.35,O<=2,SSE<=0.5"``):
 
 1. Optuna asks for a batch of B candidates (K, lambda1, lambda2, w1, w2; the space is
@@ -15,9 +15,10 @@ mapping for one plant and one specification (:func:`bench.spec.parse_spec`, e.g.
    length and seed, so the batch is one group and its agents start from the same initial weights;
    with ``--seeds N`` each candidate is trained on the seeds ``--seed`` to ``--seed + N - 1``, the
    batch's B x N agents one population (:mod:`bench.tune.seeds`);
-3. each agent runs through the harness (:func:`bench.harness.simulate`) on the nominal plant at its
-   test condition (``x0`` to ``y_ref``, one training episode long), is scored by
-   :func:`bench.metrics.evaluate` and judged by the spec's margins (:meth:`bench.spec.Spec.margins`);
+3. each agent runs through the harness (:func:`bench.core.harness.simulate`) on the nominal plant at
+   its test condition (``x0`` to ``y_ref``, one training episode long), is scored by
+   :func:`bench.core.metrics.evaluate` and judged by the spec's margins
+   (:meth:`bench.core.spec.Spec.margins`);
    with ``--scenario S`` it runs instead on the episodes of ``S`` that ``bench robust`` draws from
    ``--seed``, and is feasible when at least ``--fraction`` of them meet the spec
    (:mod:`bench.tune.scenario`: the constraints, the metrics and the objective of that case);
@@ -79,7 +80,7 @@ _HOMES = {
     "tune": "run",
 }
 """Where the names of the package's API live (the rest: :mod:`bench.tune.plan`). They are imported
-on first use, so that ``bench --help`` (which imports :mod:`bench.tune.cli`) loads neither pandas
+on first use, so that ``bench --help`` (which imports :mod:`bench.cli.tune`) loads neither pandas
 nor torch."""
 
 

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.spec import Spec
+from bench.core.spec import Spec
 from bench.tune.designs import DesignPlan, DesignResult, check_folder, run_design_tune
 from bench.tune.judge import Judge
 from bench.tune.plan import API_COMMAND, TD3, TunePlan, TuneResult, parse_overrides, resolve_tune
@@ -47,7 +47,7 @@ from common.atomic import make_directories, require_fresh, write_json
 from common.errors import ConfigError
 
 if TYPE_CHECKING:
-    from bench.executors import TuneExecutor
+    from bench.core.executors import TuneExecutor
 
 COMPARISON_FILE = "tune.json"
 """The comparison's record in ``out`` (its evaluation, spec, plant and storage)."""
@@ -57,9 +57,9 @@ COMPARISON_FORMAT = 1
 def spec_k(spec: Spec, plant: str) -> float:
     """The K of the specification's target response ``e' + K e = 0``: the slowest decay that meets
     every upper bound on ``Tr`` (reached at ``ln 10 / K``, 90 % of the way) and ``Ts`` (the 2 % band
-    at ``ln 50 / K``); the plant's paper K (:func:`bench.config.default_k`) where the spec bounds
+    at ``ln 50 / K``); the plant's paper K (:func:`bench.core.config.default_k`) where the spec bounds
     neither."""
-    from bench.config import default_k
+    from bench.core.config import default_k
 
     needed = [
         math.log(10) / c.bound if c.metric == "Tr" else math.log(50) / c.bound
@@ -150,7 +150,7 @@ def parse_compared(text: object) -> tuple[str, ...]:
         For an unknown controller (listing the valid ones) or one without a search space (listing
         those with one).
     """
-    from bench.config import parse_controllers
+    from bench.core.config import parse_controllers
     from controllers.registry import VARIANT, get_controller, list_controllers
 
     names = parse_controllers(validate.text(text, "--controllers"))
@@ -204,7 +204,7 @@ def resolve_comparison(
         for an ``out`` that holds another comparison; and, naming the controller and what differs, for
         a controller whose study (or folder) was created for another tune.
     """
-    from bench.spec import parse_spec
+    from bench.core.spec import parse_spec
     from bench.tune.plan import spec_slug
     from bench.tune.storage import storage_url
     from controllers.base import DecayTarget

@@ -24,7 +24,7 @@ from common.signals import worker_pool
 from controllers.base import DecayTarget
 
 if TYPE_CHECKING:
-    from bench.grid import Loop
+    from bench.core.grid import Loop
     from controllers.search import SearchSpace
 
 WORKERS = 2

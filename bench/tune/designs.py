@@ -71,7 +71,7 @@ from controllers.search import SearchSpace
 if TYPE_CHECKING:
     import optuna
 
-    from bench.grid import Loop
+    from bench.core.grid import Loop
 
 TUNE_FILE = "tune.json"
 """A design tune's record in its folder (that of a TD3 tune, :mod:`bench.tune`)."""

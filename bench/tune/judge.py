@@ -1,10 +1,10 @@
 """How a tune judges a candidate controller: one :class:`Judge` for every controller of a tune.
 
 Every candidate of every family, a trained TD3 agent or a classical design, runs through the same
-harness (:func:`bench.harness.simulate`) on the same nominal plant, for the same horizon, from the
+harness (:func:`bench.core.harness.simulate`) on the same nominal plant, for the same horizon, from the
 same test condition (or on the same episodes of ``--scenario``, drawn from the same seed), and is
-scored by the same metrics (:func:`bench.metrics.evaluate`) and margins of the same specification
-(:meth:`bench.spec.Spec.margins`). A comparison is fair only where that is so, so it is written once,
+scored by the same metrics (:func:`bench.core.metrics.evaluate`) and margins of the same specification
+(:meth:`bench.core.spec.Spec.margins`). A comparison is fair only where that is so, so it is written once,
 here, and each tune holds a :class:`Judge` instead of its own copy of these steps.
 """
 
@@ -16,10 +16,10 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
-from bench.spec import SETTLED, Spec
+from bench.core.spec import SETTLED, Spec
 
 if TYPE_CHECKING:
-    from bench.grid import Loop
+    from bench.core.grid import Loop
     from bench.tune.scenario import TuneScenario
     from controllers import Controller
     from plants import Plant
@@ -27,7 +27,7 @@ if TYPE_CHECKING:
 OBJECTIVE = "CE_abs"
 """The metric minimised among the feasible candidates."""
 RESULT_METRICS = ("Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE", "sat_frac")
-"""The metric columns of ``trials.csv`` (those a spec may bound, :data:`bench.spec.METRICS`)."""
+"""The metric columns of ``trials.csv`` (those a spec may bound, :data:`bench.core.spec.METRICS`)."""
 
 
 @dataclass(frozen=True)
@@ -35,10 +35,10 @@ class Evaluation:
     """One candidate's result on the nominal test condition, or on a scenario's episodes."""
 
     metrics: dict[str, Any]
-    """The row of :func:`bench.metrics.evaluate` (``metrics.csv``'s columns); under a scenario the
+    """The row of :func:`bench.core.metrics.evaluate` (``metrics.csv``'s columns); under a scenario the
     means over the judged episodes (:class:`bench.tune.scenario.Judged`)."""
     margins: dict[str, float]
-    """:meth:`bench.spec.Spec.margins` of that row; under a scenario
+    """:meth:`bench.core.spec.Spec.margins` of that row; under a scenario
     :func:`bench.tune.scenario.scenario_margins`."""
     scenario: dict[str, Any] | None = None
     """Under a scenario: ``success`` (share of the judged episodes meeting the spec), ``judged``
@@ -111,8 +111,8 @@ class Judge:
         """Run ``controller`` (designed on :attr:`plant`) and score it: the one metric row on the nominal
         plant at its test condition, or one row per episode of ``loops`` (the scenario's, drawn here if
         not given) through the robust runner, as ``bench run`` and ``bench robust`` do."""
-        from bench.harness import simulate
-        from bench.metrics import evaluate
+        from bench.core.harness import simulate
+        from bench.core.metrics import evaluate
 
         if self.scenario is not None:
             from bench.tune.scenario import episode_rows

@@ -18,19 +18,19 @@ from typing import TYPE_CHECKING, Any
 
 from tqdm import tqdm
 
-from bench.training import store_agent
 from bench.tune.judge import RESULT_METRICS, Evaluation
 from bench.tune.outputs import write_outputs
 from bench.tune.plan import TunePlan
 from bench.tune.seeds import per_seed, pool
 from bench.tune.study import abandon, completed, set_constraints, trial_value, violation
+from bench.workflows.training import store_agent
 from common.signals import shielded
 from controllers.td3.store_keys import key_of
 
 if TYPE_CHECKING:
     import optuna
 
-    from bench.grid import Loop
+    from bench.core.grid import Loop
     from bench.tune.lease import StudyLease
     from controllers import Controller
     from controllers.td3.agent import AgentConfig

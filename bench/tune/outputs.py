@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from bench.spec import SETTLED
+from bench.core.spec import SETTLED
 from bench.tune.judge import OBJECTIVE, RESULT_METRICS, finite
 from bench.tune.plan import BEST_FILE, TRIALS_FILE, TunePlan
 from bench.tune.study import PARAMETERS, completed, trial_value, violation
@@ -24,7 +24,7 @@ from common.atomic import replace_folder, write_atomic, write_json
 if TYPE_CHECKING:
     import optuna
 
-    from bench.config import RunConfig
+    from bench.core.config import RunConfig
     from controllers.td3.agent import AgentConfig
 
 
@@ -104,8 +104,8 @@ class RunArguments:
     """The ``--set`` assignments (``K=...``, ``plant.<field>=...``, ``td3.agent=...``, ``td3.store=...``)."""
 
     def config(self) -> RunConfig:
-        """The run, resolved (:func:`bench.config.resolve`)."""
-        from bench.config import resolve
+        """The run, resolved (:func:`bench.core.config.resolve`)."""
+        from bench.core.config import resolve
 
         return resolve(self.plant, self.controllers, steps=self.steps, overrides=self.overrides)
 
@@ -309,7 +309,7 @@ def write_importances(plan: TunePlan, study: optuna.Study) -> None:
 def write_best_run(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
     """``best-run/``: best.json's ``bench run`` (the best agent beside pid, place, lqr and mpc at its K
     and the tune's test condition), a run folder written atomically (replacing the previous one)."""
-    from bench.runner import run
+    from bench.core.runner import run
     from controllers.td3.agent import from_dict
 
     if best is None or not best.get("label"):
@@ -343,8 +343,8 @@ def write_best_robust(plan: TunePlan, best: Mapping[str, Any] | None) -> None:
     """``best-robust/``: the best agent beside pid, place, lqr and mpc on the tune's scenario, episodes
     and seed (best.json's ``robust_command``), a robust folder written atomically (replacing the
     previous one); nothing for a nominal tune or where no agent is stored."""
-    from bench.robust import WORKERS, resolve_robust, simulate_robust, write_robust
     from bench.tune.scenario import robust_command
+    from bench.workflows.robust import WORKERS, resolve_robust, simulate_robust, write_robust
     from controllers.td3.agent import from_dict
 
     if plan.scenario is None or best is None or not best.get("label"):

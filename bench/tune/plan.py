@@ -12,14 +12,14 @@ from typing import TYPE_CHECKING, Any
 
 import pandas as pd
 
-from bench.config import apply_plant_overrides
-from bench.spec import Spec, parse_spec
-from bench.training import TrainingChanges, parse_changes
+from bench.core.config import apply_plant_overrides
+from bench.core.spec import Spec, parse_spec
 from bench.tune.judge import OBJECTIVE, Judge
 from bench.tune.scenario import TuneScenario, resolve_fraction, resolve_scenario
 from bench.tune.seeds import check_population, training_seeds
 from bench.tune.storage import DB_FILE, check_storage, recorded, storage_url
 from bench.tune.study import SearchSpace, refusal
+from bench.workflows.training import TrainingChanges, parse_changes
 from common import stored, validate
 from common.atomic import require_fresh
 from common.errors import ConfigError
@@ -148,7 +148,7 @@ def spec_slug(spec: Spec) -> str:
 
 
 def parse_overrides(overrides: Sequence[str]) -> TrainingChanges:
-    """``--set``: :func:`bench.training.parse_changes`, a pinned reward parameter in ``reward``."""
+    """``--set``: :func:`bench.workflows.training.parse_changes`, a pinned reward parameter in ``reward``."""
     return parse_changes(overrides, what="tune", episode_keys=("steps",))
 
 

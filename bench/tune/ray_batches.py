@@ -28,7 +28,7 @@ from __future__ import annotations
 import time
 from typing import TYPE_CHECKING, Any
 
-from bench.executors import TuneExecutor, cancel, ray_session
+from bench.core.executors import TuneExecutor, cancel, ray_session
 from bench.tune.loop import (
     BatchResult,
     TuneBar,

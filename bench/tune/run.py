@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench.executors import TuneExecutor, tune_executor
+from bench.core.executors import TuneExecutor, tune_executor
 from bench.tune.outputs import write_outputs
 from bench.tune.plan import API_COMMAND, TUNE_FILE, TunePlan, TuneResult, resolve_tune
 from bench.tune.storage import recorded
@@ -54,7 +54,7 @@ def tune(
     plant : str
         A registered plant.
     spec : str
-        The specification, e.g. ``"Tr<=0.35,O<=2,SSE<=0.5"`` (:func:`bench.spec.parse_spec`).
+        The specification, e.g. ``"Tr<=0.35,O<=2,SSE<=0.5"`` (:func:`bench.core.spec.parse_spec`).
     budget, batch : int
         Candidates to complete in the study, and candidates per population (the last batch may be
         smaller). Rerunning with a larger budget resumes the study.
@@ -80,7 +80,7 @@ def tune(
     command : str
         Recorded in the stored agents' provenance.
     executor, address, workers
-        Where the batches run (:func:`bench.executors.tune_executor`): ``local`` (one after another
+        Where the batches run (:func:`bench.core.executors.tune_executor`): ``local`` (one after another
         here) or ``ray`` (up to ``workers`` at once on the Ray cluster at ``address``, else a local Ray
         instance of ``workers * threads`` CPUs; :mod:`bench.tune.ray_batches`). Not part of the
         tune's identity.

@@ -4,8 +4,8 @@ a stated fraction of them.
 Episodes
 --------
 The episodes are those of ``bench robust --scenario S --episodes N --seed SEED`` at the tune's
-horizon: :func:`bench.grid.draw_grid` of the scenario with the tune's ``--seed``, run by
-:func:`bench.grid.run_loops` (the robust runner itself), each agent designed on the nominal plant and
+horizon: :func:`bench.core.grid.draw_grid` of the scenario with the tune's ``--seed``, run by
+:func:`bench.core.grid.run_loops` (the robust runner itself), each agent designed on the nominal plant and
 the truth drawn per episode. The draws depend only on the scenario, the plant, the horizon and the
 seed, so every candidate of a tune sees the identical episodes (common random numbers), and
 ``best.json``'s ``robust_command`` gives back the same episodes for the best agent beside pid, place,
@@ -13,8 +13,8 @@ lqr and mpc.
 
 Feasibility
 -----------
-Each episode is judged with :meth:`bench.spec.Spec.judge` (success: not stopped, settled within the
-horizon, every constraint held) and gets the spec's margins (:meth:`bench.spec.Spec.margins`).
+Each episode is judged with :meth:`bench.core.spec.Spec.judge` (success: not stopped, settled within the
+horizon, every constraint held) and gets the spec's margins (:meth:`bench.core.spec.Spec.margins`).
 Episodes that are not judged (a step below the scenario's ``min_step``) are left out: ``n`` is the
 number judged, and every statistic below is over them. With ``s`` successes and the required count
 ``k = ceil(F n)`` (``F`` read as the decimal it is written as, so that ``0.7 x 10`` is 7, not 8), the
@@ -54,13 +54,13 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from bench.spec import SETTLED, Spec
+from bench.core.spec import SETTLED, Spec
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_EPISODES
 
 if TYPE_CHECKING:
-    from bench.grid import Loop
+    from bench.core.grid import Loop
     from bench.tune.outputs import RunArguments
     from controllers import Controller
     from plants import Plant
@@ -121,7 +121,7 @@ def resolve_scenario(
     """
     import json
 
-    from bench.grid import draw_grid
+    from bench.core.grid import draw_grid
     from scenarios.library import identified, load_scenario
 
     if scenario is None:
@@ -227,8 +227,8 @@ def judge_episodes(
 
 def scenario_loops(scenario: TuneScenario, plant: Plant, horizon: int, seed: int) -> list[Loop]:
     """The loops of the scenario's episodes, drawn as ``bench robust`` draws them
-    (:func:`bench.grid.draw_grid`, no grid, no nominal counterparts)."""
-    from bench.grid import draw_grid, loops_of
+    (:func:`bench.core.grid.draw_grid`, no grid, no nominal counterparts)."""
+    from bench.core.grid import draw_grid, loops_of
 
     drawn = draw_grid(scenario.model(), plant, horizon, seed=seed, episodes=scenario.episodes)
     loops, _ = loops_of(drawn, plant, counterparts=False)
@@ -238,9 +238,9 @@ def scenario_loops(scenario: TuneScenario, plant: Plant, horizon: int, seed: int
 def episode_rows(
     controller: Controller, loops: Sequence[Loop], plant: Plant, horizon: int, min_step: float
 ) -> list[dict[str, Any]]:
-    """The metric row of each loop, run by the robust runner (:func:`bench.grid.run_loops`, in this
+    """The metric row of each loop, run by the robust runner (:func:`bench.core.grid.run_loops`, in this
     process)."""
-    from bench.grid import run_loops
+    from bench.core.grid import run_loops
 
     (runs,) = run_loops([controller], loops, plant=plant, steps=horizon, min_step=min_step)
     return [row for _, row in runs]

@@ -13,7 +13,7 @@ command of a finished comparison does only this):
 * ``comparison.json``: the same with every record in full, the budget and batch every study was given,
   and the provenance (configuration, seeds, threads, package versions, git revision);
 * ``best-run/``: one ``bench run`` of every tuned winner at the comparison's test condition (built as a
-  :class:`bench.config.RunConfig` with each winner's settings, not as a command line), whose y and u
+  :class:`bench.core.config.RunConfig` with each winner's settings, not as a command line), whose y and u
   the report overlays;
 * ``default-run/``: the same run of the untuned defaults at the specification's K;
 * ``report.md``, ``report.html``, ``figures/``: the comparison's report, rendered from these files
@@ -36,7 +36,7 @@ from common import stored
 from common.atomic import replace_folder, write_atomic, write_json
 
 if TYPE_CHECKING:
-    from bench.config import RunConfig
+    from bench.core.config import RunConfig
     from bench.tune.compare import ComparisonPlan
 
 VERDICTS_FILE, COMPARISON_JSON, COST_FILE = "verdicts.csv", "comparison.json", "cost.json"
@@ -108,7 +108,7 @@ def _parameters(controller: str, best: Mapping[str, Any]) -> str:
 
 def finish_comparison(plan: ComparisonPlan, *, command: str) -> pd.DataFrame:
     """Write the comparison's outputs (see the module docstring); returns the verdict table."""
-    from bench.provenance import collect
+    from bench.core.provenance import collect
     from bench.tune.heldout import check_design, check_td3, held_out
 
     winners: dict[str, tuple[Mapping[str, Any], Any]] = {}
@@ -198,7 +198,7 @@ def _budget(plan: ComparisonPlan) -> tuple[int, int]:
 
 def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> RunConfig:
     """A ``bench run`` of ``settings`` (controller: settings) at the comparison's test condition."""
-    from bench.config import resolve
+    from bench.core.config import resolve
     from controllers.base import DecayTarget
 
     base = resolve(plan.judge.plant.name, ",".join(settings), steps=plan.judge.horizon)
@@ -208,7 +208,7 @@ def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> 
 
 def _write_runs(plan: ComparisonPlan, bests: Mapping[str, Mapping[str, Any]], command: str) -> None:
     """``best-run/`` (the tuned winners) and ``default-run/`` (the defaults at K), atomically."""
-    from bench.runner import run
+    from bench.core.runner import run
     from controllers.registry import get_controller
     from controllers.settings import TD3Settings
 

@@ -100,7 +100,7 @@ class TrainingDraws:
 
     Episode ``e`` trains on its drawn truth (the plant stepped with the drawn parameters), with its
     measurement noise on the state the agent observes, its load added to the saturated input and its
-    process noise added after each update, exactly as :func:`bench.harness.simulate` applies them.
+    process noise added after each update, exactly as :func:`bench.core.harness.simulate` applies them.
     The reward scores the true state (the metrics of an evaluation do too). The episodes hold one
     sample more than the episode's steps, so that the observation after the last action is measured.
     """

@@ -194,7 +194,7 @@ class _Plants:
 class _Scenario:
     """The episodes of a group trained under a scenario: per agent its own drawn truth (the plant's
     update evaluated with parameter arrays of shape (P,)), start, reference and disturbances, the
-    disturbances applied as :func:`bench.harness.simulate` applies them
+    disturbances applied as :func:`bench.core.harness.simulate` applies them
     (:class:`~controllers.td3.env.TrainingDraws`)."""
 
     def __init__(self, plant: Plant, weights: StackedRewardWeights) -> None:

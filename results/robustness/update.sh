@@ -17,7 +17,7 @@
 # shipped TD3 policy, and commit the folders with the change. BENCH overrides the command (default
 # .venv/bin/bench). A change of the statistics alone needs no loop run: the summaries are computed again
 # from the stored metrics.csv, and the reports rendered again, by
-#   python -m bench.resummarise results/robustness/*/
+#   python -m bench.workflows.resummarise results/robustness/*/
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 

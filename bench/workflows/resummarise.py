@@ -1,9 +1,9 @@
 """``summary.csv`` of robust folders computed again from their stored ``metrics.csv``, without
 running a loop.
 
-``python -m bench.resummarise FOLDER...`` reads each folder written by ``bench robust`` (checked by
+``python -m bench.workflows.resummarise FOLDER...`` reads each folder written by ``bench robust`` (checked by
 :func:`reports.robust_reading.read_robust`), recomputes its ``summary.csv`` from the stored
-per-episode metrics and verdicts with the current statistics (:func:`bench.robust.summary_table`,
+per-episode metrics and verdicts with the current statistics (:func:`bench.workflows.robust.summary_table`,
 the function ``bench robust`` itself uses, with the folder's scenario, grid and seed), records when,
 at which revision, by which command and with which packages in ``config.json``
 (:data:`reports.schema.SUMMARY_PROVENANCE`), and renders the reports again. Every other file stays
@@ -22,8 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from bench import provenance
-from bench.robust import summary_table
+from bench.core import provenance
+from bench.workflows.robust import summary_table
 from common.atomic import write_atomic, write_json
 from common.errors import ConfigError
 
@@ -32,7 +32,7 @@ def resummarise(folder: Path, *, record: dict[str, Any]) -> list[Path]:
     """Recompute ``summary.csv`` of the robust folder ``folder`` from its ``metrics.csv``, record how in
     its ``config.json`` and render its reports again; returns the files written.
 
-    ``record`` is the provenance of the recomputation (:func:`bench.provenance.collect` with its
+    ``record`` is the provenance of the recomputation (:func:`bench.core.provenance.collect` with its
     command; its ``seed`` is set to the folder's, the seed of the bootstrap). :func:`main` collects it
     once, before the first folder is written, so that it names the revision the command ran at: one
     collected later would find the work tree changed by the folders already written.
@@ -65,16 +65,17 @@ def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
     if not args:
         print(
-            "usage: python -m bench.resummarise FOLDER...  (folders written by bench robust)", file=sys.stderr
+            "usage: python -m bench.workflows.resummarise FOLDER...  (folders written by bench robust)",
+            file=sys.stderr,
         )
         return 2
-    command = shlex.join(["python", "-m", "bench.resummarise", *args])
+    command = shlex.join(["python", "-m", "bench.workflows.resummarise", *args])
     record = provenance.collect(seed=0, threads=1, command=command)
     for folder in args:
         try:
             written = resummarise(Path(folder), record=record)
         except ConfigError as exc:
-            print(f"bench.resummarise: error: {exc}", file=sys.stderr)
+            print(f"bench.workflows.resummarise: error: {exc}", file=sys.stderr)
             return 2
         print(f"{folder}: {len(written)} files written")
     return 0

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from bench import cli_common
+from bench.cli import options as cli_common
 
 
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
@@ -207,7 +207,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """``bench tune --controllers ...``: every controller's tune, then one line per controller."""
-    from bench.executors import tune_executor
+    from bench.core.executors import tune_executor
     from bench.tune.compare import compare
 
     result = compare(

@@ -11,8 +11,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench import provenance
-from bench.config import (
+from bench.core import provenance
+from bench.core.config import (
     apply_plant_overrides,
     default_k,
     parse_plant_override,

@@ -9,7 +9,7 @@ The harness also ends an episode that cannot go on, and says why (:attr:`Traject
 state or output that is not finite or exceeds :func:`divergence_limit` (the loop diverged), a
 non-finite command (never applied to the plant), or a sample time beyond the float range. That is a
 result, not a failure of the run: the episode's record ends at the sample where it stopped, and its
-response metrics are NaN with the reason (:func:`bench.metrics.evaluate`).
+response metrics are NaN with the reason (:func:`bench.core.metrics.evaluate`).
 
 The plant the harness steps is the *truth* of the episode: the runner builds every controller on the
 nominal plant and may hand the harness a perturbed copy (a scenario's model error). The disturbances

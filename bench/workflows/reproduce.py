@@ -40,10 +40,10 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from bench.config import resolve
-from bench.runner import RunResult, run, trajectory_table
-from bench.stats import interval
-from bench.sweep import SweepPlan, to_dict, train_missing
+from bench.core.config import resolve
+from bench.core.runner import RunResult, run, trajectory_table
+from bench.core.stats import interval
+from bench.workflows.sweep import SweepPlan, to_dict, train_missing
 from controllers.registry import CLASSICAL
 from controllers.td3.presets import Preset, get_preset
 
@@ -248,7 +248,7 @@ def _reason(metric: str, paper: float, finite: np.ndarray, seeds: int, td3: pd.D
 def write_reproduction(rep: Reproduction, out: Path, *, command: str) -> Path:
     """Write the files listed in the module docstring into ``out`` atomically, then the report."""
     import reports
-    from bench import provenance
+    from bench.core import provenance
     from common.atomic import StagedDirectory, write_json
 
     with StagedDirectory(out) as stage:

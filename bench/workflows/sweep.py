@@ -20,9 +20,9 @@ from typing import Any
 import pandas as pd
 from tqdm import tqdm
 
-from bench.config import parse_controllers, resolve
-from bench.executors import cancel, check_address, check_executor, ray_session
-from bench.runner import run
+from bench.core.config import parse_controllers, resolve
+from bench.core.executors import cancel, check_address, check_executor, ray_session
+from bench.core.runner import run
 from common import validate
 from common.limits import MAX_SEED, MAX_TRAIN_STEPS
 from common.signals import sync_manager, worker_pool
@@ -34,7 +34,7 @@ from controllers.td3.store_keys import ModelKey, model_key
 from plants import ConfigError
 
 TRAINERS = TD3_TRAINERS
-API_COMMAND = "(called from Python: bench.sweep)"
+API_COMMAND = "(called from Python: bench.workflows.sweep)"
 """What an agent's metadata records as its command where no command line is given."""
 WORKERS = 2
 """Training processes of the local executor (and CPUs of a Ray instance it starts): the cores here."""
@@ -175,7 +175,7 @@ def train_task(
     ``trainer`` and of ``steps`` (``None``: the preset's full length), and ``command`` (the plan's
     :attr:`SweepPlan.command`) is recorded in each agent's metadata.
     """
-    from bench.training import resolve_training, store_agent, train_and_store
+    from bench.workflows.training import resolve_training, store_agent, train_and_store
 
     keys = list(dict.fromkeys(keys))
     wrong = [k for k in keys if k != model_key(k.plant, k.name, k.seed, trainer, steps)]
@@ -355,7 +355,7 @@ def store_label(root: Path) -> str:
 def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> pd.DataFrame:
     """Median and IQM with 95 % bootstrap intervals across seeds, per preset, controller and metric,
     beside the paper's published value where it gives one (for the TD3 rows)."""
-    from bench.stats import summarise
+    from bench.core.stats import summarise
 
     table = summarise(results, SUMMARY_METRICS, ("preset", "controller"), seed=seed)
     paper = paper_rows(plan.presets).assign(controller="td3")
@@ -364,7 +364,7 @@ def summary_table(plan: SweepPlan, results: pd.DataFrame, *, seed: int = 0) -> p
 
 def write_sweep(plan: SweepPlan, results: pd.DataFrame, out: Path, *, command: str) -> Path:
     """``results.csv`` (tidy), ``summary.csv`` and ``config.json`` (plan and provenance), atomically."""
-    from bench import provenance
+    from bench.core import provenance
     from common.atomic import StagedDirectory, write_json
 
     with StagedDirectory(out) as stage:

@@ -29,10 +29,10 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 import reports
-from bench import provenance
-from bench.config import RunConfig
-from bench.harness import Trajectory, simulate
-from bench.metrics import evaluate
+from bench.core import provenance
+from bench.core.config import RunConfig
+from bench.core.harness import Trajectory, simulate
+from bench.core.metrics import evaluate
 from common.atomic import StagedDirectory, write_json
 from controllers import Controller, Learned, make_controller
 from plants import Plant
@@ -46,7 +46,7 @@ class RunResult:
     config: RunConfig
     plant: Plant
     metrics: pd.DataFrame
-    """One row per controller, the columns of :class:`bench.metrics.Metrics`."""
+    """One row per controller, the columns of :class:`bench.core.metrics.Metrics`."""
     trajectories: tuple[Trajectory, ...]
     designs: Mapping[str, Mapping[str, Any]]
     """Each controller's resolved design (:attr:`controllers.Controller.design`)."""
@@ -93,7 +93,7 @@ def simulate_all(
     resolved design, and the training curves of the learned controllers (rows of
     ``training_curves.csv``). A loop that diverges, or a controller that returns a non-finite
     command, ends only its own episode (the harness records why in
-    :attr:`bench.harness.Trajectory.stop`): the other controllers still run.
+    :attr:`bench.core.harness.Trajectory.stop`): the other controllers still run.
     """
     plant = config.build_plant()
     episode = draw_episode(config, plant)

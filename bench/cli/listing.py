@@ -10,7 +10,7 @@ import argparse
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from bench import cli_common
+from bench.cli import options as cli_common
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -74,7 +74,7 @@ def run_cli(args: argparse.Namespace) -> int:
 
 
 def _overview() -> None:
-    from bench.config import FALLBACK_STEPS, PLANT_STEPS, default_k
+    from bench.core.config import FALLBACK_STEPS, PLANT_STEPS, default_k
     from controllers import CONTROLLERS
     from controllers.td3.presets import DEFAULT_PRESETS, presets
     from plants import list_plants, make_plant

@@ -11,7 +11,7 @@ An episode **succeeds** when all of these hold (:meth:`Spec.judge`):
 
 1. the harness did not stop it (the loop diverged, or the controller returned a non-finite command:
    the reason is in ``notes`` and the response metrics are NaN);
-2. it settled within the horizon (``Ts`` is finite: :mod:`bench.metrics` leaves it NaN for a response
+2. it settled within the horizon (``Ts`` is finite: :mod:`bench.core.metrics` leaves it NaN for a response
    still outside the 2 % band in the last 10 % of the horizon);
 3. every constraint holds; a constraint on a metric that is NaN does not hold.
 
@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from bench.metrics import BELOW_MIN_STEP
+from bench.core.metrics import BELOW_MIN_STEP
 from common import validate
 from common.errors import ConfigError
 from reports.schema import METRICS as CATALOGUE
@@ -55,10 +55,10 @@ DEFAULT_SPEC = "SSE<=2"
 SETTLED = "settled"
 """The key of :meth:`Spec.margins` for requirements 1 and 2 (not stopped, and settled)."""
 STOP_MARKERS = ("diverged at ", "controller returned the non-finite command", "the sample time overflowed")
-"""How the stop reasons of :func:`bench.harness.simulate` begin; ``notes`` holds one for a stopped
+"""How the stop reasons of :func:`bench.core.harness.simulate` begin; ``notes`` holds one for a stopped
 episode."""
 ZERO_STEP = "zero step"
-"""The beginning of the note of :func:`bench.metrics.step_metrics` for a response that starts on
+"""The beginning of the note of :func:`bench.core.metrics.step_metrics` for a response that starts on
 its reference."""
 _TINY = 5e-324
 """The margin of a strict constraint met with equality: positive, so that ``margin <= 0`` is

@@ -1,15 +1,15 @@
 """``bench robust``: every controller on the same episodes of a scenario, judged on a specification.
 
 The design and the truth are two things. Each controller is built once, on the nominal plant
-(:meth:`bench.config.RunConfig.build_plant`, with the run's ``--set`` overrides), exactly as
+(:meth:`bench.core.config.RunConfig.build_plant`, with the run's ``--set`` overrides), exactly as
 ``bench run`` builds it; the harness then steps each episode's *truth* (the plant with the
 scenario's drawn parameters), from the episode's initial state, toward its reference, under its
 measurement noise, load and process noise (:class:`bench.scenario.Episode`). The episodes are drawn
 once and every controller is given the same objects (common random numbers), so a difference
 between two controllers is never a difference of luck.
 
-Each episode is scored with :func:`bench.metrics.evaluate` (at the scenario's ``min_step``) and
-judged with the specification (:meth:`bench.spec.Spec.judge`): a loop that diverges is a failure with
+Each episode is scored with :func:`bench.core.metrics.evaluate` (at the scenario's ``min_step``) and
+judged with the specification (:meth:`bench.core.spec.Spec.judge`): a loop that diverges is a failure with
 its reason, never a crash and never a number in a median. Unless the scenario is ``nominal`` itself,
 every episode is also run once more on the nominal plant without disturbances, from the same initial
 state to the same reference: its rows (``scenario = "nominal"``) are the reference of the summary's
@@ -17,7 +17,7 @@ state to the same reference: its rows (``scenario = "nominal"``) are the referen
 
 With ``--vary plant.<param>=lo:hi:n`` the episodes are drawn at each value of the parameter, set in
 the truth only; the loops can run on several processes (``workers``), bit-identical to one
-(:mod:`bench.grid`).
+(:mod:`bench.core.grid`).
 """
 
 from __future__ import annotations
@@ -34,12 +34,12 @@ import numpy as np
 import pandas as pd
 from threadpoolctl import threadpool_limits
 
-from bench import provenance
-from bench.config import RunConfig, resolve, setting_owner
-from bench.grid import PREFIX, Drawn, Vary, draw_grid, loops_of, parse_vary, run_loops
-from bench.harness import Trajectory
-from bench.runner import build_controllers, trajectory_table
-from bench.spec import DEFAULT_SPEC, METRICS, Spec, parse_spec
+from bench.core import provenance
+from bench.core.config import RunConfig, resolve, setting_owner
+from bench.core.grid import PREFIX, Drawn, Vary, draw_grid, loops_of, parse_vary, run_loops
+from bench.core.harness import Trajectory
+from bench.core.runner import build_controllers, trajectory_table
+from bench.core.spec import DEFAULT_SPEC, METRICS, Spec, parse_spec
 from common import validate
 from common.atomic import StagedDirectory, write_json
 from common.errors import ConfigError
@@ -112,7 +112,7 @@ def resolve_robust(
 ) -> RobustConfig:
     """Validate the inputs of ``bench robust`` (every value through :mod:`common.validate`).
 
-    ``seed`` (``--seed``) and ``--set seed=`` name the same seed (:func:`bench.config.resolve`).
+    ``seed`` (``--seed``) and ``--set seed=`` name the same seed (:func:`bench.core.config.resolve`).
 
     Raises
     ------
@@ -276,10 +276,10 @@ def summarise(result: RobustResult) -> pd.DataFrame:
 
 
 def summary_table(metrics: pd.DataFrame, *, scenario: str, grid: bool, seed: int) -> pd.DataFrame:
-    """``summary.csv`` of the rows of ``metrics.csv`` (:func:`bench.stats.summarise_episodes`): the
+    """``summary.csv`` of the rows of ``metrics.csv`` (:func:`bench.core.stats.summarise_episodes`): the
     rows of ``scenario`` per controller (and ``vary_value`` for a ``grid``), against the nominal
     counterparts unless the scenario is :data:`NOMINAL`; ``seed`` is the seed of the bootstrap."""
-    from bench.stats import summarise_episodes
+    from bench.core.stats import summarise_episodes
 
     nominal = metrics[metrics["scenario"] == NOMINAL] if scenario != NOMINAL else None
     by = ("controller", "vary_value") if grid else ("controller",)

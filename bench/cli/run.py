@@ -12,7 +12,7 @@ import argparse
 from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
-from bench import cli_common
+from bench.cli import options as cli_common
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -160,8 +160,8 @@ def format_table(metrics: pd.DataFrame) -> str:
 
 
 def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.config import resolve
-    from bench.runner import default_out_dir, run
+    from bench.core.config import resolve
+    from bench.core.runner import default_out_dir, run
     from common.atomic import require_fresh
 
     config = resolve(
@@ -196,9 +196,9 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _robust(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.robust import WORKERS, format_robust, resolve_robust, robust
-    from bench.runner import default_out_dir
-    from bench.spec import DEFAULT_SPEC
+    from bench.core.runner import default_out_dir
+    from bench.core.spec import DEFAULT_SPEC
+    from bench.workflows.robust import WORKERS, format_robust, resolve_robust, robust
     from common.atomic import require_fresh
 
     config = resolve_robust(

@@ -56,7 +56,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from bench.metrics import Metrics
+from bench.core.metrics import Metrics
 from common import paths, stored, validate
 from plants import ConfigError
 from reports.schema import ADDED_METRICS  # the load and noise metrics: compared where both tables have them

@@ -1,4 +1,5 @@
-"""The ``bench`` command line: the one place that turns errors into exit statuses.
+"""The ``bench`` command line: the one place that turns errors into exit statuses. It may import every
+part of ``bench``; nothing imports it.
 
 ``bench list`` shows what can be run; ``bench run`` runs controllers on a plant (one episode of a
 scenario, by default the nominal one), prints the metric table and writes a run directory;
@@ -6,9 +7,9 @@ scenario, by default the nominal one), prints the metric table and writes a run 
 exits with status 2 and a message that says what was wrong and what is valid, without a traceback
 and without leaving a partial output directory.
 
-Each subcommand's options and handler live in a module of its own: :mod:`bench.list_cli`,
-:mod:`bench.run_cli` (``run``, ``robust``), :mod:`bench.train_cli` (``train``, ``sweep``,
-``reproduce``, ``perf``), :mod:`bench.report_cli` (``report``, ``check``), :mod:`bench.tune.cli`;
+Each subcommand's options and handler live in a module of its own: :mod:`bench.cli.listing`,
+:mod:`bench.cli.run` (``run``, ``robust``), :mod:`bench.cli.train` (``train``, ``sweep``,
+``reproduce``, ``perf``), :mod:`bench.cli.report` (``report``, ``check``), :mod:`bench.cli.tune`;
 this module assembles them (:func:`main`, :func:`console`).
 """
 
@@ -21,9 +22,12 @@ import signal
 import sys
 from collections.abc import Callable, Sequence
 
-from bench import list_cli, report_cli, run_cli, train_cli
-from bench.run_cli import format_table
-from bench.tune import cli as tune_cli
+from bench.cli import listing as list_cli
+from bench.cli import report as report_cli
+from bench.cli import run as run_cli
+from bench.cli import train as train_cli
+from bench.cli import tune as tune_cli
+from bench.cli.run import format_table
 
 __all__ = ["EXIT_BAD_INPUT", "EXIT_FAILED", "EXIT_PIPE", "console", "format_table", "main"]
 
@@ -172,7 +176,3 @@ def console() -> None:
         signal.signal(status - 128, signal.SIG_DFL)
         os.kill(os.getpid(), status - 128)
     sys.exit(status)
-
-
-if __name__ == "__main__":
-    console()

@@ -24,8 +24,8 @@ from typing import Any
 import numpy as np
 from tqdm import tqdm
 
-from bench.harness import Trajectory, simulate
-from bench.metrics import evaluate
+from bench.core.harness import Trajectory, simulate
+from bench.core.metrics import evaluate
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_GRID

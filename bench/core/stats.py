@@ -322,7 +322,7 @@ def summarise_episodes(
     ----------
     metrics : DataFrame
         One row per episode (and controller, ...): the ``by`` columns and ``metrics_cols``, and
-        optionally :data:`SUCCESS` (1 success, 0 failure, NaN not judged; see :mod:`bench.spec`).
+        optionally :data:`SUCCESS` (1 success, 0 failure, NaN not judged; see :mod:`bench.core.spec`).
     nominal : DataFrame or None
         The same controllers on the nominal scenario (same columns): the reference of
         ``degradation``. It is matched on the ``by`` columns it has, except ``scenario`` (which

@@ -11,7 +11,7 @@ import argparse
 import shlex
 from collections.abc import Callable, Sequence
 
-from bench import cli_common
+from bench.cli import options as cli_common
 
 
 def add_parsers(sub: argparse._SubParsersAction) -> None:
@@ -164,8 +164,8 @@ def add_perf_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.sweep import TRAINERS, parse_seeds
-    from bench.training import resolve_training, train_and_store, train_population_and_store
+    from bench.workflows.sweep import TRAINERS, parse_seeds
+    from bench.workflows.training import resolve_training, train_and_store, train_population_and_store
     from controllers.td3.agent import run_command
     from plants import ConfigError
 
@@ -222,8 +222,8 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.runner import default_out_dir
-    from bench.sweep import evaluate, make_plan, train_missing, write_sweep
+    from bench.core.runner import default_out_dir
+    from bench.workflows.sweep import evaluate, make_plan, train_missing, write_sweep
     from common.atomic import require_fresh
 
     plan = make_plan(
@@ -249,9 +249,9 @@ def _sweep(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
-    from bench.reproduce import CLASSICAL, reproduce, write_reproduction
-    from bench.runner import default_out_dir
-    from bench.sweep import make_plan
+    from bench.core.runner import default_out_dir
+    from bench.workflows.reproduce import CLASSICAL, reproduce, write_reproduction
+    from bench.workflows.sweep import make_plan
     from common.atomic import require_fresh
 
     plan = make_plan(
@@ -283,7 +283,7 @@ def _reproduce(args: argparse.Namespace, argv: Sequence[str]) -> int:
 
 
 def _perf(args: argparse.Namespace) -> int:
-    from bench.training import measure_training
+    from bench.workflows.training import measure_training
     from plants import ConfigError
 
     if args.what != "training":

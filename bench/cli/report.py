@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from collections.abc import Callable, Sequence
 
-from bench import cli_common
+from bench.cli import options as cli_common
 
 EXIT_REGRESSION = 1
 """``bench check`` found a regression."""
@@ -68,7 +68,7 @@ def _report(args: argparse.Namespace) -> int:
 
 
 def _check(args: argparse.Namespace) -> int:
-    from bench.check import check, format_report
+    from bench.workflows.check import check, format_report
 
     result = check(args.dir, args.baseline, tolerances=args.tolerances, controllers=args.controllers)
     print(format_report(result))

@@ -29,7 +29,7 @@ say which it used).
 - ``sat_frac``: fraction of the applied steps in which the command was clipped; ``step_ms_*``:
   controller compute time per step, median and 99th percentile.
 
-**An episode with a load** (a non-zero load disturbance, :attr:`bench.harness.Trajectory.load`; its
+**An episode with a load** (a non-zero load disturbance, :attr:`bench.core.harness.Trajectory.load`; its
 *onset* is the first sample whose applied input carries it) is measured in two parts. The step
 metrics ``Tr``, ``Tr_10_90``, ``Ts`` and ``O`` are those of the response *before* the load (the
 samples up to the onset, whose outputs it has not reached yet): measured against the final value of
@@ -54,7 +54,7 @@ because percentages of a tiny step measure the transients of the initial state r
 to the step (a 0.001 step with a 0.01 bump is a 1000 % overshoot). A response that never moves toward
 the reference, or a zero step, gives NaN with the reason in ``notes``, never an invented number; so
 does an episode the harness stopped because the loop diverged or the controller returned a
-non-finite command (:attr:`bench.harness.Trajectory.stop`), and a sum that overflows the float range.
+non-finite command (:attr:`bench.core.harness.Trajectory.stop`), and a sum that overflows the float range.
 """
 
 from __future__ import annotations
@@ -66,7 +66,7 @@ from dataclasses import dataclass
 import control
 import numpy as np
 
-from bench.harness import Trajectory
+from bench.core.harness import Trajectory
 from reports.schema import LOAD_METRICS  # the metrics of the response to a load: NaN without one
 
 SETTLING_BAND = 0.02
@@ -329,7 +329,7 @@ def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str,
 def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False, min_step: float = 0.0) -> Metrics:
     """All metrics of one trajectory, on its first output and all its inputs.
 
-    An episode the harness stopped (:attr:`bench.harness.Trajectory.stop`) has no response: its step
+    An episode the harness stopped (:attr:`bench.core.harness.Trajectory.stop`) has no response: its step
     metrics, ``CE_*``, ``IAE`` and the load and noise metrics are NaN with the reason in ``notes``.
     ``sat_frac``, the timings and ``failed_steps`` always cover the steps whose input was applied (NaN
     if there were none).

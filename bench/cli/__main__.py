@@ -1,0 +1,5 @@
+"""``python -m bench.cli``: the ``bench`` console script."""
+
+from bench.cli import console
+
+console()
