@@ -17,7 +17,8 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.tune.compare import compare, resolve_comparison, spec_k
+from bench.tune.compare import resolve_comparison, spec_k
+from bench.tune.comparison import compare
 from bench.tune.designs import study_name
 from bench.tune.heldout import HELDOUT_FILE
 from bench.tune.storage import storage_url

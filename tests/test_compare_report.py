@@ -19,7 +19,7 @@ from playwright.sync_api import Route, sync_playwright
 
 import reports
 from bench.cli import main
-from bench.tune.compare import compare
+from bench.tune.comparison import compare
 from reports.compare_figures import fronts
 from reports.compare_reading import read_comparison
 

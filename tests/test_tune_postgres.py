@@ -23,7 +23,8 @@ from optuna.trial import TrialState
 
 from bench.cli import main
 from bench.tune import resolve_tune, tune
-from bench.tune.compare import resolve_comparison, run_comparison
+from bench.tune.compare import resolve_comparison
+from bench.tune.comparison import run_comparison
 from bench.tune.storage import LEASE_TABLE, POSTGRES_INSTALL
 from bench.tune.study import STUDY_NAME, held_study
 from common.errors import ConfigError

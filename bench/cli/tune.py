@@ -208,7 +208,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
 def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """``bench tune --controllers ...``: every controller's tune, then one line per controller."""
     from bench.core.executors import tune_executor
-    from bench.tune.compare import compare
+    from bench.tune.comparison import compare
 
     result = compare(
         args.plant,
