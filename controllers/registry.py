@@ -336,6 +336,9 @@ def get_controller(name: str) -> ControllerEntry:
     return _resolve(name)
 
 
+SHOWN = "td3,pid,place,lqr,mpc"
+"""The controllers a printed or recorded command runs beside an agent, and the example of the help
+texts: the paper's TD3 and the four classical families (one list, read wherever a command is made)."""
 VARIANT = "@"
 """Separates a controller's name from a variant: ``td3@LABEL`` is a second TD3 controller in the same
 run (its results are labelled ``td3@LABEL``), whose settings default to the entry's

@@ -13,6 +13,7 @@ from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 from bench.cli import options as cli_common
+from controllers.registry import SHOWN
 
 if TYPE_CHECKING:
     import pandas as pd
@@ -79,7 +80,7 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     )
     robust.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     robust.add_argument(
-        "--controllers", required=True, help="comma-separated controller names, e.g. td3,pid,place,lqr,mpc"
+        "--controllers", required=True, help=f"comma-separated controller names, e.g. {SHOWN}"
     )
     robust.add_argument(
         "--scenario", required=True, help="a library scenario (see `bench list`) or a .toml path"

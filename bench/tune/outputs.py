@@ -20,6 +20,7 @@ from bench.tune.judge import OBJECTIVE, RESULT_METRICS, finite
 from bench.tune.plan import BEST_FILE, TRIALS_FILE, TunePlan
 from bench.tune.study import PARAMETERS, completed, trial_value, violation
 from common.atomic import replace_folder, write_atomic, write_json
+from controllers.registry import SHOWN
 
 if TYPE_CHECKING:
     import optuna
@@ -133,7 +134,7 @@ def run_arguments(plan: TunePlan, config: AgentConfig, label: str) -> RunArgumen
     overrides = [f"K={config.K!r}", *plant_override_words(found), f"td3.agent={label}"]
     if not _default_store(plan):
         overrides.append(f"td3.store={plan.store.root}")
-    return RunArguments(config.plant_name, "td3,pid,place,lqr,mpc", plan.horizon, tuple(overrides))
+    return RunArguments(config.plant_name, SHOWN, plan.horizon, tuple(overrides))
 
 
 def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:

@@ -72,7 +72,6 @@ DEFAULT_FRACTION = 0.9
 """Share of the judged episodes that must meet the spec (``--fraction``)."""
 SUCCESS = "success"
 """The margin (Optuna constraint) of the success count: ``(ceil(F n) - s) / n``."""
-ROBUST_CONTROLLERS = "td3,pid,place,lqr,mpc"
 
 
 @dataclass(frozen=True)

@@ -30,6 +30,7 @@ import numpy as np
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
+from controllers.registry import SHOWN
 from controllers.settings import TD3_OBSERVATIONS, TD3_TRAINERS
 from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
@@ -531,6 +532,6 @@ def run_command(config: AgentConfig, key: Any) -> str:
     found = differences(config.plant, plant_identity(make_plant(config.plant_name)))
     changes = plant_overrides(found)
     return (
-        f"bench run --plant {config.plant_name} --controllers td3,pid,place,lqr,mpc --set K={config.K!r}"
+        f"bench run --plant {config.plant_name} --controllers {SHOWN} --set K={config.K!r}"
         f"{f' {changes}' if changes else ''} --set td3.agent={key.label}"
     )
