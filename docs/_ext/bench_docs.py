@@ -4,6 +4,7 @@ typed twice by hand:
 - ``bench-cli``: every subcommand of ``bench`` with its usage, description and options, walked from
   the parser that the command line itself runs (:func:`bench.cli._parser`);
 - ``bench-metrics``: the metric catalogue of ``metrics.csv`` (:data:`reports.schema.METRICS`);
+- ``bench-verdicts FOLDER``: a comparison's ``verdicts.csv`` (``bench tune --controllers``);
 - ``bench-tests``: the map of the test suite, each file with the first sentence of its docstring;
 - ``bench-robustness``: per plant, the success rates and medians of the shipped
   ``results/robustness/<plant>-load-random/`` and ``<plant>/`` folders, read from their CSV files.
@@ -141,13 +142,62 @@ def tests_rst() -> list[str]:
     return [*lines, ""]
 
 
+def verdicts_rst(folder: str) -> list[str]:
+    """One comparison's ``verdicts.csv`` as a table, by effort among the designs that met the spec."""
+    import pandas as pd
+
+    table = pd.read_csv(ROOT / folder / "verdicts.csv", keep_default_na=False, na_values=[""])
+    table = table.sort_values(["met_tuning", "CE_abs"], ascending=[False, True], na_position="last")
+    header = (
+        "controller",
+        "met (tuning)",
+        "held out",
+        "Tr [s]",
+        "Ts [s]",
+        "O [%]",
+        "SSE [%]",
+        "CE_abs",
+        "feasible / trials",
+        "tuning CPU [s]",
+        "parameters",
+    )
+    lines = [
+        ".. list-table::",
+        "   :header-rows: 1",
+        "",
+        "   * - " + header[0],
+        *(f"     - {h}" for h in header[1:]),
+    ]
+
+    def number(value: object, fmt: str) -> str:
+        return "—" if pd.isna(value) else format(float(value), fmt)
+
+    for row in table.to_dict("records"):
+        cells = (
+            "yes" if row["met_tuning"] else "no",
+            _escape(str(row["heldout"])) if not pd.isna(row["heldout"]) else "—",
+            number(row["Tr"], ".2f"),
+            number(row["Ts"], ".2f"),
+            number(row["O"], ".2f"),
+            number(row["SSE"], ".3f"),
+            number(row["CE_abs"], ".4f"),
+            f"{int(row['feasible'])} / {int(row['trials'])}",
+            number(row["tune_cpu_s"], ".1f"),
+            f"``{row['parameters']}``" if not pd.isna(row["parameters"]) else "—",
+        )
+        lines += [f"   * - {row['controller']}", *(f"     - {c}" for c in cells)]
+    return [*lines, ""]
+
+
 class _Generated(SphinxDirective):
     has_content = False
+    optional_arguments = 1
     make: Any = None
 
     def run(self) -> list[nodes.Node]:
         container = nodes.section()
-        nested_parse_with_titles(self.state, StringList(type(self).make()), container)
+        lines = type(self).make(*self.arguments)
+        nested_parse_with_titles(self.state, StringList(lines), container)
         return list(container.children)
 
 
@@ -160,4 +210,5 @@ def setup(app: Any) -> dict[str, Any]:
     app.add_directive("bench-metrics", _directive(metrics_rst))
     app.add_directive("bench-robustness", _directive(robustness_rst))
     app.add_directive("bench-tests", _directive(tests_rst))
+    app.add_directive("bench-verdicts", _directive(verdicts_rst))
     return {"parallel_read_safe": True, "parallel_write_safe": True}
