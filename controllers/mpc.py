@@ -32,6 +32,9 @@ Every solve is checked: the solver's ``stats()["success"]``, a finite plan, and 
 failure, :attr:`MPC.status` says what failed and the command comes from the documented fallback:
 the next input of the previous successful plan while it lasts (fewer than ``N`` samples old), else
 the LQR law ``u_r - K (x - x_r)`` of the terminal design. A non-finite input is never returned.
+
+Size: one controller family whole (settings, the CasADi problem, warm start and fallback, the search
+space); the offset-free member builds on it in :mod:`controllers.ofmpc`.
 """
 
 from __future__ import annotations

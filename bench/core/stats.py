@@ -7,6 +7,9 @@ pandas 3 and ignores its seed, so their intervals come from :func:`scipy.stats.b
 seeded generator: the same results table always gives the same summary. A rate (k successes of n) is
 not bootstrapped: the percentile bootstrap of 0 of 100 is [0, 0], a certainty nobody has, so a rate's
 interval is :func:`rate_interval`'s.
+
+Size: the interval estimators that ``bench robust``, the sweeps and the reproduction share, each
+with its reference.
 """
 
 from __future__ import annotations

@@ -44,6 +44,9 @@ not checked unless a tolerances file lists them.
 A tolerances file (JSON, or TOML if its name ends in ``.toml``) maps metric names to
 ``{"abs": ..., "rel": ..., "why": "..."}``; an omitted ``abs`` or ``rel`` is 0. The metrics it lists
 replace the defaults; the others keep them.
+
+Size: the tolerances and the pairing and comparison of two tables, which only ``bench check`` uses;
+about a tenth of it is this docstring's account of the tolerances.
 """
 
 from __future__ import annotations

@@ -13,6 +13,10 @@ one design sit side by side.
 A paper preset is one way to make a configuration (:func:`from_preset`: its K, weights, episode
 length and initial-state rule, the paper's hyperparameters and budget); :func:`default_config` is
 the other, for any plant and K, with the defaults of :data:`DEFAULTS_DOC` where the paper gives none.
+
+Size: one value object with its validation, its stored form (and the legacy one it still reads) and
+the names derived from it, kept in one module so that the hash, the label and the stored form cannot
+drift apart.
 """
 
 from __future__ import annotations

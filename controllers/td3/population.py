@@ -34,6 +34,9 @@ the preset's episode length is a timeout, bootstrapped; both targets are updated
   SB3's trainer does; training itself draws from the group's generators only.
 
 Seeded training on the CPU with a fixed thread count is bit-reproducible.
+
+Size: the trainer's loop with its batched plants and scenario episodes; the batched learner is
+:mod:`controllers.td3.population_td3`, the networks :mod:`controllers.td3.batched`.
 """
 
 from __future__ import annotations

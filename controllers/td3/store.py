@@ -50,6 +50,10 @@ Keys and labels are :mod:`controllers.td3.store_keys`'s; what an entry holds, it
 writing of its files :mod:`controllers.td3.store_records`'s; where stores are
 :mod:`controllers.td3.store_roots`'s; this module finds, publishes and reads entries
 (:class:`ModelStore`). Each name is imported from the module that defines it.
+
+Size: the store's rules (layout, atomic publication, verification, listing, migration); its keys,
+records and roots are :mod:`~controllers.td3.store_keys`, :mod:`~controllers.td3.store_records` and
+:mod:`~controllers.td3.store_roots`.
 """
 
 from __future__ import annotations
