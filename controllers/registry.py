@@ -328,11 +328,11 @@ def get_controller(name: str) -> ControllerEntry:
         If no controller has that name (the message lists the valid ones), or its entry point
         cannot be loaded.
     """
-    base, sep, value = name.partition(VARIANT)
-    if base not in list_controllers():
-        raise ConfigError(f"unknown controller {base!r}; valid: {', '.join(list_controllers())}")
-    if sep:
-        return _variant(_resolve(base), name, value)
+    parsed = ControllerName.parse(name)
+    if parsed.base not in list_controllers():
+        raise ConfigError(f"unknown controller {parsed.base!r}; valid: {', '.join(list_controllers())}")
+    if VARIANT in name:
+        return _variant(_resolve(parsed.base), name, parsed.variant)
     return _resolve(name)
 
 
@@ -345,6 +345,27 @@ run (its results are labelled ``td3@LABEL``), whose settings default to the entr
 :attr:`ControllerEntry.variant_field` set to ``LABEL``."""
 VARIANT_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+/-]{0,127}")
 """What may follow ``@``: a label (letters, digits, ``. _ + - /``), 1 to 128 characters."""
+
+
+@dataclass(frozen=True)
+class ControllerName:
+    """A name of ``--controllers``: a registered controller, or a variant of one (``td3@LABEL``)."""
+
+    base: str
+    """The registered controller's name."""
+    variant: str = ""
+    """What follows :data:`VARIANT` (``""``: the controller itself)."""
+
+    @classmethod
+    def parse(cls, text: str) -> ControllerName:
+        """``"td3@table1-1/population-seed0"`` -> base ``td3``, variant ``table1-1/population-seed0``."""
+        base, _, variant = text.partition(VARIANT)
+        return cls(base, variant)
+
+    def __str__(self) -> str:
+        return f"{self.base}{VARIANT}{self.variant}" if self.variant else self.base
+
+
 _VARIANTS: dict[str, ControllerEntry] = {}
 """Variants made so far, by full name (one settings class each, so that isinstance checks hold)."""
 

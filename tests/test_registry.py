@@ -187,3 +187,18 @@ def test_bad_registrations_are_refused(user_controller):
 def test_the_classical_list_names_registered_model_based_controllers():
     assert CLASSICAL == ("place", "lqr", "mpc", "pid")
     assert all(get_controller(n).model_based for n in CLASSICAL)
+
+
+@pytest.mark.parametrize(
+    ("text", "base", "variant"),
+    [
+        ("lqr", "lqr", ""),
+        ("td3@table1-1/population-seed0", "td3", "table1-1/population-seed0"),
+        ("td3@a@b", "td3", "a@b"),
+    ],
+)
+def test_a_controller_name_parses_into_its_base_and_variant_and_back(text, base, variant):
+    from controllers.registry import ControllerName
+
+    name = ControllerName.parse(text)
+    assert (name.base, name.variant) == (base, variant) and str(name) == text

@@ -32,7 +32,7 @@ from typing import Any
 from common import validate
 from common.limits import MAX_SEED, MAX_STEPS, MAX_THREADS, MIN_STEPS
 from controllers import DecayTarget, get_controller, list_controllers
-from controllers.registry import VARIANT
+from controllers.registry import VARIANT, ControllerName
 from controllers.td3.presets import default_preset, get_preset
 from plants import ConfigError, Plant, make_plant
 from scenarios.library import check_fixed_truth, identified, load_scenario
@@ -143,7 +143,7 @@ def parse_controllers(text: str) -> tuple[str, ...]:
     """
     names = validate.name_list(text, "--controllers", what="controller")
     valid = list_controllers()
-    unknown = [name for name in names if name.partition(VARIANT)[0] not in valid]
+    unknown = [name for name in names if ControllerName.parse(name).base not in valid]
     if unknown:
         raise ConfigError(
             f"unknown controller(s) {', '.join(unknown)} in --controllers; valid: {', '.join(valid)} "

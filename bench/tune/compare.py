@@ -150,14 +150,14 @@ def parse_compared(text: object) -> tuple[str, ...]:
         those with one).
     """
     from bench.core.config import parse_controllers
-    from controllers.registry import VARIANT, get_controller, list_controllers
+    from controllers.registry import VARIANT, ControllerName, get_controller, list_controllers
 
     names = parse_controllers(validate.text(text, "--controllers"))
     variants = [n for n in names if VARIANT in n]
     if variants:
         raise ConfigError(
             f"--controllers names a family to tune, not a variant: {', '.join(variants)}; give "
-            f"{', '.join(sorted({n.partition(VARIANT)[0] for n in variants}))}"
+            f"{', '.join(sorted({ControllerName.parse(n).base for n in variants}))}"
         )
     tunable = [n for n in list_controllers() if get_controller(n).search_space is not None]
     lacking = [n for n in names if n not in tunable]
