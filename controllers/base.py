@@ -8,7 +8,7 @@ The model-based controllers (``place``, ``lqr``, ``mpc``) design their laws from
 (its linearisation or dynamics, and its equilibria) when they are built. TD3's policy is learned from
 interaction with the simulated plant and never reads its dynamics, but it is not model-free in the
 strict sense: its observation holds the target state ``x_tg``, the steady state whose output is the
-reference, which :class:`~controllers.td3.env.ErrorObserver` computes from the plant's equations with
+reference, which :class:`~controllers.td3.observation.ErrorObserver` computes from the plant's equations with
 :func:`plants.equilibrium`, exactly as the feedforward of the others (:class:`Feedforward`) does. The
 comparison is between designed and learned control laws given the same steady-state target.
 """

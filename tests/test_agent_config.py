@@ -14,8 +14,9 @@ from controllers.td3.agent import (
     default_episode_steps,
     from_dict,
 )
-from controllers.td3.env import EnvSettings, RewardWeights
+from controllers.td3.env import EnvSettings
 from controllers.td3.identity import flat
+from controllers.td3.reward import RewardWeights
 from plants import make_plant
 from scenarios.library import load_scenario
 

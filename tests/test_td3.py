@@ -11,7 +11,7 @@ import torch
 
 from bench.cli import main
 from controllers.td3.agent import from_preset
-from controllers.td3.env import ErrorObserver, scale_action
+from controllers.td3.observation import ErrorObserver, scale_action
 from controllers.td3.presets import get_preset, list_presets, presets
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from controllers.td3.store import ModelStore

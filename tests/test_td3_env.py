@@ -14,18 +14,9 @@ from gymnasium.utils.env_checker import check_env as gymnasium_check_env
 from stable_baselines3.common.env_checker import check_env as sb3_check_env
 
 from bench.core.harness import simulate
-from controllers.td3.env import (
-    ENV_ID,
-    EnvSettings,
-    ErrorObserver,
-    ResponseShapingEnv,
-    RewardWeights,
-    initial_state_box,
-    observation_space,
-    register_env,
-    reward,
-    scale_action,
-)
+from controllers.td3.env import ENV_ID, EnvSettings, ResponseShapingEnv, initial_state_box, register_env
+from controllers.td3.observation import ErrorObserver, observation_space, scale_action
+from controllers.td3.reward import RewardWeights, reward
 from plants import ConfigError, Plant, list_plants, make_plant, register_plant, unregister_plant
 from plants.ops import Ops
 

@@ -20,9 +20,10 @@ from common.errors import ConfigError
 from controllers.antiwindup import holds
 from controllers.td3.agent import default_config, design_name, from_dict, from_preset
 from controllers.td3.controller import TD3Controller
-from controllers.td3.env import ResponseShapingEnv, RewardWeights
+from controllers.td3.env import ResponseShapingEnv
 from controllers.td3.integral import AT_BOUND
 from controllers.td3.population import _Plants, train_population
+from controllers.td3.reward import RewardWeights
 from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import ModelStore
 from controllers.td3.train import build_model, make_env

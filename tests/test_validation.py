@@ -271,7 +271,8 @@ def test_bench_train_accepts_a_short_training_with_a_lower_learning_starts():
 
 
 def test_the_environment_validates_through_the_one_validator():
-    from controllers.td3.env import EnvSettings, ResponseShapingEnv, RewardWeights
+    from controllers.td3.env import EnvSettings, ResponseShapingEnv
+    from controllers.td3.reward import RewardWeights
 
     with pytest.raises(ConfigError, match="reward weight K must be a finite number > 0"):
         RewardWeights(K="1e309")

@@ -102,7 +102,7 @@ class TunePlan:
 
     def candidate(self, weights: Mapping[str, float]) -> AgentConfig:
         """The configuration of the candidate with these K and weights."""
-        from controllers.td3.env import RewardWeights
+        from controllers.td3.reward import RewardWeights
 
         return dataclasses.replace(self.template, reward=RewardWeights(**weights))
 

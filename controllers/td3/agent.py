@@ -36,10 +36,11 @@ from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.registry import SHOWN
 from controllers.settings import TD3_OBSERVATIONS, TD3_TRAINERS
-from controllers.td3.env import EnvSettings, RewardWeights, TrainingDraws, initial_state_box
+from controllers.td3.env import EnvSettings, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
 from controllers.td3.integral import observation_of
 from controllers.td3.presets import Preset, get_preset, presets
+from controllers.td3.reward import RewardWeights
 from controllers.td3.settings import TD3Hyperparameters, require_learning
 from plants import Plant, make_plant
 from scenarios.episodes import TRAINING, Episode, draw_episodes

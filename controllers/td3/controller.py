@@ -2,7 +2,7 @@
 
 The policy is loaded from the model store and evaluated with deterministic actions. Each step it
 builds the paper's observation from the measured state and the reference with the same
-:class:`~controllers.td3.env.ErrorObserver` the training environment used, and scales its action
+:class:`~controllers.td3.observation.ErrorObserver` the training environment used, and scales its action
 from ``[-1, 1]`` to the input bounds. The policy was learned from interaction with the simulated
 plant and never reads its dynamics; the observer does, once per reference: the target state
 ``x_tg`` in the observation is the steady state whose output is ``r``, found with
@@ -31,9 +31,9 @@ from torch.nn import functional
 from controllers.base import STATUS_OK, DecayTarget
 from controllers.settings import TD3Settings
 from controllers.td3.agent import close, default_length, plant_identity, scenario_label
-from controllers.td3.env import ErrorObserver, observation_space, scale_action
 from controllers.td3.identity import differences, listed, plant_overrides
 from controllers.td3.integral import observation_of, observer_class
+from controllers.td3.observation import ErrorObserver, observation_space, scale_action
 from controllers.td3.presets import Preset, default_preset, get_preset
 from controllers.td3.store import ModelStore, find
 from controllers.td3.store_keys import ModelKey, ModelStoreError, model_key, parse_label

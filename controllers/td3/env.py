@@ -32,26 +32,18 @@ from gymnasium import spaces
 from common import validate
 from common.limits import MAX_STEPS, MIN_STEPS
 from controllers.td3.integral import observer_class
-from controllers.td3.observation import BatchErrorObserver, ErrorObserver, observation_space, scale_action
-from controllers.td3.reward import RewardWeights, StackedRewardWeights, batch_reward, reward
+from controllers.td3.observation import ErrorObserver, observation_space, scale_action
+from controllers.td3.reward import RewardWeights, reward
 from plants import ConfigError, Plant, make_plant
 from scenarios.episodes import Episode
 
 __all__ = [
     "ENV_ID",
-    "BatchErrorObserver",
     "EnvSettings",
-    "ErrorObserver",
     "ResponseShapingEnv",
-    "RewardWeights",
-    "StackedRewardWeights",
     "TrainingDraws",
-    "batch_reward",
     "initial_state_box",
-    "observation_space",
     "register_env",
-    "reward",
-    "scale_action",
 ]
 
 ENV_ID = "ResponseShaping-v0"

@@ -3,8 +3,8 @@
 The paper's method is a sweep over reward weights and seeds; :func:`train_population` trains such a
 sweep at once. Agents on one plant (with one episode length, initial-state rule and step budget)
 form a *group*: their plants are stepped together through ``plant.step(x, plant.saturate(u))`` on
-states of shape (P, n_x), observed and rewarded by :class:`~controllers.td3.env.BatchErrorObserver`
-and :func:`~controllers.td3.env.batch_reward` (the definitions the SB3 environment uses), and
+states of shape (P, n_x), observed and rewarded by :class:`~controllers.td3.observation.BatchErrorObserver`
+and :func:`~controllers.td3.reward.batch_reward` (the definitions the SB3 environment uses), and
 their networks are stacked (:mod:`controllers.td3.batched`) so that one gradient step of the whole
 group is a few dozen batched kernels. Each agent keeps its own preset (K and reward weights), its
 own seed, replay buffer, networks and optimiser moments: nothing is shared but the kernels.
@@ -57,17 +57,12 @@ from tqdm import tqdm
 from common import validate
 from common.limits import MAX_REPLAY, MAX_THREADS, MAX_TRAIN_STEPS
 from controllers.td3.agent import AgentConfig, from_preset
-from controllers.td3.env import (
-    BatchErrorObserver,
-    StackedRewardWeights,
-    TrainingDraws,
-    batch_reward,
-    initial_state_box,
-    scale_action,
-)
+from controllers.td3.env import TrainingDraws, initial_state_box
 from controllers.td3.integral import observer_class
+from controllers.td3.observation import BatchErrorObserver, scale_action
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
+from controllers.td3.reward import StackedRewardWeights, batch_reward
 from controllers.td3.sb3 import SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.train import TRUTH_PREFIX, TrainedAgent, build_model, curve_columns, make_env
