@@ -103,7 +103,7 @@ large as ``NOISE_Y``: on the shipped plants the estimator's poles then have time
 (first_order) to 0.66 s (second_order) at dt = 0.05 s, and it passes less sensor noise to the input
 than at 1e-3 (``combined``: the output's spread over the last 2 s of first_order 0.012, not 0.016;
 the plain MPC's 0.014). At 1e-5 the linear plants pass less noise still, but on the pendulum the
-estimate has not caught up with a load 5 s after it (README, offset-free MPC)."""
+estimate has not caught up with a load 5 s after it (docs/reference/controllers.md, offset-free MPC)."""
 NOISE_Y = 1e-4
 """Default measurement-noise variance per output (std 0.01 output units, half the sensor noise of
 the shipped ``sensor-noise`` scenario)."""

@@ -2,7 +2,7 @@
 
 Each preset is run through the same harness and metrics as every controller, for the preset's test
 horizon (its episode length), and compared with the paper's published figures at the tolerances
-README.md states for the reproduction (:data:`bench.workflows.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
+docs/tutorials/reproduce.md states for the reproduction (:data:`bench.workflows.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
 O within +-5 points, SSE within +-1 point on the linear plants and at most the paper's + 1 point on
 the pendulum). Where a shipped policy (seed 0, the default trainer) misses one of them the miss is
 listed in ``KNOWN_MISSES`` with its size, rather than hidden behind a wider tolerance.
@@ -26,7 +26,7 @@ KNOWN_MISSES = {
     ("table3-3", "Tr"): "1.0 s against the paper's 1.45 s: -31 %",
     ("table3-3", "O"): "35 % against the paper's 0 %: +35 points",
 }
-"""Figures of the shipped seed-0 policies outside the README's tolerance, as measured."""
+"""Figures of the shipped seed-0 policies outside the documented tolerance, as measured."""
 
 
 @functools.cache

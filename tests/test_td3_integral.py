@@ -33,7 +33,7 @@ from scenarios.library import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
 TABLE1_1 = "929da8b8ebf4"
-"""The first 12 hex digits of table1-1's hash on first_order (seed 0, population), as the README and
+"""The first 12 hex digits of table1-1's hash on first_order (seed 0, population), as the docs and
 the shipped store have named it since configurations were hashed (issue 10)."""
 CONSTANT_LOAD = """name = "load-constant"
 description = "a constant load of -30 % of the input bound on the plant input from the start"

@@ -62,7 +62,7 @@ DEFAULTS_DOC = (
     "start at the plant's x0, or uniform in the plant's box (pi on angles, 1 elsewhere) for a plant "
     "with angle states, as the paper's pendulum; the paper's TD3 hyperparameters; 150 000 steps"
 )
-"""The defaults of :func:`default_config`, in words (``bench train --help`` and the README)."""
+"""The defaults of :func:`default_config`, in words (``bench train --help`` and the docs)."""
 NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+-]{0,63}")
 """A design name (the first part of a label): a folder name, 1 to 64 characters."""
 
