@@ -2,7 +2,8 @@
 
 Each preset is run through the same harness and metrics as every controller, for the preset's test
 horizon (its episode length), and compared with the paper's published figures at the tolerances
-docs/tutorials/reproduce.md states for the reproduction (:data:`bench.workflows.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
+docs/tutorials/reproduce.md states for the reproduction
+(:data:`bench.workflows.reproduce.TOLERANCES`: Tr and Ts within +-20 %,
 O within +-5 points, SSE within +-1 point on the linear plants and at most the paper's + 1 point on
 the pendulum). Where a shipped policy (seed 0, the default trainer) misses one of them the miss is
 listed in ``KNOWN_MISSES`` with its size, rather than hidden behind a wider tolerance.
