@@ -74,7 +74,7 @@ SETTLING_BAND = 0.02
 SETTLED_TAIL = 0.1
 """Fraction of the horizon at the end that must lie inside the band for a response to count as settled."""
 SSE_TAIL = 0.05
-"""Fraction of the horizon at the end whose mean output is the final value of ``SSE``."""
+"""Fraction of the samples measured, at their end, whose mean is the final value (:func:`final_value`)."""
 BELOW_MIN_STEP = "is below the minimum step size"
 """Marker in ``notes`` of a response whose step was too small to be measured (:func:`step_metrics`)."""
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p99")
