@@ -13,6 +13,19 @@ from collections.abc import Sequence
 from pathlib import Path
 
 
+def _parent(*arguments: tuple[tuple[str, ...], dict[str, object]]) -> argparse.ArgumentParser:
+    parent = argparse.ArgumentParser(add_help=False)
+    for flags, settings in arguments:
+        parent.add_argument(*flags, **settings)  # type: ignore[arg-type]
+    return parent
+
+
+PLANT = _parent((("--plant",), {"required": True, "help": "plant name (see `bench list`)"}))
+"""The parent parser of the subcommands that act on one plant (``parents=[PLANT]``): one declaration."""
+NO_PROGRESS = _parent((("--no-progress",), {"action": "store_true", "help": "hide the progress bars"}))
+"""The parent parser of the subcommands with a progress bar: one declaration of ``--no-progress``."""
+
+
 def path(text: str) -> Path:
     """An argparse ``type`` for paths, through the one validator (argparse then exits 2)."""
     from common import validate

@@ -27,8 +27,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
 def _run_parser(sub: argparse._SubParsersAction) -> None:
     """``bench run``: controllers on one episode of a scenario (the nominal one by default)."""
-    run = sub.add_parser("run", help="run controllers on a plant and report the metrics")
-    run.add_argument("--plant", required=True, help="plant name (see `bench list`)")
+    run = sub.add_parser(
+        "run",
+        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        help="run controllers on a plant and report the metrics",
+    )
     run.add_argument(
         "--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc"
     )
@@ -70,15 +73,15 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
         metavar="plant.PARAM=VALUE",
         help="set a parameter of the simulated plant only, not of the design (replays a --vary episode)",
     )
-    run.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def _robust_parser(sub: argparse._SubParsersAction) -> None:
     """``bench robust``: many episodes of a scenario, judged on a specification."""
     robust = sub.add_parser(
-        "robust", help="run controllers on many episodes of a scenario and judge each on a specification"
+        "robust",
+        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        help="run controllers on many episodes of a scenario and judge each on a specification",
     )
-    robust.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     robust.add_argument(
         "--controllers", required=True, help=f"comma-separated controller names, e.g. {SHOWN}"
     )
@@ -126,7 +129,6 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
         default=None,
         help="folder to create (default: runs/<time>-robust-<plant>)",
     )
-    robust.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def format_table(metrics: pd.DataFrame) -> str:

@@ -26,9 +26,9 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
     """``bench train``: TD3 agents of one configuration, stored."""
     train = sub.add_parser(
         "train",
+        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
         help="train TD3 agents of one configuration (any plant, K and weights, or a preset) and store them",
     )
-    train.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     train.add_argument(
         "--preset",
         default=None,
@@ -78,12 +78,15 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         "init_high), observation=integral (the error's integral observed too), a hyperparameter "
         "(actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
     )
-    train.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     """``bench sweep``: presets x seeds, trained where missing, evaluated."""
-    sweep = sub.add_parser("sweep", help="train what is missing for presets x seeds, evaluate, summarise")
+    sweep = sub.add_parser(
+        "sweep",
+        parents=[cli_common.NO_PROGRESS],
+        help="train what is missing for presets x seeds, evaluate, summarise",
+    )
     chosen = sweep.add_mutually_exclusive_group(required=True)
     chosen.add_argument("--presets", default=None, help="comma-separated presets, e.g. table1-1,table1-3")
     chosen.add_argument("--table", default=None, help="I, II, III or all")
@@ -110,13 +113,13 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     sweep.add_argument(
         "--out", type=cli_common.path, default=None, help="output directory (default: runs/<time>-sweep)"
     )
-    sweep.add_argument("--no-progress", action="store_true", help="hide the progress bar")
 
 
 def _reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """``bench reproduce``: the paper's tables from the stored agents."""
     reproduce = sub.add_parser(
         "reproduce",
+        parents=[cli_common.NO_PROGRESS],
         help="the paper's Tables I-III: TD3 from the store beside the paper and classical designs",
     )
     reproduce.add_argument("--table", required=True, help="I, II, III or all")
@@ -140,7 +143,6 @@ def _reproduce_parser(sub: argparse._SubParsersAction) -> None:
     reproduce.add_argument(
         "--out", type=cli_common.path, default=None, help="output directory (default: runs/<time>-reproduce)"
     )
-    reproduce.add_argument("--no-progress", action="store_true", help="hide the progress bars")
 
 
 def add_perf_parser(sub: argparse._SubParsersAction) -> None:

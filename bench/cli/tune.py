@@ -18,9 +18,9 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``tune`` to the ``bench`` subcommands ``sub``; returns its parser."""
     tune = sub.add_parser(
         "tune",
+        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
         help="find reward weights (K, lambda1, lambda2, w1, w2) whose TD3 agent meets a design specification",
     )
-    tune.add_argument("--plant", required=True, help="plant name (see `bench list`)")
     tune.add_argument(
         "--controllers",
         default=None,
@@ -130,7 +130,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         default=None,
         help="batches in flight with --executor ray (default: this machine's CPUs / --threads)",
     )
-    tune.add_argument("--no-progress", action="store_true", help="hide the progress bar")
     return tune
 
 
