@@ -2,7 +2,8 @@
 
 Every number printed is a stored one (``summary.csv``, ``metrics.csv``, ``episodes.csv``,
 ``config.json``), formatted; the report only counts (failures per controller, episodes without a
-value) and chooses (the worst episode of each controller, by the rule of :func:`worst_episode`).
+value). It chooses nothing: each controller's worst episode and the command that replays it are
+``bench robust``'s (``config.json``'s ``worst_episodes``, :func:`bench.workflows.robust.worst_episodes`).
 """
 
 from __future__ import annotations
@@ -18,7 +19,6 @@ import pandas as pd
 from reports.context import Item, _settings, _text
 from reports.errors import ReportError
 from reports.figures import FigureFile
-from reports.replay import replay_command
 from reports.robust_reading import Robust, drawn_columns
 from reports.schema import (
     CONFIG_FILE,
@@ -145,7 +145,9 @@ class RobustReport:
     success: tuple[SuccessRow, ...]
     """The success-rate table."""
     worst: tuple[WorstRow, ...]
-    """The worst episode of each controller."""
+    """The worst episode of each controller that ``config.json`` records one of."""
+    worst_missing: tuple[str, ...]
+    """The controllers (as shown) whose worst episode ``config.json`` does not record."""
     metric_figures: tuple[FigureFile, ...]
     """One box plot per metric."""
     envelope_figures: tuple[FigureFile, ...]
@@ -186,7 +188,8 @@ def build_robust_report(robust: Robust, figures: tuple[FigureFile, ...], title: 
         rate_interval=robust.interval_method(rates=True),
         metric_interval=robust.interval_method(rates=False),
         success=success_rows(robust),
-        worst=tuple(worst_row(robust, name) for name in robust.controllers),
+        worst=tuple(row for name in robust.controllers if (row := worst_row(robust, name)) is not None),
+        worst_missing=tuple(robust.shown[name] for name in robust.controllers if name not in robust.worst),
         metric_figures=tuple(f for f in figures if f.name.startswith("metric-")),
         envelope_figures=tuple(f for f in figures if f.name.startswith("envelope-")),
         grid_figures=tuple(f for f in figures if f.name == "grid"),
@@ -330,61 +333,49 @@ def _kind(text: str) -> str:
     return _NUMBER.sub("", first).strip() or first
 
 
-def worst_episode(robust: Robust, controller: str) -> pd.Series:
-    """The worst of the scenario's episodes of ``controller`` (a row of ``metrics.csv``).
+def worst_episode(robust: Robust, controller: str) -> pd.Series | None:
+    """The row of ``metrics.csv`` that ``config.json``'s ``worst_episodes`` names for ``controller``,
+    or ``None`` where the folder records no choice (one written before ``bench robust`` recorded it).
 
-    The one ``config.json`` names in ``worst_episodes`` (``bench robust``'s choice), where it does;
-    otherwise by the same rule: a failed episode (``success`` 0) before a successful or unjudged
-    one, and among equals the largest IAE, an undefined IAE (a diverged episode) counting as the
-    largest. Ties go to the first in ``metrics.csv`` order.
+    Raises
+    ------
+    ReportError
+        If the named episode is not among the controller's rows.
     """
+    stored = robust.worst.get(controller)
+    if stored is None:
+        return None
     rows = robust.scenario_metrics()
     rows = rows[rows["controller"] == controller]
-    stored = robust.worst.get(controller)
-    if stored is not None:
-        chosen = rows["episode"] == stored["episode"]
-        if VARY_COLUMN in robust.keys:
-            value = stored.get(VARY_COLUMN)
-            chosen &= rows[VARY_COLUMN].isna() if value is None else rows[VARY_COLUMN] == value
-        if not chosen.any():
-            raise ReportError(
-                f"{robust.path / CONFIG_FILE}: worst_episodes names episode {stored['episode']} of "
-                f"{controller}, which {METRICS_FILE} does not hold"
-            )
-        return rows[chosen.to_numpy()].iloc[0]
-    failed = (rows["success"] == 0).to_numpy(dtype=int)
-    iae = np.nan_to_num(rows["IAE"].to_numpy(dtype=float), nan=np.inf)
-    order = np.lexsort((-iae, -failed))  # stable: the first row of equals wins
-    return rows.iloc[int(order[0])]
-
-
-def worst_row(robust: Robust, controller: str) -> WorstRow:
-    """The printed :class:`WorstRow` of ``controller``: the replay command is ``config.json``'s where it
-    records one (:func:`worst_episode`), else :func:`replay_command`."""
-    row = worst_episode(robust, controller)
-    key = _key(robust, row)
-    episode = int(row["episode"])
-    drawn = _drawn(robust, key)
-    seed = int(drawn["seed"]) if drawn is not None else int(robust.config["seed"])
-    value = row[VARY_COLUMN] if VARY_COLUMN in robust.keys else np.nan
-    stored = robust.worst.get(controller)
-    command = (
-        stored["command"]
-        if stored is not None
-        else replay_command(
-            robust.config, controller, episode, seed, None if pd.isna(value) else float(value)
+    chosen = rows["episode"] == stored["episode"]
+    if VARY_COLUMN in robust.keys:
+        value = stored.get(VARY_COLUMN)
+        chosen &= rows[VARY_COLUMN].isna() if value is None else rows[VARY_COLUMN] == value
+    if not chosen.any():
+        raise ReportError(
+            f"{robust.path / CONFIG_FILE}: worst_episodes names episode {stored['episode']} of "
+            f"{controller}, which {METRICS_FILE} does not hold"
         )
-    )
+    return rows[chosen.to_numpy()].iloc[0]
+
+
+def worst_row(robust: Robust, controller: str) -> WorstRow | None:
+    """The printed :class:`WorstRow` of ``controller``'s recorded worst episode (``None``: not recorded)."""
+    row = worst_episode(robust, controller)
+    if row is None:
+        return None
+    drawn = _drawn(robust, _key(robust, row))
+    value = row[VARY_COLUMN] if VARY_COLUMN in robust.keys else np.nan
     return WorstRow(
         controller=controller,
         shown=robust.shown[controller],
-        episode=episode,
-        seed=seed,
+        episode=int(row["episode"]),
+        seed=int(drawn["seed"]) if drawn is not None else int(robust.config["seed"]),
         vary="" if pd.isna(value) else _text(_whole(value)),
         iae=format_value(row["IAE"], ".4g"),
         why=str(row["failure"]).strip() or str(row["notes"]).strip(),
         drawn=_drawn_text(robust, drawn),
-        command=command,
+        command=str(robust.worst[controller]["command"]),
     )
 
 

@@ -205,6 +205,23 @@ def test_a_replay_keeps_its_own_settings_also_when_a_variant_label_holds_dots():
     assert "lqr@v0.5.R=0.2" in variant and "lqr.R=0.3" not in variant and "K=3" in variant
 
 
+def test_a_replay_names_a_scenario_file_as_given_and_the_preset(tmp_path):
+    """A user's scenario file keeps its path (spaces quoted), and the preset and horizon are repeated."""
+    from bench.workflows.robust import replay_command
+
+    folder = tmp_path / "my dir"
+    folder.mkdir()
+    scenario = folder / "x.toml"
+    scenario.write_text((Path(__file__).parents[1] / "scenarios/library/random-start.toml").read_text())
+    config = resolve_robust(
+        "first_order", "td3", scenario=str(scenario), episodes=2, preset="table1-2", steps=60, seed=9
+    )
+    assert shlex.split(replay_command(config, "td3", 1, None)) == [
+        *("bench", "run", "--plant", "first_order", "--controllers", "td3", "--scenario", str(scenario)),
+        *("--seed", "9", "--episode", "1", "--preset", "table1-2", "--steps", "60"),
+    ]
+
+
 def test_the_grid_gives_one_row_per_value_and_controller(tmp_path):
     out = _robust(
         tmp_path, "out", "--plant", "second_order", "--controllers", "lqr,pid", "--scenario", "random-start",

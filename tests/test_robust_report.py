@@ -21,7 +21,6 @@ import pytest
 
 import reports
 from reports import ReportError, robust_figures
-from reports.replay import replay_command
 from reports.schema import METRICS
 
 DT = 0.05
@@ -186,12 +185,27 @@ def _summary(grid: bool) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def write_robust(directory: Path, *, grid: bool = False) -> Path:
-    """Write a complete synthetic robust folder into ``directory`` and return it."""
+def replay(name: str, episode: int) -> str:
+    """The synthetic folder's recorded replay command of ``name``'s worst episode."""
+    return f"bench run --plant first_order --controllers {name} --seed {SEED} --episode {episode}"
+
+
+def write_robust(directory: Path, *, grid: bool = False, worst: bool = True) -> Path:
+    """Write a complete synthetic robust folder into ``directory`` and return it; ``worst``: with the
+    ``worst_episodes`` bench robust records (chosen by its rule, :func:`_expected_worst`)."""
     directory.mkdir(parents=True, exist_ok=True)
-    (directory / "config.json").write_text(json.dumps(_config(grid), indent=2), encoding="utf-8")
+    metrics = _metrics(grid)
+    config = _config(grid)
+    if worst:
+        config["worst_episodes"] = {}
+        for name in CONTROLLERS:
+            row = _worst_of(metrics, name)
+            episode, value = int(row["episode"]), float(row["vary_value"]) if grid else None
+            command = replay(name, episode) + ("" if value is None else f" --truth plant.a={value!r}")
+            config["worst_episodes"][name] = {"episode": episode, "vary_value": value, "command": command}
+    (directory / "config.json").write_text(json.dumps(config, indent=2), encoding="utf-8")
     _episodes(grid).to_csv(directory / "episodes.csv", index=False)
-    _metrics(grid).to_csv(directory / "metrics.csv", index=False)
+    metrics.to_csv(directory / "metrics.csv", index=False)
     _trajectories(grid).to_csv(directory / "trajectories.csv.gz", index=False)
     _summary(grid).to_csv(directory / "summary.csv", index=False)
     return directory
@@ -341,8 +355,11 @@ def test_success_table_shows_summary_rates_and_counts_failures(
 
 
 def _expected_worst(folder: Path, controller: str) -> pd.Series:
+    return _worst_of(_read_metrics(folder), controller)
+
+
+def _worst_of(metrics: pd.DataFrame, controller: str) -> pd.Series:
     """bench robust's rule, written out: the failures if any, of them an undefined IAE, else the largest."""
-    metrics = _read_metrics(folder)
     rows = metrics[(metrics["scenario"] == "combined") & (metrics["controller"] == controller)]
     failed = rows[rows["success"] == 0]
     rows = failed if len(failed) else rows
@@ -350,9 +367,10 @@ def _expected_worst(folder: Path, controller: str) -> pd.Series:
     return undefined.iloc[0] if len(undefined) else rows.loc[rows["IAE"].idxmax()]
 
 
-def test_worst_episode_and_its_replay_command(rendered: tuple[Path, list[Path], Any]) -> None:
-    """Without ``worst_episodes`` in config.json the report chooses by bench robust's rule and builds
-    the command from config.json and the recorded command line."""
+def test_the_recorded_worst_episodes_are_shown_with_their_draw_and_replay(
+    rendered: tuple[Path, list[Path], Any],
+) -> None:
+    """The report shows config.json's worst episodes (its seed, why it failed, the recorded command)."""
     folder, _, _ = rendered
     markdown = (folder / "report.md").read_text(encoding="utf-8")
     facts = _facts(folder)
@@ -364,15 +382,19 @@ def test_worst_episode_and_its_replay_command(rendered: tuple[Path, list[Path], 
         line = next(line for line in markdown.splitlines() if line.startswith(f"- **{name}**"))
         assert f"episode {episode}, seed {SEED};" in line
         assert worst["failure"].replace("|", "\\|") in line  # as Markdown escapes it
-        sets = {"place": ["--set", "place.poles=-3"], "lqr": ["--set", "lqr.Q=1"], "pid": []}[name]
-        expected = [
-            *("bench", "run", "--plant", "first_order", "--controllers", name, "--scenario", "combined"),
-            *("--seed", str(SEED), "--episode", str(episode), "--steps", str(STEPS), "--set", "plant.a=2"),
-            *sets,
-            *("--set", "K=2"),
-        ]
-        assert shlex.split(command) == expected
-        assert f"`{shlex.join(expected)}`" in markdown
+        assert command == replay(name, episode)
+        assert f"`{replay(name, episode)}`" in markdown
+    assert "Not recorded" not in markdown
+
+
+def test_a_folder_without_recorded_worst_episodes_says_so_and_chooses_none(tmp_path: Path) -> None:
+    """The report does not choose a worst episode itself (bench robust's rule is bench's)."""
+    folder = write_robust(tmp_path / "robust", worst=False)
+    reports.render_robust(folder)
+    markdown = (folder / "report.md").read_text(encoding="utf-8")
+    assert f"Not recorded in `config.json` for {', '.join(CONTROLLERS)}: the folder was written" in markdown
+    assert "Replay:" not in markdown and _facts(folder).codes == []
+    assert "Not recorded in <code>config.json</code>" in (folder / "report.html").read_text(encoding="utf-8")
 
 
 def test_stored_worst_episodes_are_shown_as_stored(tmp_path: Path) -> None:
@@ -393,21 +415,6 @@ def test_stored_worst_episodes_are_shown_as_stored(tmp_path: Path) -> None:
     (folder / "config.json").write_text(json.dumps(config))
     with pytest.raises(ReportError, match=r"config\.json: worst_episodes must map each controller"):
         reports.render_robust(folder)
-
-
-def test_replay_keeps_a_scenario_path_and_the_preset() -> None:
-    config = _config(grid=False)
-    config["provenance"]["command"] = (
-        "bench robust --plant first_order --scenario=my\\ dir/x.toml --controllers td3 --preset table1-2"
-    )
-    config["preset"] = "table1-2"
-    command = replay_command(config, "td3", 7, 9)
-    assert shlex.split(command) == [
-        *("bench", "run", "--plant", "first_order", "--controllers", "td3", "--scenario", "my dir/x.toml"),
-        *("--seed", "9", "--episode", "7", "--steps", str(STEPS), "--preset", "table1-2"),
-    ]
-    config["provenance"]["command"] = "bench robust 'unbalanced"
-    assert "--scenario combined" in replay_command(config, "td3", 0, 0)
 
 
 def test_envelope_is_the_percentiles_of_the_stored_trajectories(
@@ -513,11 +520,12 @@ def test_grid_folder_draws_the_summary_against_the_parameter(
             )
     rows = _facts(folder).tables["success-rate"]
     assert len(rows) == len(CONTROLLERS) * len(GRID) and rows[0][1][0] == "0.5"
-    for command in _facts(folder).codes:  # the grid value is set in the simulated plant only
-        assert shlex.split(command)[-2] == "--truth" and shlex.split(command)[-1] in (
-            "plant.a=0.5",
-            "plant.a=1.0",
-        )
+    markdown = (folder / "report.md").read_text(encoding="utf-8")
+    config = json.loads((folder / "config.json").read_text())
+    for name in CONTROLLERS:  # the recorded worst episode at its grid value
+        stored = config["worst_episodes"][name]
+        line = next(line for line in markdown.splitlines() if line.startswith(f"- **{name}**"))
+        assert f"episode {stored['episode']}, seed {SEED}, a = {stored['vary_value']:g};" in line
 
 
 def _name_methods(folder: Path) -> None:
@@ -704,6 +712,7 @@ def test_nominal_and_scenario_trained_agents_are_told_apart_in_the_report(tmp_pa
         table.to_csv(folder / file, index=False)
     config = json.loads((folder / "config.json").read_text())
     config["controllers"] = {rename.get(k, k): v for k, v in config["controllers"].items()}
+    config["worst_episodes"] = {rename.get(k, k): v for k, v in config["worst_episodes"].items()}
     config["designs"] = {
         NOMINAL_AGENT: _td3_design("table1-1/population-seed0", None),
         TRAINED_AGENT: _td3_design("table1-1+combined/population-seed0", "combined"),
