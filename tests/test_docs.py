@@ -39,10 +39,10 @@ def _commands(parser: argparse.ArgumentParser, prefix: str = "bench") -> dict[st
 
 
 def test_the_cli_reference_lists_every_subcommand_and_option(site: Path) -> None:
-    from bench.cli import _parser
+    from bench.cli import parser as bench_parser
 
     page = html.unescape((site / "cli.html").read_text(encoding="utf-8"))
-    commands = _commands(_parser())
+    commands = _commands(bench_parser())
     assert {"bench run", "bench robust", "bench train", "bench tune", "bench check"} <= set(commands)
     for command, parser in commands.items():
         assert f">{command}<" in page, command

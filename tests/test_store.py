@@ -72,7 +72,7 @@ def test_the_key_of_a_full_length_training_is_the_shipped_layout():
     )
     short = model_key("first_order", "table1-1", 3, "population", 2000)
     assert ModelStore(Path("S")).directory(short) == Path("S/first_order/table1-1/population-seed3-steps2000")
-    assert "--steps 2000" in short.train_command()
+    assert "--steps 2000" in short.remake()
 
 
 # --- 2: what a save may replace -------------------------------------------------------------------
@@ -352,6 +352,6 @@ def test_the_train_command_of_a_scenario_trained_design_is_the_one_that_made_the
     entry = DEFAULT_STORE / "first_order" / "table1-1+combined" / "population-seed3" / "metadata.json"
     recorded = options(json.loads(entry.read_text())["provenance"]["command"])
     recorded.pop("--store", None)  # where it was stored (the shipped store, models/), not what made it
-    suggested = options(key.train_command())
+    suggested = options(key.remake())
     assert suggested.pop("--seed") in recorded.pop("--seed").split(",")
     assert suggested == recorded

@@ -41,19 +41,20 @@ Handler = Callable[[argparse.Namespace, Sequence[str]], int]
 """A subcommand: ``(parsed arguments, command line) -> exit status``."""
 
 
-def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+def parser() -> argparse.ArgumentParser:
+    """The ``bench`` command line, every subcommand and option (the docs' reference is generated from it)."""
+    top = argparse.ArgumentParser(
         prog="bench",
         description="Compare a learned response-shaping controller with classical ones on the same plants.",
     )
-    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    sub = top.add_subparsers(dest="command", required=True, metavar="COMMAND")
     list_cli.add_parser(sub)
     run_cli.add_parsers(sub)
     train_cli.add_parsers(sub)
     report_cli.add_parsers(sub)
     train_cli.add_perf_parser(sub)
     tune_cli.add_parser(sub)
-    return parser
+    return top
 
 
 _COMMANDS: dict[str, Handler] = {
@@ -97,7 +98,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     try:
         try:
-            args = _parser().parse_args(argv)
+            args = parser().parse_args(argv)
             return _dispatch(args, argv)
         finally:
             sys.stdout.flush()  # a reader that left early shows here, where it is handled, not at exit

@@ -166,9 +166,9 @@ def add_perf_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from bench.core.config import agent_run
     from bench.workflows.sweep import TRAINERS, parse_seeds
     from bench.workflows.training import resolve_training, train_and_store, train_population_and_store
-    from controllers.td3.agent import run_command
     from plants import ConfigError
 
     if args.trainer not in TRAINERS:
@@ -207,7 +207,7 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
         else:
             print(f"stored {where}/ (model.zip, metadata.json, curve.csv)")
         label = f"agent {request.key.label} (hash {config.hash()[:12]})"
-        print(f"{label}; run it with: {run_command(config, request.key)}")
+        print(f"{label}; run it with: {agent_run(config, request.key.label, store=args.store).command()}")
         if config.scenario is not None:
             robust = ["bench", "robust", "--plant", config.plant_name, "--scenario", args.scenario]
             robust += ["--controllers", f"td3,td3@{request.key.label}", "--set", f"K={config.K:g}"]

@@ -23,6 +23,7 @@ entries and out-of-range sizes are refused).
 from __future__ import annotations
 
 import dataclasses
+import shlex
 import types
 import typing
 from collections.abc import Callable, Iterable, Mapping, Sequence
@@ -341,3 +342,49 @@ def resolve(
     nominal = config.build_plant()  # validate the overrides now, before anything runs
     fields = _episode_fields(nominal, run["seed"], seed, scenario, episode, truth)
     return dataclasses.replace(config, **fields)
+
+
+@dataclass(frozen=True)
+class RunArguments:
+    """The arguments of one ``bench run`` as typed values: :meth:`config` resolves the run from them
+    (no command line is parsed back), :meth:`command` prints the same run for a user."""
+
+    plant: str
+    """``--plant``."""
+    controllers: str
+    """``--controllers``, comma-separated."""
+    overrides: tuple[str, ...] = ()
+    """The ``--set`` assignments, in order."""
+    steps: int | None = None
+    """``--steps`` (``None``: the plant's or preset's horizon, not printed)."""
+
+    def config(self) -> RunConfig:
+        """The run, resolved (:func:`resolve`)."""
+        return resolve(self.plant, self.controllers, steps=self.steps, overrides=self.overrides)
+
+    def words(self) -> list[str]:
+        """The options of the command line: ``--plant``, ``--controllers``, every ``--set``, ``--steps``."""
+        words = ["--plant", self.plant, "--controllers", self.controllers]
+        for assignment in self.overrides:
+            words += ["--set", assignment]
+        return words if self.steps is None else [*words, "--steps", str(self.steps)]
+
+    def command(self) -> str:
+        """``bench run ...``, quoted for a POSIX shell."""
+        return shlex.join(["bench", "run", *self.words()])
+
+
+def agent_run(agent: Any, label: str, *, steps: int | None = None, store: str | None = None) -> RunArguments:
+    """The ``bench run`` that evaluates the stored agent of ``agent`` (an
+    :class:`~controllers.td3.agent.AgentConfig`) under ``label``: on its plant (its ``--set plant.*``),
+    at its K, beside the classical designs a printed command shows (:data:`controllers.registry.SHOWN`),
+    from ``store`` where the default store does not find it."""
+    from controllers.registry import SHOWN
+    from controllers.td3.agent import plant_identity
+    from controllers.td3.identity import differences, plant_override_words
+
+    found = differences(agent.plant, plant_identity(make_plant(agent.plant_name)))
+    overrides = [f"K={agent.K!r}", *plant_override_words(found), f"td3.agent={label}"]
+    if store is not None:
+        overrides.append(f"td3.store={store}")
+    return RunArguments(agent.plant_name, SHOWN, tuple(overrides), steps)

@@ -7,9 +7,7 @@ weights, metrics, margins and configuration; and the finishing outputs (:func:`w
 from __future__ import annotations
 
 import math
-import shlex
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -20,12 +18,11 @@ from bench.tune.judge import OBJECTIVE, RESULT_METRICS, finite
 from bench.tune.plan import BEST_FILE, TRIALS_FILE, TunePlan
 from bench.tune.study import PARAMETERS, completed, trial_value, violation
 from common.atomic import replace_folder, write_atomic, write_json
-from controllers.registry import SHOWN
 
 if TYPE_CHECKING:
     import optuna
 
-    from bench.core.config import RunConfig
+    from bench.core.config import RunArguments
     from controllers.td3.agent import AgentConfig
 
 
@@ -92,49 +89,14 @@ def trials_table(plan: TunePlan, study: optuna.Study) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=columns)
 
 
-@dataclass(frozen=True)
-class RunArguments:
-    """The arguments of the ``bench run`` that evaluates a stored agent beside the classical designs
-    at the tune's test condition, as typed values: :meth:`config` builds the run from them (no command
-    line is parsed back), :meth:`command` prints the same run for a user."""
-
-    plant: str
-    controllers: str
-    steps: int
-    overrides: tuple[str, ...]
-    """The ``--set`` assignments (``K=...``, ``plant.<field>=...``, ``td3.agent=...``, ``td3.store=...``)."""
-
-    def config(self) -> RunConfig:
-        """The run, resolved (:func:`bench.core.config.resolve`)."""
-        from bench.core.config import resolve
-
-        return resolve(self.plant, self.controllers, steps=self.steps, overrides=self.overrides)
-
-    def words(self) -> list[str]:
-        """The options of the command line: ``--plant``, ``--controllers``, every ``--set``, ``--steps``."""
-        words = ["--plant", self.plant, "--controllers", self.controllers]
-        for assignment in self.overrides:
-            words += ["--set", assignment]
-        return [*words, "--steps", str(self.steps)]
-
-    def command(self) -> str:
-        """``bench run ...``: the same run, for a user to type."""
-        return shlex.join(["bench", "run", *self.words()])
-
-
 def run_arguments(plan: TunePlan, config: AgentConfig, label: str) -> RunArguments:
-    """The ``bench run`` of the stored agent of ``config`` under ``label``: on its plant (its
-    ``--set plant.*``), at its K, beside pid, place, lqr and mpc, for the tune's horizon, from the
-    tune's store where the default store does not find it."""
-    from controllers.td3.agent import plant_identity
-    from controllers.td3.identity import differences, plant_override_words
-    from plants import make_plant
+    """The ``bench run`` of the stored agent of ``config`` under ``label``
+    (:func:`bench.core.config.agent_run`) for the tune's horizon, from the tune's store where the
+    default store does not find it."""
+    from bench.core.config import agent_run
 
-    found = differences(config.plant, plant_identity(make_plant(config.plant_name)))
-    overrides = [f"K={config.K!r}", *plant_override_words(found), f"td3.agent={label}"]
-    if not _default_store(plan):
-        overrides.append(f"td3.store={plan.store.root}")
-    return RunArguments(config.plant_name, SHOWN, plan.horizon, tuple(overrides))
+    store = None if _default_store(plan) else str(plan.store.root)
+    return agent_run(config, label, steps=plan.horizon, store=store)
 
 
 def _run_command(plan: TunePlan, config: AgentConfig, label: str | None) -> str | None:

@@ -60,8 +60,8 @@ from common.errors import ConfigError
 from common.limits import MAX_EPISODES
 
 if TYPE_CHECKING:
+    from bench.core.config import RunArguments
     from bench.core.grid import Loop
-    from bench.tune.outputs import RunArguments
     from controllers import Controller
     from plants import Plant
     from scenarios.model import Scenario
@@ -253,7 +253,7 @@ def robust_words(scenario: TuneScenario, seed: int, spec: Spec) -> list[str]:
 
 
 def robust_command(arguments: RunArguments, scenario: TuneScenario, seed: int, spec: Spec) -> str:
-    """The ``bench robust`` of a stored agent's run (:class:`bench.tune.outputs.RunArguments`): the
+    """The ``bench robust`` of a stored agent's run (:class:`bench.core.config.RunArguments`): the
     same agent beside pid, place, lqr and mpc on the tune's scenario, episodes and seed, judged on the
     tune's spec."""
     return shlex.join(["bench", "robust", *arguments.words(), *robust_words(scenario, seed, spec)])

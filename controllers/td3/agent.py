@@ -34,7 +34,6 @@ import numpy as np
 from common import validate
 from common.errors import ConfigError
 from common.limits import MAX_STEPS, MAX_THREADS, MAX_TRAIN_STEPS
-from controllers.registry import SHOWN
 from controllers.settings import TD3_OBSERVATIONS, TD3_TRAINERS
 from controllers.td3.env import EnvSettings, TrainingDraws, initial_state_box
 from controllers.td3.identity import PLANT_IDENTITY, config_hash, design_of
@@ -527,16 +526,3 @@ def default_length(name: str) -> int:
 def close(a: float, b: float) -> bool:
     """Whether two K values are the same specification (equal to 12 significant digits)."""
     return bool(np.isclose(a, b, rtol=1e-12, atol=0.0))
-
-
-def run_command(config: AgentConfig, key: Any) -> str:
-    """The ``bench run`` command that evaluates the agent of ``config`` stored under ``key`` (a
-    :class:`~controllers.td3.store.ModelKey`): on its plant, at its K, beside the classical designs."""
-    from controllers.td3.identity import differences, plant_overrides
-
-    found = differences(config.plant, plant_identity(make_plant(config.plant_name)))
-    changes = plant_overrides(found)
-    return (
-        f"bench run --plant {config.plant_name} --controllers {SHOWN} --set K={config.K!r}"
-        f"{f' {changes}' if changes else ''} --set td3.agent={key.label}"
-    )

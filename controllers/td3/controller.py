@@ -31,10 +31,11 @@ from torch.nn import functional
 from controllers.base import STATUS_OK, DecayTarget
 from controllers.settings import TD3Settings
 from controllers.td3.agent import close, default_length, plant_identity, scenario_label
-from controllers.td3.identity import differences, listed, plant_overrides
+from controllers.td3.identity import differences, listed, plant_override_words
 from controllers.td3.integral import observation_of, observer_class
 from controllers.td3.observation import ErrorObserver, observation_space, scale_action
 from controllers.td3.presets import Preset, default_preset, get_preset
+from controllers.td3.recipe import Recipe
 from controllers.td3.store import ModelStore, find
 from controllers.td3.store_keys import ModelKey, ModelStoreError, model_key, parse_label
 from controllers.td3.store_records import check_reward
@@ -220,13 +221,16 @@ def _with_trainer(store: ModelStore, key: ModelKey, settings: TD3Settings) -> Mo
     return dataclasses.replace(key, trainer=trainer)
 
 
-def train_command(plant: Plant, K: float, settings: TD3Settings) -> str:
-    """The ``bench train`` command that makes an agent for ``plant`` (with the run's changes) at ``K``."""
+def recipe(plant: Plant, K: float, settings: TD3Settings) -> Recipe:
+    """How to make an agent for ``plant`` (with the run's changes) at ``K``, as ``settings`` asks."""
     found = differences(plant_identity(plant), plant_identity(make_plant(plant.name)))
-    changes = plant_overrides(found)
-    command = f"bench train --plant {plant.name} --set K={K:g}{f' {changes}' if changes else ''}"
-    command += f" --seed {settings.seed} --trainer {'sb3' if settings.trainer == 'sb3' else 'population'}"
-    return command if settings.steps is None else f"{command} --steps {settings.steps}"
+    return Recipe(
+        plant.name,
+        settings.seed,
+        trainer="sb3" if settings.trainer == "sb3" else "population",
+        steps=settings.steps,
+        settings=(f"K={K:g}", *plant_override_words(found)),
+    )
 
 
 def _by_k(store: ModelStore, plant: Plant, K: float, settings: TD3Settings) -> ModelKey:
@@ -261,14 +265,14 @@ def _by_k(store: ModelStore, plant: Plant, K: float, settings: TD3Settings) -> M
             f"{settings.seed}, trainer {settings.trainer}, steps "
             f"{'the default' if settings.steps is None else settings.steps}) in {store.describe()}; "
             f"stored at K = {K:g}: {listed(near)}. Pick one with --set td3.agent=LABEL, or train one "
-            f"with: {train_command(plant, K, settings)}"
+            f"with: {recipe(plant, K, settings)}"
         )
     stored = sorted({f"{key.name} (K = {meta['agent']['reward']['K']:g})" for key, meta in entries})
     exist = f"stored for {plant.name}: {listed(stored)}" if stored else f"none is stored for {plant.name}"
     raise ModelStoreError(
         f"no stored TD3 agent of plant {plant.name} (as this run sets it) is trained for K = {K:g} (seed "
         f"{settings.seed}) in {store.describe()}; {exist}. Comparing controllers designed for another "
-        f"specification would mislead: train one with: {train_command(plant, K, settings)} (or run at a "
+        f"specification would mislead: train one with: {recipe(plant, K, settings)} (or run at a "
         "stored agent's K with --set K=..., or pick one with --set td3.agent=LABEL)"
     )
 
@@ -333,7 +337,7 @@ def make(plant: Plant, settings: TD3Settings, spec: DecayTarget) -> TD3Controlle
         raise ModelStoreError(
             f"the agent {key.label} was trained for K = {trained_k:g}, the run asks for K = {spec.K:g}: "
             f"comparing controllers designed for other specifications would mislead. Run at its K "
-            f"(--set K={trained_k:g}), or train one: {train_command(plant, spec.K, settings)}"
+            f"(--set K={trained_k:g}), or train one: {recipe(plant, spec.K, settings)}"
         )
     expected = observation_space(plant, observation_of(meta["agent"])).shape, (plant.n_u,)
     found = model.observation_space.shape, model.action_space.shape

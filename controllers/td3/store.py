@@ -306,7 +306,7 @@ class ModelStore:
 
     def _damaged(self, key: ModelKey, what: str) -> ModelStoreError:
         return ModelStoreError(
-            f"model in {self.directory(key)} is damaged: {what}; retrain with: {key.train_command()}"
+            f"model in {self.directory(key)} is damaged: {what}; retrain with: {key.remake()}"
         )
 
     def _missing(self, key: ModelKey) -> ModelStoreError:
@@ -316,7 +316,7 @@ class ModelStore:
             note = f" (the shipped store {shipped} holds it: --set td3.store={shipped})"
         return ModelStoreError(
             f"no trained TD3 policy {key.label} for plant {key.plant!r} in {self.describe()}{note}; make "
-            f"one with: {key.train_command()}"
+            f"one with: {key.remake()}"
         )
 
     def metadata(self, key: ModelKey) -> dict[str, Any]:
@@ -345,7 +345,7 @@ class ModelStore:
         if digest != meta.get("model_sha256"):
             raise ModelStoreError(
                 f"model file {where / MODEL_FILE} is corrupted or truncated (its SHA-256 differs from the "
-                f"one recorded at training); retrain with: {key.train_command()}"
+                f"one recorded at training); retrain with: {key.remake()}"
             )
         return meta
 

@@ -13,6 +13,7 @@ from typing import Any
 
 from controllers.settings import TD3_TRAINERS
 from controllers.td3.agent import AgentConfig, default_length
+from controllers.td3.recipe import Recipe
 from plants import ConfigError
 from scenarios.library import library_names
 
@@ -50,22 +51,24 @@ class ModelKey:
         """The training steps of this agent."""
         return self.steps if self.steps is not None else default_length(self.name)
 
-    def train_command(self) -> str:
-        """The command that makes this model (for a preset's name; else where to find how)."""
+    def recipe(self) -> Recipe | None:
+        """How this model is made, for a preset's design (``<preset>[+<scenario>]``); ``None`` for a
+        user's design, whose ``--set`` options only its configuration holds (:meth:`remake`)."""
         from controllers.td3.presets import presets
 
         preset, _, scenario = self.name.partition("+")  # a design trained under a scenario: <name>+<scenario>
         if preset not in presets() or (scenario and scenario not in library_names()):  # a user's file
-            return (
-                f"bench train --plant {self.plant} --label {self.name} --seed {self.seed} --trainer "
-                f"{self.trainer} with the --set options of its configuration (metadata.json, 'agent')"
-            )
-        command = f"bench train --plant {self.plant} --preset {preset} --seed {self.seed}"
-        if scenario:
-            command += f" --scenario {scenario}"
-        if self.steps is not None:
-            command += f" --steps {self.steps}"
-        return command if self.trainer == "sb3" else f"{command} --trainer {self.trainer}"
+            return None
+        return Recipe(self.plant, self.seed, self.trainer, preset, scenario or None, self.steps)
+
+    def remake(self) -> str:
+        """How to make this model again, for a message: its :meth:`recipe`'s command, or for a user's
+        design the command with its label and where the rest of its options are."""
+        recipe = self.recipe()
+        if recipe is not None:
+            return recipe.command()
+        recipe = Recipe(self.plant, self.seed, self.trainer, label=self.name)
+        return f"{recipe.command()} with the --set options of its configuration (metadata.json, 'agent')"
 
     def identity(self) -> dict[str, Any]:
         """The fields metadata must carry for this key (``preset``: the name where it is a preset's)."""

@@ -122,7 +122,7 @@ def check_metadata(key: ModelKey, where: Path, meta: dict[str, Any]) -> None:
                 if meta.get("format") == 1
                 else ""
             )
-            + f"; or retrain with: {key.train_command()}"
+            + f"; or retrain with: {key.remake()}"
         )
     asked = key.identity()
     found = {k: meta.get(k) for k in asked}
@@ -130,7 +130,7 @@ def check_metadata(key: ModelKey, where: Path, meta: dict[str, Any]) -> None:
         raise ModelStoreError(f"model in {where} is mismatched: its metadata says {found}, expected {asked}")
     altered = ModelStoreError(
         f"metadata of the model in {where} was altered or damaged: its recorded configuration does "
-        f"not hash to its recorded agent_hash; retrain with: {key.train_command()}"
+        f"not hash to its recorded agent_hash; retrain with: {key.remake()}"
     )
     agent = meta.get("agent")
     if not isinstance(agent, dict) or config_hash(agent) != meta.get("agent_hash"):
@@ -159,7 +159,7 @@ def _check_legacy(where: Path, meta: dict[str, Any], key: ModelKey) -> None:
     if not isinstance(config, dict) or config_hash(config) != meta.get("config_hash"):
         raise ModelStoreError(
             f"metadata of the model in {where} was altered or damaged: its recorded (format 1) configuration "
-            f"does not hash to its recorded config_hash; retrain with: {key.train_command()}"
+            f"does not hash to its recorded config_hash; retrain with: {key.remake()}"
         )
     try:
         converted = from_legacy(config).to_dict()

@@ -2,7 +2,7 @@
 typed twice by hand:
 
 - ``bench-cli``: every subcommand of ``bench`` with its usage, description and options, walked from
-  the parser that the command line itself runs (:func:`bench.cli._parser`);
+  the parser that the command line itself runs (:func:`bench.cli.parser`);
 - ``bench-metrics``: the metric catalogue of ``metrics.csv`` (:data:`reports.schema.METRICS`);
 - ``bench-verdicts FOLDER``: a comparison's ``verdicts.csv`` (``bench tune --controllers``);
 - ``bench-tests``: the map of the test suite, each file with the first sentence of its docstring;
@@ -46,9 +46,9 @@ def _escape(text: str) -> str:
 
 def cli_rst() -> list[str]:
     """The command-line reference as reStructuredText lines."""
-    from bench.cli import _parser
+    from bench.cli import parser as bench_parser
 
-    parser = _parser()
+    parser = bench_parser()
     lines = [".. code-block:: text", "", *("   " + ln for ln in parser.format_usage().splitlines()), ""]
     for name, sub in _walk(parser, "bench"):
         lines += [name, "-" * len(name), "", ".. code-block:: text", ""]
