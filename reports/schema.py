@@ -321,23 +321,26 @@ SUMMARY_PROVENANCE = "summary_provenance"
 which command ``summary.csv`` was computed again from the stored ``metrics.csv``."""
 INTERVAL_COLUMN = "interval"
 """The optional text column of ``summary.csv`` that names the method of each row's intervals."""
+BOOTSTRAP_INTERVAL = "bootstrap-percentile"
+"""The percentile bootstrap over the episodes (``scipy.stats.bootstrap``), as :data:`INTERVAL_COLUMN`
+names it: the intervals of the metrics."""
+WILSON_INTERVAL = "wilson"
+"""The Wilson score interval of a binomial rate (``scipy.stats.binomtest(...).proportion_ci(method=
+"wilson")``), as :data:`INTERVAL_COLUMN` names it: the intervals of the success rates."""
 INTERVAL_METHODS: Mapping[str, str] = MappingProxyType(
-    {"bootstrap-percentile": "percentile bootstrap", "wilson": "Wilson"}
+    {BOOTSTRAP_INTERVAL: "percentile bootstrap", WILSON_INTERVAL: "Wilson"}
 )
-"""The interval methods :data:`INTERVAL_COLUMN` names, and the name a report gives each: the percentile
-bootstrap over the episodes (``scipy.stats.bootstrap``) and the Wilson score interval of a binomial
-rate (``scipy.stats.binomtest(...).proportion_ci(method="wilson")``)."""
-UNNAMED_INTERVAL = "bootstrap-percentile"
+"""The interval methods :data:`INTERVAL_COLUMN` names, and the name a report gives each."""
+UNNAMED_INTERVAL = BOOTSTRAP_INTERVAL
 """The method of every interval of a ``summary.csv`` without :data:`INTERVAL_COLUMN` (written before
 the column existed, when every interval was a percentile bootstrap)."""
 
 SUMMARY_TEXT: tuple[str, ...] = ("controller", "metric", INTERVAL_COLUMN)
 """The text columns of ``summary.csv`` (:data:`INTERVAL_COLUMN` where it has one)."""
 
-SUMMARY_COLUMNS: tuple[str, ...] = (
-    "controller",
-    "metric",
+SUMMARY_STATISTICS: tuple[str, ...] = (
     "n",
+    "episodes",
     "mean",
     "mean_low",
     "mean_high",
@@ -349,12 +352,22 @@ SUMMARY_COLUMNS: tuple[str, ...] = (
     "cvar10",
     "nominal_median",
     "degradation",
+    INTERVAL_COLUMN,
 )
-"""Every column ``summary.csv`` must have."""
+"""The columns of ``summary.csv`` after its grouping columns (``controller``, a grid's ``vary_value``)
+and ``metric``, in the order ``bench robust`` writes them (:func:`bench.core.stats.summarise_episodes`)."""
 
 SUMMARY_OPTIONAL: tuple[str, ...] = ("episodes",)
 """Numeric columns of ``summary.csv`` shown where it has them (``episodes``: all the episodes of the row;
 ``n`` counts those with a value, or the judged ones of ``success``)."""
+
+SUMMARY_COLUMNS: tuple[str, ...] = (
+    "controller",
+    "metric",
+    *(c for c in SUMMARY_STATISTICS if c not in SUMMARY_OPTIONAL and c != INTERVAL_COLUMN),
+)
+"""Every column ``summary.csv`` must have (files written before ``episodes`` and :data:`INTERVAL_COLUMN`
+existed have only these)."""
 
 SUCCESS = "success"
 """The ``metric`` of the success-rate rows of ``summary.csv`` (and the 1/0 column of ``metrics.csv``)."""

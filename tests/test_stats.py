@@ -251,13 +251,14 @@ def test_summarising_five_controllers_of_100_episodes_is_fast():
     assert len(table) == 5 * 11 and elapsed < 10.0
 
 
-def test_the_reports_schema_requires_the_summary_columns_the_statistics_write():
-    # reports/ may not import bench/, so summary.csv's columns are listed on both sides: keep them one.
+def test_the_summary_columns_are_the_one_schemas():
+    # summary.csv has one schema (reports.schema); the statistics write its columns, the reader
+    # requires those of them that every stored file has.
     from reports import schema
     from reports.schema import SUMMARY_COLUMNS as REQUIRED
 
     written = ("controller", "metric", *SUMMARY_COLUMNS)
-    assert set(REQUIRED) <= set(written)
+    assert SUMMARY_COLUMNS == schema.SUMMARY_STATISTICS
     assert [c for c in written if c in REQUIRED] == list(REQUIRED)  # in the same order
     assert set(written) - set(REQUIRED) == {"episodes", "interval"}  # the optional columns
     # ...and so are the names of the interval methods the reports print.

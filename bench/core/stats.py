@@ -23,17 +23,22 @@ import pandas as pd
 from scipy import stats
 
 from common import validate
+from reports.schema import (
+    BOOTSTRAP_INTERVAL,
+    INTERVAL_COLUMN,
+    SUCCESS,
+    SUMMARY_STATISTICS,
+    WILSON_INTERVAL,
+)
 
 CONFIDENCE = 0.95
 """The confidence level of every interval here."""
 RESAMPLES = 2000
 """Resamples of a bootstrap interval."""
-BOOTSTRAP = "bootstrap-percentile"
+BOOTSTRAP = BOOTSTRAP_INTERVAL
 """The method of :func:`interval`, as ``summary.csv``'s :data:`INTERVAL_COLUMN` names it."""
-WILSON = "wilson"
+WILSON = WILSON_INTERVAL
 """The method of :func:`rate_interval`, as ``summary.csv``'s :data:`INTERVAL_COLUMN` names it."""
-INTERVAL_COLUMN = "interval"
-"""The column of :func:`summarise_episodes` that names the method of each row's intervals."""
 
 
 def iqm(values: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -221,28 +226,11 @@ def cvar(values: Sequence[float] | np.ndarray, fraction: float = 0.1) -> float:
     return float(np.mean(np.sort(x)[-k:]))
 
 
-SUCCESS = "success"
-"""The column of :func:`summarise_episodes`'s input that holds the verdicts (1, 0, NaN = not judged),
-and the ``metric`` of its summary row."""
 CVAR_FRACTION = 0.1
 """The tail of ``cvar10``: the worst 10 % of the episodes."""
-SUMMARY_COLUMNS = (
-    "n",
-    "episodes",
-    "mean",
-    "mean_low",
-    "mean_high",
-    "median",
-    "median_low",
-    "median_high",
-    "p90",
-    "worst",
-    "cvar10",
-    "nominal_median",
-    "degradation",
-    INTERVAL_COLUMN,
-)
-"""The columns of :func:`summarise_episodes` after the grouping columns and ``metric``."""
+SUMMARY_COLUMNS = SUMMARY_STATISTICS
+"""The columns of :func:`summarise_episodes` after the grouping columns and ``metric`` (the file's one
+schema, :mod:`reports.schema`)."""
 
 
 def _metric_row(values: np.ndarray, nominal_median: float, seed: int) -> dict[str, float | str]:
