@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 
 from bench.cli import main
-from bench.workflows.check import (
+from bench.workflows.tolerances import (
     DEFAULT_TOLERANCES,
     METRIC_COLUMNS,
     Tolerance,
