@@ -151,6 +151,7 @@ def _agents(plant: str | None, root: Path | None) -> int:
     from common.errors import ConfigError
     from common.paths import require
     from controllers.td3.store import ModelStore
+    from controllers.td3.store_keys import parse_label
     from plants import list_plants
 
     # A store named to be listed must be there: an empty listing would read as "no agents stored"
@@ -169,7 +170,7 @@ def _agents(plant: str | None, root: Path | None) -> int:
         listed += len(table)
         if table.empty and not damaged and plant is None:
             continue
-        designs = len({label.partition("/")[0] for label in table["label"]})
+        designs = len({parse_label(name, label).name for label in table["label"]})
         print(f"{name}: {len(table)} agents of {designs} designs")
         if not table.empty:
             print("\n".join(f"  {line}" for line in format_agents(table)))
