@@ -79,6 +79,9 @@ class Episode:
     load: DrawnLoad | None = None
     """The step, impulse, ramp or sequence load the episode drew (times and sizes); None without a
     load or for white noise (whose draws are :attr:`Disturbances.load` itself)."""
+    vary_value: float | None = None
+    """The value a robustness grid fixed in the truth (``bench robust --vary``), ``None`` without a
+    grid; not part of :meth:`describe`, which records what was drawn."""
 
     def describe(self) -> dict[str, Any]:
         """JSON-serialisable record: episode, seed, the truth's params, x0 and reference, and the

@@ -74,7 +74,7 @@ def test_under_mismatch_the_designs_are_the_nominal_ones(tmp_path):
     result = simulate_robust(config)
     nominal = config.run.build_plant()  # the design plant, with the run's overrides (x0)
     for keys, traj in result.trajectories:
-        episode = result.drawn[keys["episode"]].episode
+        episode = result.drawn[keys["episode"]]
         on_nominal = make_controller(keys["controller"], nominal, None, spec)
         on_truth = make_controller(keys["controller"], episode.truth, None, spec)
         u0 = traj.u_cmd[0]

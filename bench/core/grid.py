@@ -32,7 +32,7 @@ from common.limits import MAX_GRID
 from common.signals import worker_pool
 from controllers import Controller
 from plants import Plant
-from scenarios.disturbances import Disturbances
+from scenarios.disturbances import NO_DISTURBANCES
 from scenarios.episodes import Episode, draw_episodes
 from scenarios.library import check_fixed_truth
 from scenarios.model import Scenario
@@ -106,15 +106,6 @@ def parse_vary(text: object, plant: Plant, key: str = "--vary") -> Vary:
     return Vary(parameter, tuple(float(v) for v in values))
 
 
-@dataclass(frozen=True)
-class Drawn:
-    """One drawn episode of a run, at one grid value."""
-
-    episode: Episode
-    vary_value: float | None
-    """The grid value of its truth (``None`` without a grid)."""
-
-
 def draw_grid(
     scenario: Scenario,
     nominal: Plant,
@@ -123,9 +114,9 @@ def draw_grid(
     seed: int,
     episodes: int,
     vary: Vary | None = None,
-) -> list[Drawn]:
-    """Episodes ``0 .. episodes-1`` of ``scenario`` at every grid value (value-major), or once
-    without a grid.
+) -> list[Episode]:
+    """Episodes ``0 .. episodes-1`` of ``scenario`` at every grid value (value-major, each with its
+    :attr:`~scenarios.episodes.Episode.vary_value`), or once without a grid.
 
     Raises
     ------
@@ -135,34 +126,20 @@ def draw_grid(
     """
     indices = range(episodes)
     if vary is None:
-        return [Drawn(e, None) for e in draw_episodes(scenario, nominal, steps, seed=seed, episodes=indices)]
+        return draw_episodes(scenario, nominal, steps, seed=seed, episodes=indices)
     drawn = []
     for value in vary.values:
         chosen = draw_episodes(
             scenario, nominal, steps, seed=seed, episodes=indices, truth_overrides={vary.parameter: value}
         )
-        drawn += [Drawn(e, value) for e in chosen]
+        drawn += [dataclasses.replace(e, vary_value=value) for e in chosen]
     return drawn
 
 
-@dataclass(frozen=True)
-class Loop:
-    """One closed loop that every controller runs: the simulated plant and what the episode gives it."""
-
-    truth: Plant
-    """The plant the harness steps."""
-    x0: np.ndarray
-    """Initial state, shape (n_x,)."""
-    reference: np.ndarray
-    """Reference, shape (n_y,)."""
-    disturbances: Disturbances | None
-    """Noise, load and process noise (``None``: none)."""
-
-
 def loops_of(
-    drawn: Sequence[Drawn], nominal: Plant, *, counterparts: bool
-) -> tuple[list[Loop], list[tuple[int, int]]]:
-    """The loops to run: one per drawn episode (in order), then the nominal counterparts.
+    drawn: Sequence[Episode], nominal: Plant, *, counterparts: bool
+) -> tuple[list[Episode], list[tuple[int, int]]]:
+    """The loops to run: the drawn episodes (in order), then their nominal counterparts.
 
     A counterpart is the episode's initial state and reference on the nominal plant, without
     disturbances. It does not depend on a grid value (which changes the truth only), so the
@@ -170,20 +147,24 @@ def loops_of(
 
     Returns
     -------
-    loops : list of Loop
-        ``len(drawn)`` scenario loops, then the counterparts.
+    loops : list of Episode
+        ``len(drawn)`` scenario episodes, then the counterparts.
     counterparts : list of (int, int)
         Per counterpart: its index in ``loops`` and the episode index it stands for.
     """
-    loops = [Loop(d.episode.truth, d.episode.x0, d.episode.reference, d.episode.disturbances) for d in drawn]
+    loops = list(drawn)
     if not counterparts:
         return loops, []
     seen: dict[tuple[int, bytes, bytes], int] = {}
-    for d in drawn:
-        key = (d.episode.index, d.episode.x0.tobytes(), d.episode.reference.tobytes())
+    for e in drawn:
+        key = (e.index, e.x0.tobytes(), e.reference.tobytes())
         if key not in seen:
             seen[key] = len(loops)
-            loops.append(Loop(nominal, d.episode.x0, d.episode.reference, None))
+            loops.append(
+                dataclasses.replace(
+                    e, truth=nominal, disturbances=NO_DISTURBANCES, load=None, vary_value=None
+                )
+            )
     return loops, [(i, key[0]) for key, i in seen.items()]
 
 
@@ -196,7 +177,7 @@ def _run_task(task: tuple[int, tuple[int, ...]]) -> tuple[int, list[tuple[int, T
     """Controller ``c`` on the loops ``indices``: each trajectory and its metric row."""
     c, indices = task
     controller: Controller = _SHARED["controllers"][c]
-    loops: list[Loop] = _SHARED["loops"]
+    loops: list[Episode] = _SHARED["loops"]
     steps, name, angle, min_step = _SHARED["steps"], _SHARED["plant"], _SHARED["angle"], _SHARED["min_step"]
     out = []
     for i in indices:
@@ -228,7 +209,7 @@ def _tasks(n_controllers: int, n_loops: int, workers: int) -> list[tuple[int, tu
 
 def run_loops(
     controllers: Sequence[Controller],
-    loops: Sequence[Loop],
+    loops: Sequence[Episode],
     *,
     plant: Plant,
     steps: int,

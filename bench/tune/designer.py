@@ -24,8 +24,8 @@ from common.signals import worker_pool
 from controllers.base import DecayTarget
 
 if TYPE_CHECKING:
-    from bench.core.grid import Loop
     from controllers.search import SearchSpace
+    from scenarios.episodes import Episode
 
 WORKERS = 2
 """Worker processes that judge a batch by default, where the machine has the cores: the 2 cores a
@@ -76,7 +76,7 @@ class Designer:
         )
 
     def evaluate(
-        self, space: SearchSpace, point: Mapping[str, Any], loops: Sequence[Loop] | None = None
+        self, space: SearchSpace, point: Mapping[str, Any], loops: Sequence[Episode] | None = None
     ) -> Evaluation:
         """Design and judge ``point`` (a refusal is an infeasible evaluation with its reason)."""
         try:
@@ -116,7 +116,7 @@ def _evaluate(task: _Task) -> Evaluation:
 
 @contextlib.contextmanager
 def judging(
-    designer: Designer, space: SearchSpace, loops: Sequence[Loop] | None, workers: int
+    designer: Designer, space: SearchSpace, loops: Sequence[Episode] | None, workers: int
 ) -> Iterator[Judging]:
     """A function that judges a batch of points of ``space`` on the episodes ``loops`` (a scenario's,
     or ``None``): in this process one after another (``workers`` 1), or on a pool of ``workers``

@@ -71,7 +71,7 @@ from controllers.search import SearchSpace
 if TYPE_CHECKING:
     import optuna
 
-    from bench.core.grid import Loop
+    from scenarios.episodes import Episode
 
 TUNE_FILE = "tune.json"
 """A design tune's record in its folder (that of a TD3 tune, :mod:`bench.tune`)."""
@@ -147,7 +147,7 @@ class DesignPlan:
         """
         return self.designer.design(self.space, point)
 
-    def evaluate(self, point: Mapping[str, Any], loops: Sequence[Loop] | None = None) -> Evaluation:
+    def evaluate(self, point: Mapping[str, Any], loops: Sequence[Episode] | None = None) -> Evaluation:
         """Design and judge ``point`` (a refusal is an infeasible evaluation with its reason)."""
         return self.designer.evaluate(self.space, point, loops)
 

@@ -19,10 +19,10 @@ from typing import TYPE_CHECKING, Any
 from bench.core.spec import SETTLED, Spec
 
 if TYPE_CHECKING:
-    from bench.core.grid import Loop
     from bench.tune.scenario import TuneScenario
     from controllers import Controller
     from plants import Plant
+    from scenarios.episodes import Episode
 
 OBJECTIVE = "CE_abs"
 """The metric minimised among the feasible candidates."""
@@ -91,7 +91,7 @@ class Judge:
         """The same judge on the episodes drawn from another ``seed`` (held-out episodes)."""
         return dataclasses.replace(self, seed=seed)
 
-    def loops(self) -> list[Loop] | None:
+    def loops(self) -> list[Episode] | None:
         """The scenario's episodes (:func:`bench.tune.scenario.scenario_loops`), drawn once so that every
         candidate runs the same ones; ``None`` for a nominal judge."""
         if self.scenario is None:
@@ -107,7 +107,7 @@ class Judge:
         names = [SETTLED, *(str(c) for c in self.spec.constraints)]
         return [*names, SUCCESS] if self.scenario is not None else names
 
-    def rows(self, controller: Controller, loops: Sequence[Loop] | None = None) -> list[dict[str, Any]]:
+    def rows(self, controller: Controller, loops: Sequence[Episode] | None = None) -> list[dict[str, Any]]:
         """Run ``controller`` (designed on :attr:`plant`) and score it: the one metric row on the nominal
         plant at its test condition, or one row per episode of ``loops`` (the scenario's, drawn here if
         not given) through the robust runner, as ``bench run`` and ``bench robust`` do."""
@@ -137,7 +137,7 @@ class Judge:
         (row,) = rows
         return Evaluation(dict(row), self.spec.margins(row))
 
-    def judge(self, controller: Controller, loops: Sequence[Loop] | None = None) -> Evaluation:
+    def judge(self, controller: Controller, loops: Sequence[Episode] | None = None) -> Evaluation:
         """Run ``controller`` and judge it: :meth:`summarise` of its :meth:`rows`."""
         return self.summarise(self.rows(controller, loops))
 

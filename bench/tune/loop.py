@@ -30,18 +30,18 @@ from controllers.td3.store_keys import key_of
 if TYPE_CHECKING:
     import optuna
 
-    from bench.core.grid import Loop
     from bench.tune.lease import StudyLease
     from controllers import Controller
     from controllers.td3.agent import AgentConfig
     from controllers.td3.population import PopulationAgent
+    from scenarios.episodes import Episode
 
 _RATE_EVERY = 1.0
 """Seconds between updates of the progress bar's rate during a training."""
 
 
 def evaluate_agent(
-    plan: TunePlan, agent: PopulationAgent, loops: Sequence[Loop] | None = None
+    plan: TunePlan, agent: PopulationAgent, loops: Sequence[Episode] | None = None
 ) -> list[dict[str, Any]]:
     """Run a trained agent and score it (:meth:`bench.tune.judge.Judge.rows` of the plan's judge): its
     metric row on the nominal plant at its test condition, or, in a scenario tune, one per episode of

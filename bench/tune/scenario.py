@@ -61,9 +61,9 @@ from common.limits import MAX_EPISODES
 
 if TYPE_CHECKING:
     from bench.core.config import RunArguments
-    from bench.core.grid import Loop
     from controllers import Controller
     from plants import Plant
+    from scenarios.episodes import Episode
     from scenarios.model import Scenario
 
 DEFAULT_EPISODES = 20
@@ -224,7 +224,7 @@ def judge_episodes(
     )
 
 
-def scenario_loops(scenario: TuneScenario, plant: Plant, horizon: int, seed: int) -> list[Loop]:
+def scenario_loops(scenario: TuneScenario, plant: Plant, horizon: int, seed: int) -> list[Episode]:
     """The loops of the scenario's episodes, drawn as ``bench robust`` draws them
     (:func:`bench.core.grid.draw_grid`, no grid, no nominal counterparts)."""
     from bench.core.grid import draw_grid, loops_of
@@ -235,7 +235,7 @@ def scenario_loops(scenario: TuneScenario, plant: Plant, horizon: int, seed: int
 
 
 def episode_rows(
-    controller: Controller, loops: Sequence[Loop], plant: Plant, horizon: int, min_step: float
+    controller: Controller, loops: Sequence[Episode], plant: Plant, horizon: int, min_step: float
 ) -> list[dict[str, Any]]:
     """The metric row of each loop, run by the robust runner (:func:`bench.core.grid.run_loops`, in this
     process)."""

@@ -4,7 +4,7 @@ The design and the truth are two things. Each controller is built once, on the n
 (:meth:`bench.core.config.RunConfig.build_plant`, with the run's ``--set`` overrides), exactly as
 ``bench run`` builds it; the harness then steps each episode's *truth* (the plant with the
 scenario's drawn parameters), from the episode's initial state, toward its reference, under its
-measurement noise, load and process noise (:class:`bench.scenario.Episode`). The episodes are drawn
+measurement noise, load and process noise (:class:`scenarios.episodes.Episode`). The episodes are drawn
 once and every controller is given the same objects (common random numbers), so a difference
 between two controllers is never a difference of luck.
 
@@ -36,7 +36,7 @@ from threadpoolctl import threadpool_limits
 
 from bench.core import provenance
 from bench.core.config import RunConfig, resolve, setting_owner
-from bench.core.grid import PREFIX, Drawn, Vary, draw_grid, loops_of, parse_vary, run_loops
+from bench.core.grid import PREFIX, Vary, draw_grid, loops_of, parse_vary, run_loops
 from bench.core.harness import Trajectory
 from bench.core.runner import build_controllers, trajectory_table
 from bench.core.spec import DEFAULT_SPEC, METRICS, Spec, parse_spec
@@ -46,6 +46,7 @@ from common.errors import ConfigError
 from common.limits import MAX_EPISODES, MAX_THREADS
 from plants import Plant
 from scenarios import library
+from scenarios.episodes import Episode
 from scenarios.model import Scenario
 
 TRAJECTORY_FORMAT = "%.7g"
@@ -150,7 +151,7 @@ class RobustResult:
     config: RobustConfig
     plant: Plant
     """The nominal plant (the design model)."""
-    drawn: tuple[Drawn, ...]
+    drawn: tuple[Episode, ...]
     """The episodes, grid-value-major."""
     metrics: pd.DataFrame
     """The rows of ``metrics.csv``: every controller on every episode, then the nominal counterparts."""
@@ -188,7 +189,7 @@ def simulate_robust(config: RobustConfig, *, progress: bool = False) -> RobustRe
     rows, trajectories = [], []
     for controller, runs in zip(controllers, results, strict=True):
         for d, (traj, row) in zip(drawn, runs[: len(drawn)], strict=True):
-            keys = _keys(config, controller.name, config.scenario.name, d.episode.index, d.vary_value)
+            keys = _keys(config, controller.name, config.scenario.name, d.index, d.vary_value)
             rows.append(_row(keys, row))
             trajectories.append((keys, traj))
     for controller, runs in zip(controllers, results, strict=True):
@@ -295,11 +296,10 @@ def episodes_table(result: RobustResult) -> pd.DataFrame:
     step, impulse, ramp or sequence load, its time and sizes (:meth:`scenarios.loads.DrawnLoad.columns`:
     ``load_time``, ``load_<input>``)."""
     plant, rows = result.plant, []
-    for d in result.drawn:
-        e = d.episode
+    for e in result.drawn:
         row: dict[str, Any] = {"episode": e.index, "seed": e.seed}
         if result.config.vary is not None:
-            row["vary_value"] = d.vary_value
+            row["vary_value"] = e.vary_value
         row |= {f"p_{k}": v for k, v in e.truth.params.items()}
         row |= {f"x0_{n}": float(v) for n, v in zip(plant.state_names, e.x0, strict=True)}
         if plant.n_y == 1:
@@ -319,8 +319,7 @@ def config_record(result: RobustResult, worst: pd.DataFrame, *, command: str) ->
     for key in ("spec", "scenario", "episode", "truth_overrides"):
         run.pop(key)
     drawn = [
-        d.episode.describe() | ({} if config.vary is None else {"vary_value": d.vary_value})
-        for d in result.drawn
+        d.describe() | ({} if config.vary is None else {"vary_value": d.vary_value}) for d in result.drawn
     ]
     return {
         "kind": "robust",
