@@ -178,6 +178,27 @@ METRICS: tuple[Metric, ...] = (
 definition and format; the specification's metrics (:data:`bench.core.spec.METRICS`) and the reports'
 tables are read from it."""
 
+COMPLETED = "completed"
+"""Outcome of an episode that ran to its end and settled: every step metric is defined."""
+NOT_SETTLED = "not-settled"
+"""Outcome of an episode that ran to its end without settling (``Ts`` NaN; ``notes`` says where)."""
+BELOW_MIN_STEP = "below-min-step"
+"""Outcome of an episode whose step was zero or below the scenario's ``min_step``: no step metric."""
+DIVERGED = "diverged"
+"""Outcome of an episode the harness stopped because a state, output or error left the float range or
+the divergence bound."""
+NON_FINITE = "non-finite"
+"""Outcome of an episode the harness stopped because the controller returned a non-finite command or
+the sample time overflowed."""
+OUTCOMES: tuple[str, ...] = (COMPLETED, NOT_SETTLED, BELOW_MIN_STEP, DIVERGED, NON_FINITE)
+"""The values of ``metrics.csv``'s ``outcome`` column: how the episode ended, one word per case, so
+that no reader matches the free text of ``notes``."""
+STOPPED: tuple[str, ...] = (DIVERGED, NON_FINITE)
+"""The outcomes of an episode the harness ended early: no response metric."""
+OUTCOME_COLUMN = "outcome"
+"""The text column of ``metrics.csv`` that holds an episode's outcome (tables written before it have
+none: :func:`bench.core.spec.outcome_of` reads their ``notes`` instead)."""
+
 ADDED_METRICS: tuple[str, ...] = ("IAE_load", "dev_peak", "T_rec", "TV_u", "du_std")
 """The load and noise metrics (issue 17), written by every run since: optional when a table is read,
 so that a folder written before them reads, and renders, as it did (its columns are

@@ -3,7 +3,8 @@
 - Every test runs with a user store of its own: what a command writes where no store is named goes to
   a temporary folder, never to the user data folder of whoever runs the tests, nor to another test's.
 - A test that runs the command line end to end (its body calls ``main(`` of :mod:`bench.cli`, or the
-  ``bench`` script) is marked ``cli``, so that ``pytest -m "not cli"`` is the fast unit tier.
+  ``bench`` script) is marked ``cli``, so that ``pytest -m "not cli and not slow"`` is the fast unit
+  tier (a ``-m`` on the command line replaces the default ``-m 'not slow'``).
 """
 
 from __future__ import annotations

@@ -162,7 +162,8 @@ def test_a_diverging_controller_keeps_the_other_rows_and_the_run_exits_0(tmp_pat
     response = ["Tr", "Tr_10_90", "Ts", "O", "SSE", "CE_abs", "CE_sq", "IAE"]
     assert metrics.loc["place", response].isna().all()
     assert metrics.loc["place", "notes"].startswith("diverged at t = 50 s (step 5 of 300): |x| = 5.3e+06")
-    numbers = metrics.drop(columns=["plant", "scenario", "notes", *LOAD_METRICS])  # no load: NaN
+    assert dict(metrics["outcome"]) == {"place": "diverged", "lqr": "completed"}
+    numbers = metrics.drop(columns=["plant", "scenario", "outcome", "notes", *LOAD_METRICS])  # no load: NaN
     assert np.isfinite(numbers.drop(index="place").to_numpy(dtype=float)).all()
     assert np.isfinite(
         numbers.loc["place", ["sat_frac", "step_ms_median", "failed_steps"]].to_numpy(float)

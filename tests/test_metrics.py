@@ -134,7 +134,8 @@ def _stopped(n: int, stop: str, dt: float = 0.1) -> Trajectory:
     u_cmd[-1], u[-1] = np.nan, np.nan
     status = ("ok",) * (n - 2) + ("fallback: x",) * min(1, n - 1) + (f"stopped: {stop}",)
     step_s = np.append(np.full(n - 1, 1e-3), np.nan)
-    return Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, status, step_s, dt, stop)
+    kind = "diverged" if stop.startswith("diverged") else "non-finite"
+    return Trajectory("c", t, y, y, np.zeros((n, 1)), -y, u_cmd, u, status, step_s, dt, stop, kind)
 
 
 def test_a_stopped_episode_has_nan_response_metrics_and_its_reason():

@@ -31,7 +31,7 @@ from reports import read_run
 
 BENCH = [sys.executable, "-m", "bench.cli"]
 RUN = ["run", "--plant", "second_order", "--controllers", "place,lqr", "--steps", "200", "--no-progress"]
-NUMERIC = [f for f in Metrics.__dataclass_fields__ if f not in ("plant", "controller", "notes")]
+NUMERIC = [f for f in Metrics.__dataclass_fields__ if f not in ("plant", "controller", "outcome", "notes")]
 
 
 def _hidden(root: Path) -> list[Path]:
@@ -474,6 +474,7 @@ def test_random_settings_exit_0_or_2_and_leave_a_whole_run_or_nothing(capsys, in
                 assert math.isfinite(value) or (math.isnan(value) and row["notes"]), (argv, column, row)
 
 
+@pytest.mark.cli  # it checks the property test, a cli one: selected and deselected with it
 def test_the_property_test_tried_its_inputs():
     """Runs after the property test (file order): it really tried ``EXAMPLES`` invocations, and
     they reached both outcomes (a run that completed and one refused), so it tested both paths."""

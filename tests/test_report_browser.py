@@ -135,8 +135,15 @@ def test_metric_table_has_one_row_per_controller(visit: Visit, metrics: pd.DataF
     assert _controllers(page) == list(metrics["controller"]) == list(CONTROLLERS)
     columns = _headers(page)
     # The plant, and the scenario and episode a run replays, are shown above the table, not in it; so
-    # are the load metrics of a run without a load (empty in every row).
-    hidden = ("plant", "scenario", "episode", *(c for c in LOAD_METRICS if metrics[c].isna().all()))
+    # are the load metrics of a run without a load (empty in every row). The outcome is for programs
+    # (bench.core.spec reads it); the table's notes say the same in words.
+    hidden = (
+        "plant",
+        "scenario",
+        "episode",
+        "outcome",
+        *(c for c in LOAD_METRICS if metrics[c].isna().all()),
+    )
     assert columns == [c for c in metrics.columns if c not in hidden]
     run = page.locator("#run").inner_text()
     assert "scenario\nnominal" in run.replace("\t", "\n") and "episode\n0" in run.replace("\t", "\n")

@@ -18,10 +18,12 @@ from bench.core.spec import (
     SETTLED,
     Constraint,
     Spec,
+    outcome_of,
     parse_spec,
 )
 from controllers import STATUS_OK, DecayTarget, make_controller
 from plants import ConfigError, make_plant
+from reports.schema import OUTCOMES
 
 SETTLED_ROW = {
     "plant": "first_order",
@@ -209,6 +211,44 @@ def test_verdicts_on_real_episodes():
     # first_order goes from x0 = 1 to y_ref = 0: a step of 1, below a minimum of 2
     ok, why = _judged(simulate(plant, lqr, 200), min_step=2.0)
     assert ok is None and "below the minimum step size 2" in why
+
+
+def test_every_outcome_comes_from_a_real_episode_and_rows_without_the_column_read_the_same():
+    """The harness and the metrics say how an episode ended (the ``outcome`` column); a row written
+    before the column (no ``outcome``) is read from its notes to the same outcome and verdict."""
+    plant = make_plant("first_order")
+    lqr = make_controller("lqr", plant, spec=DecayTarget(K=4.0))
+    coarse = plant.replace(dt=10.0)
+    place = make_controller("place", coarse, spec=DecayTarget(K=4.0))
+    episodes = {
+        "completed": (simulate(plant, lqr, 200), {}),
+        "not-settled": (simulate(plant, lqr, 5), {}),  # 0.25 s: still on its way
+        "below-min-step": (simulate(plant, lqr, 200), {"min_step": 2.0}),
+        "diverged": (simulate(coarse, place, 30), {}),
+        "non-finite": (simulate(plant, _Constant(0.5, bad_at=3), 10), {}),
+    }
+    assert tuple(episodes) == OUTCOMES
+    spec = parse_spec(DEFAULT_SPEC)
+    for outcome, (traj, kwargs) in episodes.items():
+        row = dataclasses.asdict(evaluate(traj, "p", **kwargs))
+        assert row["outcome"] == outcome == outcome_of(row)
+        legacy = {k: v for k, v in row.items() if k != "outcome"}
+        assert outcome_of(legacy) == outcome and spec.judge(legacy) == spec.judge(row)
+        assert spec.margins(legacy) == spec.margins(row)
+
+
+def test_the_outcome_column_decides_not_the_notes():
+    row = _row(notes="free text that says nothing of a stop")
+    assert parse_spec("SSE<=5").judge(row | {"outcome": "diverged"}) == (
+        False,
+        "diverged: free text that says nothing of a stop",
+    )
+    assert parse_spec("SSE<=5").judge(row | {"outcome": "below-min-step"})[0] is None
+    assert parse_spec("SSE<=5").judge(row | {"outcome": "completed"}) == (True, "")
+    with pytest.raises(
+        ConfigError, match="unknown outcome 'exploded' in a metric row; valid: completed, not-settled"
+    ):
+        parse_spec("SSE<=5").judge(row | {"outcome": "exploded"})
 
 
 @pytest.mark.parametrize("op", OPERATORS)

@@ -33,6 +33,7 @@ import numpy as np
 
 from controllers import STATUS_OK, Controller
 from plants import Plant
+from reports.schema import DIVERGED, NON_FINITE
 from scenarios.disturbances import NO_DISTURBANCES, Disturbances
 
 __all__ = [
@@ -102,6 +103,9 @@ class Trajectory:
     """Sample time in s."""
     stop: str = ""
     """Why the harness ended the episode early, with the time and step (``""`` if it ran to the end)."""
+    stop_kind: str = ""
+    """What ended it early: :data:`~reports.schema.DIVERGED` or :data:`~reports.schema.NON_FINITE`
+    (``""`` if it ran to the end)."""
     x_meas: np.ndarray | None = None
     """The states the controller was given (true state plus measurement noise), shape (n, n_x);
     equal to ``x`` without noise (``None`` is read as ``x``: see :attr:`measured`)."""
@@ -232,10 +236,10 @@ def simulate(
         t = np.arange(steps) * plant.dt
     times, n_u = t.tolist(), plant.n_u  # a step's Python overhead is most of its time: hoisted here
     controller.reset()
-    stop = ""
+    kind = stop = ""
     for k in range(steps):
         xs[k] = x
-        stop = _state_stop(plant, x, times[k], k, steps, limit)
+        kind, stop = _state_stop(plant, x, times[k], k, steps, limit)
         if stop:
             step_s[k] = math.nan
             if x_meas is not None:
@@ -248,6 +252,7 @@ def simulate(
         u_cmd = np.asarray(controller.make_step(times[k], seen, r[k]), dtype=float).reshape(n_u)
         step_s[k] = time.perf_counter() - start
         if not np.isfinite(u_cmd).all():
+            kind = NON_FINITE
             stop = (
                 f"controller returned the non-finite command {u_cmd.tolist()} at {_where(t[k], k, steps)}; "
                 f"it was not applied (controller status: {controller.status})"
@@ -260,7 +265,7 @@ def simulate(
             x = plant.step(x, u if load is None else u + load[k])
             if process is not None:
                 x = x + process[k]
-    traj = _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, stop, limit)
+    traj = _record(plant, controller.name, (t, xs, r, u_cmds, us, step_s), status, (kind, stop), limit)
     return _with_disturbances(traj, x_meas, load)
 
 
@@ -278,12 +283,16 @@ def _with_disturbances(traj: Trajectory, x_meas: np.ndarray | None, load: np.nda
     return dataclasses.replace(traj, x_meas=measured, d=d)
 
 
-def _state_stop(plant: Plant, x: np.ndarray, t: float, k: int, steps: int, limit: float) -> str:
-    """Why the episode must stop at sample ``k`` before the controller is asked, or ``""``."""
+def _state_stop(plant: Plant, x: np.ndarray, t: float, k: int, steps: int, limit: float) -> tuple[str, str]:
+    """``(kind, why)`` the episode must stop at sample ``k`` before the controller is asked, or
+    ``("", "")``."""
     if not math.isfinite(t):
-        return f"the sample time overflowed the float range at step {k} of {steps} (dt = {plant.dt:.3g} s)"
+        return (
+            NON_FINITE,
+            f"the sample time overflowed the float range at step {k} of {steps} (dt = {plant.dt:.3g} s)",
+        )
     why = _out_of_range(x, plant.state_names, plant.angle_states, limit, "state")
-    return f"diverged at {_where(t, k, steps)}: {why}" if why else ""
+    return (DIVERGED, f"diverged at {_where(t, k, steps)}: {why}") if why else ("", "")
 
 
 def _record(
@@ -291,11 +300,12 @@ def _record(
     name: str,
     arrays: tuple[np.ndarray, ...],
     status: list[str],
-    stop: str,
+    stopped: tuple[str, str],
     limit: float,
 ) -> Trajectory:
     """The trajectory of the rows that ran, checked on its outputs and errors, with a stop sample."""
     t, xs, r, u_cmds, us, step_s = arrays
+    kind, stop = stopped
     n = len(status) + (1 if stop else 0)
     with np.errstate(over="ignore", invalid="ignore"):
         y = plant.output(xs[:n])
@@ -312,6 +322,7 @@ def _record(
         why = _out_of_range(y[j], plant.output_names, plant.angle_outputs, limit, "output")
         why = why or f"the error became {e[j].tolist()}"
         stop, n = f"diverged at {_where(t[j], j, len(t))}: {why}", j + 1
+        kind = DIVERGED
         step_s[j] = math.nan
     if stop:
         u_cmds[n - 1], us[n - 1] = math.nan, math.nan
@@ -329,6 +340,7 @@ def _record(
         step_s=step_s[:n].copy(),
         dt=plant.dt,
         stop=stop,
+        stop_kind=kind,
     )
 
 

@@ -67,7 +67,13 @@ import control
 import numpy as np
 
 from bench.core.harness import Trajectory
-from reports.schema import LOAD_METRICS  # the metrics of the response to a load: NaN without one
+from reports.schema import BELOW_MIN_STEP as BELOW_MIN_STEP_OUTCOME
+from reports.schema import (
+    COMPLETED,
+    LOAD_METRICS,  # the metrics of the response to a load: NaN without one
+    NOT_SETTLED,
+    STOPPED,
+)
 
 SETTLING_BAND = 0.02
 """Settling band, as a fraction of the step size."""
@@ -98,6 +104,8 @@ class StepMetrics:
     """Steady-state error, % of the step (the mean of the last :data:`SSE_TAIL` of the samples)."""
     notes: str = ""
     """Why a figure is NaN, if any is."""
+    measured: bool = True
+    """Whether the step was measured at all (``False``: a zero step or one below ``min_step``)."""
     dev_peak: float = math.nan
     """Largest distance from the reference from the load's onset on, % of the step (NaN: no load)."""
     T_rec: float = math.nan
@@ -140,6 +148,8 @@ class Metrics:
     """99th-percentile controller compute time per step, ms."""
     failed_steps: int
     """Applied steps whose controller status was not ``"ok"`` (a stop is reported in ``notes``)."""
+    outcome: str
+    """How the episode ended, one of :data:`reports.schema.OUTCOMES` (``notes`` explains it)."""
     notes: str
     """Explanations of NaN values and failures."""
 
@@ -220,10 +230,10 @@ def step_metrics(
         y_ref = _nearest_copy(y_ref, float(y[-1]))
     step = y_ref - y[0]
     if step == 0:
-        return StepMetrics(*(math.nan,) * 5, "zero step: the output starts on the reference")
+        return StepMetrics(*(math.nan,) * 5, "zero step: the output starts on the reference", measured=False)
     if abs(step) < min_step:
         why = f"step |y_r - y0| = {abs(step):.3g} {BELOW_MIN_STEP} {min_step:g}: step metrics undefined"
-        return StepMetrics(*(math.nan,) * 5, why)
+        return StepMetrics(*(math.nan,) * 5, why, measured=False)
     p = progress(y, y[0], y_ref)
     sse = abs(1 - final_value(p)) * 100
     notes: list[str] = []
@@ -299,14 +309,28 @@ _EPISODE_METRICS = (
 """The metrics of the response as a whole: undefined (NaN) for an episode the harness stopped."""
 
 
-def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str, float], list[str]]:
+def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str, float], list[str], str]:
     """The step, load and noise metrics, effort and IAE of a complete episode, or NaN with the reason
-    if it stopped."""
+    if it stopped; and the episode's outcome (:data:`reports.schema.OUTCOMES`)."""
     if traj.stop:
-        return dict.fromkeys(_EPISODE_METRICS, math.nan), [traj.stop, "response metrics undefined"]
+        if traj.stop_kind not in STOPPED:
+            raise ValueError(
+                f"a stopped trajectory needs its stop_kind, one of {STOPPED}; got {traj.stop_kind!r}"
+            )
+        return (
+            dict.fromkeys(_EPISODE_METRICS, math.nan),
+            [traj.stop, "response metrics undefined"],
+            traj.stop_kind,
+        )
     onset = load_onset(traj.load, traj.applied)
     sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle, min_step=min_step, onset=onset)
-    values = {f.name: getattr(sm, f.name) for f in dataclasses.fields(StepMetrics) if f.name != "notes"}
+    outcome = COMPLETED if math.isfinite(sm.Ts) else NOT_SETTLED
+    outcome = outcome if sm.measured else BELOW_MIN_STEP_OUTCOME
+    values = {
+        f.name: getattr(sm, f.name)
+        for f in dataclasses.fields(StepMetrics)
+        if f.name not in ("notes", "measured")
+    }
     with np.errstate(over="ignore", invalid="ignore"):  # an overflow is reported below, not warned about
         error = np.abs(traj.e[:, 0])
         tv_u, du_std = input_variation(traj.u, traj.dt)
@@ -323,7 +347,7 @@ def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str,
     if overflowed:  # metrics.csv holds finite numbers or NaN with a reason, never an infinity
         values |= dict.fromkeys(overflowed, math.nan)
         notes.append(f"{', '.join(overflowed)} overflowed the float range: NaN")
-    return values, notes
+    return values, notes, outcome
 
 
 def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False, min_step: float = 0.0) -> Metrics:
@@ -344,7 +368,7 @@ def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False, min_step
     min_step : float
         Smallest step with step metrics (see :func:`step_metrics`).
     """
-    values, notes = _response(traj, angle, min_step)
+    values, notes, outcome = _response(traj, angle, min_step)
     applied = traj.applied
     if traj.failed_steps:
         first = next(s for s in traj.status[:applied] if s != "ok")
@@ -357,5 +381,6 @@ def evaluate(traj: Trajectory, plant_name: str, *, angle: bool = False, min_step
         step_ms_median=_quantile_ms(traj.step_s[:applied], 0.5),
         step_ms_p99=_quantile_ms(traj.step_s[:applied], 0.99),
         failed_steps=traj.failed_steps,
+        outcome=outcome,
         notes="; ".join(notes),
     )

@@ -37,9 +37,19 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from bench.core.metrics import BELOW_MIN_STEP
+from bench.core.metrics import BELOW_MIN_STEP as BELOW_MIN_STEP_TEXT
 from common import validate
 from common.errors import ConfigError
+from reports.schema import (
+    BELOW_MIN_STEP,
+    COMPLETED,
+    DIVERGED,
+    NON_FINITE,
+    NOT_SETTLED,
+    OUTCOME_COLUMN,
+    OUTCOMES,
+    STOPPED,
+)
 from reports.schema import METRICS as CATALOGUE
 
 METRICS: Mapping[str, str] = {m.column: m.unit for m in CATALOGUE if m.bounded}
@@ -55,11 +65,11 @@ DEFAULT_SPEC = "SSE<=2"
 SETTLED = "settled"
 """The key of :meth:`Spec.margins` for requirements 1 and 2 (not stopped, and settled)."""
 STOP_MARKERS = ("diverged at ", "controller returned the non-finite command", "the sample time overflowed")
-"""How the stop reasons of :func:`bench.core.harness.simulate` begin; ``notes`` holds one for a stopped
-episode."""
+"""How the stop reasons of :func:`bench.core.harness.simulate` begin (divergence first); read by
+:func:`outcome_of` only, for rows written before the ``outcome`` column."""
 ZERO_STEP = "zero step"
 """The beginning of the note of :func:`bench.core.metrics.step_metrics` for a response that starts on
-its reference."""
+its reference; read by :func:`outcome_of` only, for rows written before the ``outcome`` column."""
 _TINY = 5e-324
 """The margin of a strict constraint met with equality: positive, so that ``margin <= 0`` is
 exactly "holds" for every operator."""
@@ -153,14 +163,32 @@ def _notes(row: Mapping[str, object]) -> list[str]:
     return [n.strip() for n in notes.split(";") if n.strip()] if isinstance(notes, str) else []
 
 
-def stop_reason(row: Mapping[str, object]) -> str:
-    """The harness's reason for stopping the episode of ``row`` (from its ``notes``), or ``""``."""
-    return next((n for n in _notes(row) if n.startswith(STOP_MARKERS)), "")
+def outcome_of(row: Mapping[str, object]) -> str:
+    """How the episode of ``row`` ended: its ``outcome`` column (:data:`reports.schema.OUTCOMES`).
+
+    A row written before the column existed (a stored table, a tune's stored trial) has none; its
+    outcome is then read from its ``notes`` and ``Ts``, whose stop and not-judged reasons begin with the
+    texts of :data:`STOP_MARKERS` and :data:`ZERO_STEP` or hold :data:`~bench.core.metrics.BELOW_MIN_STEP`:
+    this is the one place that reads ``notes`` for it.
+    """
+    outcome = row.get(OUTCOME_COLUMN)
+    if isinstance(outcome, str) and outcome:
+        if outcome not in OUTCOMES:
+            raise ConfigError(f"unknown outcome {outcome!r} in a metric row; valid: {', '.join(OUTCOMES)}")
+        return outcome
+    notes = _notes(row)
+    stop = next((n for n in notes if n.startswith(STOP_MARKERS)), "")
+    if stop:
+        return DIVERGED if stop.startswith(STOP_MARKERS[0]) else NON_FINITE
+    if any(BELOW_MIN_STEP_TEXT in n or n.startswith(ZERO_STEP) for n in notes):
+        return BELOW_MIN_STEP
+    return COMPLETED if math.isfinite(_value(row, "Ts")) else NOT_SETTLED
 
 
-def not_judged_reason(row: Mapping[str, object]) -> str:
-    """Why ``row`` has no step metrics to judge (a step zero or below the minimum size), or ``""``."""
-    return next((n for n in _notes(row) if BELOW_MIN_STEP in n or n.startswith(ZERO_STEP)), "")
+def _reason(row: Mapping[str, object]) -> str:
+    """The first note of ``row``: the harness's stop reason, or why the step was not measured."""
+    notes = _notes(row)
+    return notes[0] if notes else "no note"
 
 
 @dataclass(frozen=True)
@@ -190,7 +218,7 @@ class Spec:
         Every margin ``<= 0`` exactly when :meth:`judge` says success; a row that is not judged has
         NaN step metrics, so some margin is ``+inf``. A metric that is NaN gives ``+inf``.
         """
-        settled = not stop_reason(row) and math.isfinite(_value(row, "Ts"))
+        settled = outcome_of(row) not in STOPPED and math.isfinite(_value(row, "Ts"))
         margins = {SETTLED: 0.0 if settled else math.inf}
         margins |= {str(c): c.margin(_value(row, c.metric)) for c in self.constraints}
         return margins
@@ -206,12 +234,11 @@ class Spec:
             (``"SSE = 3.1 > 2; O = 12 > 10"``); ``(None, "not judged: ...")`` for a step too small
             to measure.
         """
-        stop = stop_reason(row)
-        if stop:
-            return False, f"{'diverged' if stop.startswith('diverged') else 'stopped'}: {stop}"
-        small = not_judged_reason(row)
-        if small:
-            return None, f"not judged: {small}"
+        outcome = outcome_of(row)
+        if outcome in STOPPED:
+            return False, f"{'diverged' if outcome == DIVERGED else 'stopped'}: {_reason(row)}"
+        if outcome == BELOW_MIN_STEP:
+            return None, f"not judged: {_reason(row)}"
         if not math.isfinite(_value(row, "Ts")):
             notes = _notes(row)
             why = next((n for n in notes if n.startswith("not settled")), "")

@@ -44,8 +44,8 @@ from plants import ConfigError
 
 KEY_COLUMNS = ("plant", "controller")
 """Columns that identify a row in every metric table."""
-TEXT_COLUMNS = ("notes", "failure")
-"""Columns of explanations: read as text, never compared."""
+TEXT_COLUMNS = ("outcome", "notes", "failure")
+"""Columns of text: read as text, never compared (a changed ``outcome`` moves the metrics it explains)."""
 OPTIONAL_METRICS = ("success",)
 """Checked columns that only some tables have (``bench robust``'s verdicts): compared where both have them."""
 METRIC_COLUMNS = (
