@@ -9,7 +9,7 @@ from typing import Any
 
 from reports.figures import FigureFile
 from reports.reading import Run
-from reports.schema import Metric, metrics_of
+from reports.schema import TARGET_KEY, Metric, metrics_of
 from reports.table import MetricRow, metric_rows
 
 
@@ -81,7 +81,7 @@ def _summary(config: dict[str, Any]) -> tuple[Item, ...]:
     return (
         Item("plant", plant["name"]),
         Item("update rule", plant["update"]),
-        Item("specification K", f"{_text(config['spec']['K'])} 1/s"),
+        Item("specification K", f"{_text(config[TARGET_KEY]['K'])} 1/s"),
         Item("steps", f"{steps} ({format(steps * dt, '.6g')} s)"),
         Item("sample time dt", f"{_text(plant['dt'])} s"),
         Item("initial state x0", _assignments(plant["state_names"], plant["x0"])),

@@ -19,6 +19,7 @@ from reports.schema import (
     METRIC_TABLE_COLUMNS,
     METRICS_FILE,
     RUN_METRIC_OPTIONAL,
+    TARGET_KEY,
     TRAINING_COLUMNS,
     TRAINING_FILE,
     TRAJECTORIES_FILE,
@@ -137,13 +138,28 @@ def read_config(
     if not file.is_file():
         raise ReportError(f"{file}: file missing; the folder holds {files}")
     try:
-        config: dict[str, Any] = stored.read_json(file)
+        config: dict[str, Any] = _with_target(stored.read_json(file))
     except StoredFileError as exc:
         raise ReportError(str(exc)) from None
     problems = _config_key_problems(config, types) or _plant_problems(config["plant"])
     if problems:
         raise ReportError(f"{file}: " + "; ".join(problems))
     return config
+
+
+def _with_target(config: dict[str, Any]) -> dict[str, Any]:
+    """``config`` with the decay target under ``target`` (:data:`~reports.schema.TARGET_KEY`): files
+    written before it was renamed hold it as ``spec`` (``{"K": ...}``, a run folder) or ``spec_K`` (a
+    robust folder, whose ``spec`` is the success specification). The one place that reads them."""
+    if TARGET_KEY in config or not isinstance(config, dict):
+        return config
+    legacy = config.get("spec_K")
+    spec = config.get("spec")
+    if legacy is None and isinstance(spec, dict) and "K" in spec and "text" not in spec:
+        legacy = spec
+    if isinstance(legacy, int | float) and not isinstance(legacy, bool):
+        legacy = {"K": legacy}
+    return config if legacy is None else config | {TARGET_KEY: legacy}
 
 
 def _config_key_problems(config: dict[str, Any], types_of: Mapping[str, tuple[type, ...]]) -> list[str]:

@@ -26,6 +26,7 @@ from reports.schema import (
     SUCCESS,
     SUMMARY_PROVENANCE,
     SUMMARY_TEXT,
+    TARGET_KEY,
     VARY_COLUMN,
 )
 from reports.table import MISSING, format_value, sort_key
@@ -254,11 +255,10 @@ def _agents(robust: Robust) -> list[Item]:
 
 
 def _spec_k(config: dict[str, Any]) -> Any:
-    """The response specification K where the folder records it (``spec_K`` or ``spec.K``), or None."""
-    spec_k = config.get("spec_K")
-    if isinstance(spec_k, dict):
-        spec_k = spec_k.get("K")
-    return spec_k if spec_k is not None else config["spec"].get("K")
+    """The decay target's K where the folder records it (``target``, :data:`~reports.schema.TARGET_KEY`),
+    or None."""
+    target = config.get(TARGET_KEY)
+    return target.get("K") if isinstance(target, dict) else None
 
 
 def _scenario(scenario: dict[str, Any]) -> tuple[Item, ...]:

@@ -13,7 +13,7 @@ Run folder
         {"plant": {"name": str, "state_names": [str], "input_names": [str], "output_names": [str],
                    "u_low": [float], "u_high": [float], "x0": [float], "y_ref": [float],
                    "params": {str: float}, "dt": float, "update": str},
-         "spec": {"K": float},
+         "target": {"K": float},       (the decay target; "spec" in files written before)
          "steps": int,
          "controllers": {name: {setting: value}},
          "designs": {name: {quantity: value}},   (optional: the resolved design, e.g. gains)
@@ -58,12 +58,13 @@ Robust folder
     ``episodes`` (per controller), ``seed``, ``vary`` (``null``, or ``{"parameter": str, "values":
     [float]}`` for a robustness grid), ``controllers``, ``provenance`` (as in a run folder; its
     ``command`` is the ``bench robust`` command line, whose ``--set`` overrides the replay commands
-    repeat). Optional: ``designs``, ``preset``, ``spec_K`` (``{"K": float}`` or a number) or
-    ``spec.K``, ``spec.requires`` (what success requires besides the constraints), ``scenario_arg``
-    (the scenario as given on the command line: a name or a ``.toml`` path), ``episodes_drawn``, and
+    repeat). Optional: ``designs``, ``preset``, ``target`` (the decay target ``{"K": float}``;
+    ``spec_K`` or ``spec.K`` in folders written before), ``spec.requires`` (what success requires
+    besides the constraints), ``scenario_arg`` (the scenario as given on the command line: a name or
+    a ``.toml`` path), ``episodes_drawn``, and
     ``worst_episodes``: ``{controller: {"episode": int, "vary_value": float | null, "command": str,
     ...}}``, ``bench robust``'s choice of each controller's worst episode and the ``bench run``
-    command that replays it (the report shows these; without them it chooses by the same rule);
+    command that replays it (the report shows these; a folder without them says so);
     :data:`SUMMARY_PROVENANCE` (as ``provenance``) where ``summary.csv`` was computed again from
     ``metrics.csv`` after the run (``python -m bench.workflows.resummarise``).
 
@@ -252,6 +253,10 @@ LOAD_COLUMN = "d"
 """The optional load-disturbance column of the trajectories."""
 
 NUMBER = (int, float)
+TARGET_KEY = "target"
+"""The key of ``config.json`` that holds the decay target ``{"K": float}`` (``spec`` in a run folder
+and ``spec_K`` in a robust folder written before: :func:`reports.reading.read_config` reads them)."""
+
 CONFIG_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
     {
         "plant": (dict,),
@@ -266,8 +271,8 @@ CONFIG_TYPES: Mapping[str, tuple[type, ...]] = MappingProxyType(
         "plant.params": (dict,),
         "plant.dt": NUMBER,
         "plant.update": (str,),
-        "spec": (dict,),
-        "spec.K": NUMBER,
+        "target": (dict,),
+        "target.K": NUMBER,
         "steps": (int,),
         "controllers": (dict,),
         "provenance": (dict,),
@@ -296,10 +301,11 @@ def measured_columns(state_names: list[str]) -> tuple[str, ...]:
 
 def _robust_config_types() -> dict[str, tuple[type, ...]]:
     run = dict(CONFIG_TYPES)
-    del run["spec.K"]  # the success spec replaces K's place; K is optional in a robust folder
+    del run["target"], run["target.K"]  # optional in a robust folder, whose spec is the success spec
     return {
         "kind": (str,),
         **run,
+        "spec": (dict,),
         "spec.text": (str,),
         "scenario": (dict,),
         "scenario.name": (str,),

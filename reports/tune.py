@@ -18,7 +18,7 @@ from reports.context import Item, _text
 from reports.figures import FigureFile
 from reports.reading import Run, default_name
 from reports.render import HTML_FILE, MARKDOWN_FILE, _environment
-from reports.schema import METRICS, Metric, metrics_of
+from reports.schema import METRICS, TARGET_KEY, Metric, metrics_of
 from reports.table import MISSING, MetricRow, metric_rows, sort_key
 from reports.tune_figures import draw_tune_figures, history, pareto_front
 from reports.tune_reading import AGENT, PARAMETERS, Tune, is_tune, read_tune
@@ -233,7 +233,7 @@ def _beside(run: Run | None) -> str:
     """The heading of the best-run section: the agent beside the classical defaults at its K."""
     if run is None:
         return "Best agent beside the classical defaults"
-    return f"Best agent beside the classical defaults (from K = {float(run.config['spec']['K']):g})"
+    return f"Best agent beside the classical defaults (from K = {float(run.config[TARGET_KEY]['K']):g})"
 
 
 def build_tune_report(tune: Tune, figures: tuple[FigureFile, ...], title: str | None) -> TuneReport:

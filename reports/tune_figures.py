@@ -19,6 +19,7 @@ from matplotlib.ticker import MaxNLocator
 
 from reports.figures import FigureFile, _png, draw_figures
 from reports.reading import Run
+from reports.schema import TARGET_KEY
 from reports.tune_reading import Tune
 
 _SIZE_IN = (8.0, 3.8)
@@ -234,7 +235,7 @@ def _response(run: Run, span: float) -> bytes:
     rows = run.trajectory(longest)
     rows = rows[rows["t"] <= span]
     top.plot(rows["t"], _clean(rows["r"]), color="black", linestyle="--", label="reference r")
-    top.set_title(f"Best agent beside the classical defaults at its K = {run.config['spec']['K']:g}")
+    top.set_title(f"Best agent beside the classical defaults at its K = {run.config[TARGET_KEY]['K']:g}")
     top.set_ylabel(f"output {run.config['plant']['output_names'][0]}")
     bottom.set_ylabel(f"input {run.config['plant']['input_names'][0]}")
     bottom.set_xlabel("time t [s]")

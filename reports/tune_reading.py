@@ -21,6 +21,7 @@ from common.errors import PathError, StoredFileError
 from reports.errors import ReportError
 from reports.reading import Run, default_name, read_run, relabel
 from reports.robust_reading import Robust, read_robust
+from reports.schema import TARGET_KEY
 
 TUNE_FILE, TRIALS_FILE, BEST_FILE = "tune.json", "trials.csv", "best.json"
 IMPORTANCES_FILE, IMPORTANCES_REASON_FILE, BEST_RUN_DIR = "importances.csv", "importances.txt", "best-run"
@@ -81,7 +82,7 @@ class Tune:
         run = self.best_run
         if run is None:
             return None
-        K = float(run.config["spec"]["K"])
+        K = float(run.config[TARGET_KEY]["K"])
         return relabel(run, {name: default_name(name, K) for name in run.controllers if name != AGENT})
 
     def completed(self) -> pd.DataFrame:

@@ -79,7 +79,7 @@ def test_run_writes_the_documented_files(tmp_path, capsys):
     config = json.loads((out / "config.json").read_text())
     prov = config["provenance"]
     assert prov["packages"]["control"] and prov["git_revision"] and prov["threads"] == 1
-    assert config["steps"] == 60 and config["spec"]["K"] == 4.0 and config["seed"] == 0
+    assert config["steps"] == 60 and config["target"]["K"] == 4.0 and config["seed"] == 0
     printed = capsys.readouterr().out
     assert "place" in printed and "SSE" in printed
 
@@ -99,7 +99,7 @@ def test_overrides_reach_the_plant_and_the_controllers(tmp_path):
     assert main(["run", *FAST, *args, "--out", str(out)]) == 0
     config = json.loads((out / "config.json").read_text())
     assert config["plant"]["dt"] == 0.02 and config["plant"]["params"]["b"] == 1.5
-    assert config["controllers"]["lqr"]["Q"] == [3.0] and config["spec"]["K"] == 1.0
+    assert config["controllers"]["lqr"]["Q"] == [3.0] and config["target"]["K"] == 1.0
 
 
 @pytest.mark.parametrize(

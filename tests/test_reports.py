@@ -55,7 +55,7 @@ def _config() -> dict[str, Any]:
     controllers = {"place": {"poles": None}, "td3": {"timesteps": 1000, "gamma": 0.98}}
     return {
         "plant": plant,
-        "spec": {"K": 2.0},
+        "target": {"K": 2.0},
         "steps": STEPS,
         "controllers": controllers,
         "provenance": provenance,
@@ -228,10 +228,23 @@ def test_missing_config_key_and_multi_output_plant_are_rejected(tmp_path: Path) 
         reports.read_run(run_dir)
 
 
+def test_a_folder_written_before_the_target_key_reads_its_decay_target_from_spec(tmp_path: Path) -> None:
+    """Run folders written before the rename hold the decay target as ``spec`` ({"K": ...}): read as
+    ``target``, and rendered as a new folder is."""
+    new, old = write_run(tmp_path / "new" / "run"), write_run(tmp_path / "old" / "run")
+    config = json.loads((old / "config.json").read_text())
+    config["spec"] = config.pop("target")
+    (old / "config.json").write_text(json.dumps(config), encoding="utf-8")
+    assert reports.read_run(old).config["target"] == {"K": 2.0}
+    reports.render(new)
+    reports.render(old)
+    assert (new / "report.md").read_text() == (old / "report.md").read_text()
+
+
 def test_read_run_gives_a_frozen_tidy_record(tmp_path: Path) -> None:
     run = reports.read_run(write_run(tmp_path / "run"))
     assert run.controllers == ("place", "td3")
-    assert run.config["spec"]["K"] == 2.0
+    assert run.config["target"]["K"] == 2.0
     assert np.isnan(run.metrics.loc[1, "Ts"]) and run.metrics.loc[0, "notes"] == ""
     assert len(run.trajectory("td3")) == STEPS and run.trajectory("td3")["k"].is_monotonic_increasing
     with pytest.raises(dataclasses.FrozenInstanceError):

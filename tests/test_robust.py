@@ -59,7 +59,7 @@ def test_under_mismatch_the_designs_are_the_nominal_ones(tmp_path):
     )  # fmt: skip
     config = json.loads((out / "config.json").read_text())
     nominal = make_plant("second_order")
-    spec = resolve("second_order", "place").spec
+    spec = resolve("second_order", "place").target
     for name in ("place", "lqr", "mpc"):
         built = make_controller(name, nominal, None, spec).design
         assert json.loads(json.dumps(built)) == config["designs"][name]

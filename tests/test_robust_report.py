@@ -80,7 +80,7 @@ def _config(grid: bool) -> dict[str, Any]:
         "plant": plant,
         "scenario": scenario,
         "spec": {"text": "Ts<=3,SSE<=2"},
-        "spec_K": {"K": 2.0},
+        "target": {"K": 2.0},
         "steps": STEPS,
         "episodes": EPISODES,
         "seed": SEED,
@@ -395,6 +395,20 @@ def test_a_folder_without_recorded_worst_episodes_says_so_and_chooses_none(tmp_p
     assert f"Not recorded in `config.json` for {', '.join(CONTROLLERS)}: the folder was written" in markdown
     assert "Replay:" not in markdown and _facts(folder).codes == []
     assert "Not recorded in <code>config.json</code>" in (folder / "report.html").read_text(encoding="utf-8")
+
+
+def test_a_folder_written_before_the_target_key_reads_k_from_spec_k(tmp_path: Path) -> None:
+    """Robust folders written before the rename hold the decay target as ``spec_K``: rendered as a new
+    folder is."""
+    new, old = write_robust(tmp_path / "new" / "robust"), write_robust(tmp_path / "old" / "robust")
+    config = json.loads((old / "config.json").read_text())
+    config["spec_K"] = config.pop("target")
+    (old / "config.json").write_text(json.dumps(config))
+    reports.render_robust(new)
+    reports.render_robust(old)
+    markdown = (new / "report.md").read_text(encoding="utf-8")
+    assert markdown == (old / "report.md").read_text(encoding="utf-8")
+    assert "- **specification K**: 2.0 1/s" in markdown
 
 
 def test_stored_worst_episodes_are_shown_as_stored(tmp_path: Path) -> None:

@@ -133,7 +133,7 @@ def test_stored_policy_runs_through_the_harness_with_the_training_observation(st
     ]
     assert main(args) == 0
     config = json.loads((out / "config.json").read_text())
-    assert config["spec"]["K"] == 1.0 and config["steps"] == 1000
+    assert config["target"]["K"] == 1.0 and config["steps"] == 1000
     assert config["designs"]["td3"]["preset"] == "table1-3"
     assert (out / "training_curves.csv").exists() and (out / "figures" / "training.png").exists()
     # The controller's first command is the policy's action on the env's first observation.

@@ -190,7 +190,7 @@ def _run(args: argparse.Namespace, argv: Sequence[str]) -> int:
         where += f"seed {config.seed}, episode {config.episode}; "
     print(
         f"plant {plant.name}: {where}x0={episode.x0.tolist()} -> y_ref={episode.reference.tolist()}, "
-        f"K={config.spec.K:g}, {config.steps} steps of {plant.dt:g} s"
+        f"K={config.target.K:g}, {config.steps} steps of {plant.dt:g} s"
     )
     print(format_table(result.metrics))
     assert result.out is not None

@@ -69,8 +69,9 @@ class RunConfig:
     """Registry names of the controllers, in the order they run and are reported."""
     steps: int
     """Closed-loop horizon in samples."""
-    spec: DecayTarget
-    """The response specification (K) the controllers are designed for."""
+    target: DecayTarget
+    """The decay target (K) the controllers are designed for (the success constraints are a robust
+    run's ``spec``, :class:`bench.core.spec.Spec`)."""
     preset: str | None = None
     """Paper preset named with ``--preset``: it sets K, the horizon and the TD3 policy."""
     seed: int = 0
@@ -105,7 +106,7 @@ class RunConfig:
         return {
             "preset": self.preset,
             "steps": self.steps,
-            "spec": dataclasses.asdict(self.spec),
+            "target": dataclasses.asdict(self.target),
             "seed": self.seed,
             "threads": self.threads,
             "plant_overrides": dict(self.plant_overrides),
@@ -337,8 +338,8 @@ def resolve(
     steps = validate.integer(
         default_steps if steps is None else steps, "--steps", low=MIN_STEPS, high=MAX_STEPS
     )
-    spec = DecayTarget(K=run["K"])
-    config = RunConfig(plant, names, steps, spec, preset, 0, run["threads"], plant_overrides, settings)
+    target = DecayTarget(K=run["K"])
+    config = RunConfig(plant, names, steps, target, preset, 0, run["threads"], plant_overrides, settings)
     nominal = config.build_plant()  # validate the overrides now, before anything runs
     fields = _episode_fields(nominal, run["seed"], seed, scenario, episode, truth)
     return dataclasses.replace(config, **fields)

@@ -63,7 +63,7 @@ def build_controllers(config: RunConfig, plant: Plant) -> list[Controller]:
 
     A learned controller loads torch, whose thread count changes its bits: it is set to the run's.
     """
-    controllers = [make_controller(n, plant, config.settings[n], config.spec) for n in config.controllers]
+    controllers = [make_controller(n, plant, config.settings[n], config.target) for n in config.controllers]
     if "torch" in sys.modules:
         import torch
 

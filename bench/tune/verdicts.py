@@ -202,7 +202,7 @@ def _run_config(plan: ComparisonPlan, settings: Mapping[str, Any], K: float) -> 
     from controllers.base import DecayTarget
 
     base = resolve(plan.judge.plant.name, ",".join(settings), steps=plan.judge.horizon)
-    config = dataclasses.replace(base, spec=DecayTarget(K=K), settings=dict(settings))
+    config = dataclasses.replace(base, target=DecayTarget(K=K), settings=dict(settings))
     return dataclasses.replace(config, plant_overrides=dict(plan.plant_overrides))
 
 

@@ -316,7 +316,7 @@ def config_record(result: RobustResult, worst: pd.DataFrame, *, command: str) ->
     """``config.json`` of a robustness folder (the schema of the team brief, and ``worst_episodes``)."""
     config = result.config
     run = config.run.to_dict()
-    for key in ("spec", "scenario", "episode", "truth_overrides"):
+    for key in ("target", "scenario", "episode", "truth_overrides"):
         run.pop(key)
     drawn = [
         d.describe() | ({} if config.vary is None else {"vary_value": d.vary_value}) for d in result.drawn
@@ -328,7 +328,7 @@ def config_record(result: RobustResult, worst: pd.DataFrame, *, command: str) ->
         "scenario": config.scenario.to_dict(),
         "scenario_arg": config.scenario_arg,
         "spec": config.spec.to_dict(),
-        "spec_K": dataclasses.asdict(config.run.spec),
+        "target": dataclasses.asdict(config.run.target),
         "episodes": config.episodes,
         "vary": None if config.vary is None else config.vary.to_dict(),
         "workers": config.workers,
