@@ -15,6 +15,7 @@ import pytest
 import torch
 
 from bench.core.harness import simulate
+from bench.core.metrics import evaluate
 from bench.workflows.training import resolve_training
 from common.errors import ConfigError
 from controllers.antiwindup import holds
@@ -28,7 +29,7 @@ from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import ModelStore
 from controllers.td3.train import build_model, make_env
 from plants import make_plant
-from scenarios.disturbances import Disturbances
+from scenarios.episodes import draw_episodes
 from scenarios.library import load_scenario
 
 MODELS = Path(__file__).resolve().parents[1] / "models"
@@ -238,8 +239,8 @@ def test_population_training_with_the_integral_is_bit_reproducible():
     assert not a.curve["return"].equals(paper.curve["return"])
 
 
-def _sse(agent, plant, load: float) -> float:
-    """Mean |e| over the last 10 samples of a 200-sample harness episode under a constant load."""
+def _controller(agent, plant) -> TD3Controller:
+    """The harness controller of a trained population agent (not stored)."""
     meta = {
         "agent": agent.config.to_dict(),
         "agent_hash": agent.config_hash,
@@ -247,35 +248,37 @@ def _sse(agent, plant, load: float) -> float:
         "seed": agent.config.seed,
         "model_sha256": "",
     }
-    controller = TD3Controller(plant, agent.model, "test", meta, [])
-    traj = simulate(plant, controller, 200, disturbances=Disturbances(load=np.full((200, 1), load)))
-    return float(np.mean(np.abs(traj.e[-10:, 0])))
+    return TD3Controller(plant, agent.model, "test", meta, [])
 
 
 @pytest.mark.slow
-def test_under_a_constant_load_the_integral_agent_settles_closer_than_the_papers(tmp_path):
-    """Three seeds of each observation, 20 000 steps under a constant load of -30 % of the input
-    bound. Measured once (population, 1 thread): SSE at the training load 0.0039, 0.0007, 0.0003
-    (integral) against 0.0065, 0.0044, 0.0005 (paper); at 4000 steps one seed of three was reversed,
-    so this is the slow tier. With the load the same in every episode the paper's agent can learn
-    its offset too (from the state it observes), so the margin is small; a load drawn per episode
-    (issue 17, item 1) is where the integral is needed."""
-    path = tmp_path / "load-constant.toml"
-    path.write_text(CONSTANT_LOAD)
+def test_under_a_load_drawn_per_episode_the_integral_agent_settles_closer_than_the_papers():
+    """Three seeds of each observation, 20 000 steps under ``load-random`` (a load of size, sign and
+    time drawn per episode, which the paper's (e, e') cannot see), judged on 30 evaluation episodes of
+    it (seed 0, the stream ``bench robust`` draws, disjoint from training's). Measured once
+    (population, 1 thread, 41 s): median SSE 1.52-2.20 % (integral) against 4.02-5.46 % (paper), every
+    integral seed below every paper seed; asserted on the medians over the seeds, with a factor 1.5
+    to spare."""
     plant, hyper = make_plant("first_order"), TD3Hyperparameters(learning_starts=1000)
+    scenario = load_scenario("load-random")
     configs = [
         dataclasses.replace(
             default_config(plant, 4.0, total_steps=20_000, hyper=hyper, seed=seed), observation=observation
-        ).trained_under(load_scenario(str(path)), plant)
+        ).trained_under(scenario, plant)
         for observation in ("paper", "integral")
         for seed in (0, 1, 2)
     ]
     agents = train_population(configs)
-    sse = {
-        observation: [_sse(a, plant, -0.3) for a in agents if a.config.observation == observation]
-        for observation in ("paper", "integral")
-    }
-    assert np.median(sse["integral"]) < np.median(sse["paper"]), sse
+    episodes = draw_episodes(scenario, plant, 200, seed=0, episodes=range(30))
+    sse: dict[str, list[float]] = {"paper": [], "integral": []}
+    for agent in agents:
+        controller = _controller(agent, plant)
+        runs = [
+            simulate(e.truth, controller, 200, x0=e.x0, reference=e.reference, disturbances=e.disturbances)
+            for e in episodes
+        ]
+        sse[agent.config.observation].append(float(np.nanmedian([evaluate(t, plant.name).SSE for t in runs])))
+    assert 1.5 * np.median(sse["integral"]) < np.median(sse["paper"]), sse
 
 
 def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path, capsys):
