@@ -13,7 +13,9 @@
 #         --seed 0,1,2,3,4 --set observation=integral
 #   (the integral makes it another agent, so its label is k<K>-<hash>: see models/<plant>/);
 # and the default td3 too where it is another agent (SB3 for table1-1 and table3-3, see
-# models/defaults.json). Run it after an intended change of a plant, controller, metric, scenario or
+# models/defaults.json). On second_order also pid@place, the PID of pole placement
+# (--set pid@place.rule=place): the default PID cancels the plant's lightly damped poles
+# (-0.5 +- 0.87j), which then set its recovery from a load (controllers/pid.py). Run it after an intended change of a plant, controller, metric, scenario or
 # shipped TD3 policy, and commit the folders with the change. BENCH overrides the command (default
 # .venv/bin/bench). A change of the statistics alone needs no loop run: the summaries are computed again
 # from the stored metrics.csv, and the reports rendered again, by
@@ -33,7 +35,9 @@ for plant in $plants; do
         if [ "$scenario" = combined ]; then out="results/robustness/$plant" spec="SSE<=2"
         else out="results/robustness/$plant-$scenario" spec="SSE<=0.5"; fi
         rm -rf "$out"
-        "$bench" robust --plant "$plant" --controllers "${agents[$plant]},pid,place,lqr,mpc,lqi,ofmpc" \
+        classical="pid,place,lqr,mpc,lqi,ofmpc" variant=()
+        if [ "$plant" = second_order ]; then classical="pid,pid@place,place,lqr,mpc,lqi,ofmpc" variant=(--set pid@place.rule=place); fi
+        "$bench" robust --plant "$plant" --controllers "${agents[$plant]},$classical" "${variant[@]}" \
             --scenario "$scenario" --spec "$spec" --episodes 100 --seed 0 --out "$out" --no-progress
     done
 done
