@@ -4,6 +4,9 @@ Every number printed is a stored one (``summary.csv``, ``metrics.csv``, ``episod
 ``config.json``), formatted; the report only counts (failures per controller, episodes without a
 value). It chooses nothing: each controller's worst episode and the command that replays it are
 ``bench robust``'s (``config.json``'s ``worst_episodes``, :func:`bench.workflows.robust.worst_episodes`).
+
+Size: one documented dataclass per section the templates show (their fields are the templates'
+vocabulary) and the functions that fill them.
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ state to the same reference: its rows (``scenario = "nominal"``) are the referen
 With ``--vary plant.<param>=lo:hi:n`` the episodes are drawn at each value of the parameter, set in
 the truth only; the loops can run on several processes (``workers``), bit-identical to one
 (:mod:`bench.core.grid`).
+
+Size: one workflow from the validated request to its five files (draw, run, judge, summarise, choose
+each controller's worst episode and its replay, record), each step a short function here.
 """
 
 from __future__ import annotations
