@@ -2,6 +2,7 @@
 
 - Every test runs with a user store of its own: what a command writes where no store is named goes to
   a temporary folder, never to the user data folder of whoever runs the tests, nor to another test's.
+- ``leaky_tank`` registers, for one test, a plant that no registry or entry point knows.
 - A test that runs the command line end to end (its body calls ``main(`` of :mod:`bench.cli`, or the
   ``bench`` script) is marked ``cli``, so that ``pytest -m "not cli and not slow"`` is the fast unit
   tier (a ``-m`` on the command line replaces the default ``-m 'not slow'``).
@@ -9,13 +10,16 @@
 
 from __future__ import annotations
 
+import dataclasses
 import inspect
 import re
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
+from typing import Any
 
 import pytest
 
 from controllers.td3.store_roots import STORE_ENV, USER_STORE_ENV
+from plants import Plant, register_plant, unregister_plant
 
 
 def _isolate(patch: pytest.MonkeyPatch, factory: pytest.TempPathFactory) -> None:
@@ -36,6 +40,42 @@ def session_user_store(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Non
 def user_store(monkeypatch: pytest.MonkeyPatch, tmp_path_factory: pytest.TempPathFactory) -> None:
     """Each test's own, empty user store."""
     _isolate(monkeypatch, tmp_path_factory)
+
+
+def _tank(name: str) -> Plant:
+    return Plant(
+        name=name,
+        rhs=lambda x, u, p, ops: [-p["c"] * x[0] + u[0]],
+        output_map=lambda x, p, ops: [x[0]],
+        state_names=("h",),
+        input_names=("q",),
+        output_names=("h",),
+        u_low=(-1.0,),
+        u_high=(1.0,),
+        x0=(0.0,),
+        y_ref=(0.5,),
+        params={"c": 0.5},
+        description="h' = -0.5 h + q",
+    )
+
+
+@pytest.fixture
+def leaky_tank() -> Iterator[Callable[..., str]]:
+    """``register(name, rhs=None)``: registers a leaky tank ``h' = -c h + q`` (``c = 0.5``, ``q`` in
+    ``[-1, 1]``, from 0 to 0.5) under ``name`` for the test, with its dynamics replaced by ``rhs``
+    where given (a plant that fails), and returns the name; unregistered after the test. Its
+    functions are lambdas no other process can import: a worker gets it only by value."""
+    names: list[str] = []
+
+    def register(name: str, rhs: Callable[..., Any] | None = None) -> str:
+        plant = _tank(name) if rhs is None else dataclasses.replace(_tank(name), rhs=rhs)
+        register_plant(name, lambda: plant)
+        names.append(name)
+        return name
+
+    yield register
+    for name in names:
+        unregister_plant(name)
 
 
 _RUNS_THE_CLI = re.compile(r"\bmain\(\[|\bmain\(\*?args|\bmain\(\w+\)|\"bench\",|bin/bench")

@@ -16,7 +16,7 @@ from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import DEFAULT_STORE, ModelStore, migrate
 from controllers.td3.store_keys import ModelKey
 from controllers.td3.store_roots import STORE_ENV, USER_STORE_ENV, default_root, user_root
-from plants import Plant, make_plant, register_plant, unregister_plant
+from plants import make_plant
 
 TINY = ["--steps", "600", "--set", "learning_starts=100"]
 """A training of a second that still makes gradient steps."""
@@ -74,29 +74,9 @@ def test_a_run_at_a_k_no_agent_has_exits_2_with_the_train_command(tmp_path, caps
     assert "was trained for K = 4, the run asks for K = 2" in capsys.readouterr().err
 
 
-def _tank() -> Plant:
-    """A plant only this file knows: a leaky tank ``h' = -c h + u``."""
-    return Plant(
-        name="leaky_tank",
-        rhs=lambda x, u, p, ops: [-p["c"] * x[0] + u[0]],
-        output_map=lambda x, p, ops: [x[0]],
-        state_names=("h",),
-        input_names=("q",),
-        output_names=("h",),
-        u_low=(-1.0,),
-        u_high=(1.0,),
-        x0=(0.0,),
-        y_ref=(0.5,),
-        params={"c": 0.5},
-        description="h' = -0.5 h + q",
-    )
-
-
 @pytest.fixture
-def tank():
-    register_plant("leaky_tank", _tank)
-    yield "leaky_tank"
-    unregister_plant("leaky_tank")
+def tank(leaky_tank):
+    return leaky_tank("leaky_tank")
 
 
 def test_a_plant_defined_here_is_trained_and_run_as_td3(tank, tmp_path, capsys):

@@ -6,7 +6,6 @@ module (its start-up is about 10 s here)."""
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import sys
 
@@ -18,7 +17,6 @@ from bench.cli import main
 from bench.tune import BEST_FILE, TRIALS_FILE, TUNE_FILE, tune
 from controllers.td3.store import ModelStore
 from controllers.td3.store_keys import parse_label
-from plants import Plant, register_plant, unregister_plant
 
 ray = pytest.importorskip("ray")
 
@@ -125,29 +123,8 @@ def test_a_tune_of_two_seeds_on_ray_gives_the_local_trials_and_counts_every_agen
     assert {"seeds_met", "met_seed0", "met_seed1", "CE_abs_seed1"} <= set(there)
 
 
-def _tank() -> Plant:
-    """A plant only this process knows (lambdas, registered here, no entry point)."""
-    return Plant(
-        name="ray_tank",
-        rhs=lambda x, u, p, ops: [-p["c"] * x[0] + u[0]],
-        output_map=lambda x, p, ops: [x[0]],
-        state_names=("h",),
-        input_names=("q",),
-        output_names=("h",),
-        u_low=(-1.0,),
-        u_high=(1.0,),
-        x0=(0.0,),
-        y_ref=(0.5,),
-        params={"c": 0.5},
-    )
-
-
-def test_a_plant_registered_only_here_is_trained_on_the_workers(ray_up, tmp_path):
-    register_plant("ray_tank", _tank)
-    try:
-        result = _tune(tmp_path, "tank", 2, plant="ray_tank", executor="ray", workers=1)
-    finally:
-        unregister_plant("ray_tank")
+def test_a_plant_registered_only_here_is_trained_on_the_workers(ray_up, tmp_path, leaky_tank):
+    result = _tune(tmp_path, "tank", 2, plant=leaky_tank("ray_tank"), executor="ray", workers=1)
     assert result.new == 2 and set(result.trials["state"]) == {"COMPLETE"}
     assert result.trials["agent_hash"].nunique() == 2
 
@@ -162,26 +139,21 @@ def _trials(out):
     return study.trials
 
 
-def _failing_tank() -> Plant:
-    """A plant whose batched simulation raises (stepping a population's states; the driver's set-up,
-    which steps one state, works), so every batch fails where it trains, on a worker."""
+def test_a_failed_batch_cancels_the_other_and_leaves_every_candidate_to_ask_again(
+    ray_up, tmp_path, leaky_tank
+):
     import numpy as np
 
     def rhs(x, u, p, ops):
+        # Raises where a population's states are stepped (the driver's set-up, which steps one state,
+        # works), so every batch fails where it trains, on a worker; nested, so it goes by value.
         if np.ndim(x[0]) > 0:
             raise RuntimeError("the tank's pump failed")
         return [-p["c"] * x[0] + u[0]]
 
-    return dataclasses.replace(_tank(), name="failing_tank", rhs=rhs)
-
-
-def test_a_failed_batch_cancels_the_other_and_leaves_every_candidate_to_ask_again(ray_up, tmp_path):
-    register_plant("failing_tank", _failing_tank)
-    try:
-        with pytest.raises(RuntimeError, match="pump failed"):
-            _tune(tmp_path, "broken", 22, plant="failing_tank", batch=11, executor="ray", workers=2)
-    finally:
-        unregister_plant("failing_tank")
+    plant = leaky_tank("failing_tank", rhs=rhs)
+    with pytest.raises(RuntimeError, match="pump failed"):
+        _tune(tmp_path, "broken", 22, plant=plant, batch=11, executor="ray", workers=2)
     trials = _trials(tmp_path / "broken")
     failed = [t for t in trials if t.state.name == "FAIL"]
     waiting = [t for t in trials if t.state.name == "WAITING"]
