@@ -39,7 +39,14 @@ HASH_DIGITS = 12
 def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``list`` to the ``bench`` subcommands ``sub``; returns its parser."""
     listing = sub.add_parser(
-        "list", help="list plants, controllers, presets and scenarios; `bench list agents`: the stored agents"
+        "list",
+        parents=[
+            cli_common.store(
+                "with agents: the model store (default: $BENCH_MODEL_STORE, else the user store, then the "
+                "shipped one)"
+            )
+        ],
+        help="list plants, controllers, presets and scenarios; `bench list agents`: the stored agents",
     )
     listing.add_argument(
         "what",
@@ -49,13 +56,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         "steps, training scenario, hash)",
     )
     listing.add_argument("--plant", default=None, help="with agents: only this plant's")
-    listing.add_argument(
-        "--store",
-        type=cli_common.path,
-        default=None,
-        help="with agents: the model store (default: $BENCH_MODEL_STORE, else the user store, then the "
-        "shipped one)",
-    )
     return listing
 
 

@@ -1,5 +1,6 @@
-"""What the ``bench`` subcommand modules share: the path type of their options, the progress rule,
-the recorded command line and the line that says where results went.
+"""What the ``bench`` subcommand modules share: the options several subcommands take (as argparse
+parent parsers), the path type of their options, the progress rule, the recorded command line and
+the line that says where results went.
 
 Light to import (no pandas, torch or Gymnasium): ``bench --help`` builds every parser.
 """
@@ -48,6 +49,34 @@ def integer(text: str) -> int:
         return validate.integer(text, "the value")
     except ConfigError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
+
+
+def overrides(help_text: str) -> argparse.ArgumentParser:
+    """The parent parser of ``--set KEY=VALUE`` (repeatable, into ``args.overrides``): one declaration
+    of the option, with the help of the keys the subcommand takes."""
+    settings: dict[str, object] = {
+        "dest": "overrides",
+        "action": "append",
+        "default": [],
+        "metavar": "KEY=VALUE",
+    }
+    return _parent((("--set",), settings | {"help": help_text}))
+
+
+def store(help_text: str) -> argparse.ArgumentParser:
+    """The parent parser of ``--store DIR`` (a model store, through the one path validator)."""
+    return _parent((("--store",), {"type": path, "default": None, "help": help_text}))
+
+
+def steps(help_text: str) -> argparse.ArgumentParser:
+    """The parent parser of ``--steps N`` (``None`` where not given: the subcommand's default)."""
+    return _parent((("--steps",), {"type": integer, "default": None, "help": help_text}))
+
+
+THREADS = _parent(
+    (("--threads",), {"type": integer, "default": 1, "help": "torch threads (default 1; recorded)"})
+)
+"""The parent parser of ``--threads N`` of the subcommands that train."""
 
 
 def command_line(argv: Sequence[str]) -> str:

@@ -29,31 +29,24 @@ def _run_parser(sub: argparse._SubParsersAction) -> None:
     """``bench run``: controllers on one episode of a scenario (the nominal one by default)."""
     run = sub.add_parser(
         "run",
-        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.PLANT,
+            cli_common.NO_PROGRESS,
+            cli_common.steps("closed-loop horizon in samples (default: per plant)"),
+            cli_common.overrides(
+                "override a setting, e.g. K=2, plant.dt=0.01, lqr.Q=10,1, mpc.horizon=20 (repeatable)"
+            ),
+        ],
         help="run controllers on a plant and report the metrics",
     )
     run.add_argument(
         "--controllers", required=True, help="comma-separated controller names, e.g. place,lqr,mpc"
     )
     run.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="closed-loop horizon in samples (default: per plant)",
-    )
-    run.add_argument(
         "--out",
         type=cli_common.path,
         default=None,
         help="run directory to create (default: runs/<time>-<plant>)",
-    )
-    run.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a setting, e.g. K=2, plant.dt=0.01, lqr.Q=10,1, mpc.horizon=20 (repeatable)",
     )
     run.add_argument(
         "--preset", default=None, help="paper preset (see `bench list`): sets K, horizon, TD3 policy"
@@ -79,7 +72,12 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
     """``bench robust``: many episodes of a scenario, judged on a specification."""
     robust = sub.add_parser(
         "robust",
-        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.PLANT,
+            cli_common.NO_PROGRESS,
+            cli_common.overrides("override a setting of the design, as in bench run (repeatable)"),
+            cli_common.steps("closed-loop horizon in samples (default: per plant)"),
+        ],
         help="run controllers on many episodes of a scenario and judge each on a specification",
     )
     robust.add_argument(
@@ -103,21 +101,7 @@ def _robust_parser(sub: argparse._SubParsersAction) -> None:
         metavar="plant.PARAM=LO:HI:N",
         help="robustness grid: N values of a parameter of the simulated plant only, e.g. plant.zeta=0.1:1:10",
     )
-    robust.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="override a setting of the design, as in bench run (repeatable)",
-    )
     robust.add_argument("--preset", default=None, help="paper preset: sets K, horizon, TD3 policy")
-    robust.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="closed-loop horizon in samples (default: per plant)",
-    )
     robust.add_argument(
         "--workers",
         default=None,

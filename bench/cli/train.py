@@ -26,7 +26,20 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
     """``bench train``: TD3 agents of one configuration, stored."""
     train = sub.add_parser(
         "train",
-        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.PLANT,
+            cli_common.NO_PROGRESS,
+            cli_common.steps(
+                "environment steps (default: the preset's, else 150000); another length is stored apart"
+            ),
+            cli_common.THREADS,
+            cli_common.store("model store directory (default: $BENCH_MODEL_STORE, else the user store)"),
+            cli_common.overrides(
+                "K=2, reward.lambda1=0.5 (lambda1, lambda2, w1, w2), episode.steps=400 (random_init, "
+                "init_low, init_high), observation=integral (the error's integral observed too), a "
+                "hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable"
+            ),
+        ],
         help="train TD3 agents of one configuration (any plant, K and weights, or a preset) and store them",
     )
     train.add_argument(
@@ -47,36 +60,11 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         "--trainer", default="sb3", help="sb3 (the reference, default) or population (all seeds at once)"
     )
     train.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="environment steps (default: the preset's, else 150000); another length is stored apart",
-    )
-    train.add_argument(
-        "--threads", type=cli_common.integer, default=1, help="torch threads (default 1; recorded)"
-    )
-    train.add_argument(
         "--scenario",
         default=None,
         help="train under a scenario (domain randomisation): a library name (see `bench list`) or a .toml "
         "path; each training episode draws its truth, start, reference and disturbances from it (the "
         "design name gets +<scenario>); default: the nominal plant",
-    )
-    train.add_argument(
-        "--store",
-        type=cli_common.path,
-        default=None,
-        help="model store directory (default: $BENCH_MODEL_STORE, else the user store)",
-    )
-    train.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="K=2, reward.lambda1=0.5 (lambda1, lambda2, w1, w2), episode.steps=400 (random_init, init_low, "
-        "init_high), observation=integral (the error's integral observed too), a hyperparameter "
-        "(actor_lr=3e-4) or the plant (plant.wn=2); repeatable",
     )
 
 
@@ -84,7 +72,14 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     """``bench sweep``: presets x seeds, trained where missing, evaluated."""
     sweep = sub.add_parser(
         "sweep",
-        parents=[cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.NO_PROGRESS,
+            cli_common.steps(
+                "training steps per agent (default: the preset's); another length is another agent, stored "
+                "and evaluated apart"
+            ),
+            cli_common.store("model store (default: $BENCH_MODEL_STORE, else the user store)"),
+        ],
         help="train what is missing for presets x seeds, evaluate, summarise",
     )
     chosen = sweep.add_mutually_exclusive_group(required=True)
@@ -98,19 +93,6 @@ def _sweep_parser(sub: argparse._SubParsersAction) -> None:
     )
     sweep.add_argument("--controllers", default="td3,place,lqr,mpc", help="controllers evaluated per preset")
     sweep.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="training steps per agent (default: the preset's); another length is another agent, stored and "
-        "evaluated apart",
-    )
-    sweep.add_argument(
-        "--store",
-        type=cli_common.path,
-        default=None,
-        help="model store (default: $BENCH_MODEL_STORE, else the user store)",
-    )
-    sweep.add_argument(
         "--out", type=cli_common.path, default=None, help="output directory (default: runs/<time>-sweep)"
     )
 
@@ -119,26 +101,20 @@ def _reproduce_parser(sub: argparse._SubParsersAction) -> None:
     """``bench reproduce``: the paper's tables from the stored agents."""
     reproduce = sub.add_parser(
         "reproduce",
-        parents=[cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.NO_PROGRESS,
+            cli_common.store("model store (default: $BENCH_MODEL_STORE, else the user store)"),
+            cli_common.steps(
+                "training steps of the agents evaluated (default: the preset's); another length is "
+                "another agent, stored and evaluated apart"
+            ),
+        ],
         help="the paper's Tables I-III: TD3 from the store beside the paper and classical designs",
     )
     reproduce.add_argument("--table", required=True, help="I, II, III or all")
     reproduce.add_argument("--seeds", default="0,1,2,3,4", help="comma-separated seeds (default 0,1,2,3,4)")
     reproduce.add_argument(
         "--trainer", default="population", help="whose stored agents (default population; sb3)"
-    )
-    reproduce.add_argument(
-        "--store",
-        type=cli_common.path,
-        default=None,
-        help="model store (default: $BENCH_MODEL_STORE, else the user store)",
-    )
-    reproduce.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="training steps of the agents evaluated (default: the preset's); another length is "
-        "another agent, stored and evaluated apart",
     )
     reproduce.add_argument(
         "--out", type=cli_common.path, default=None, help="output directory (default: runs/<time>-reproduce)"

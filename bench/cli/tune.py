@@ -6,10 +6,8 @@ Light to import (no torch, Optuna or pandas): ``bench --help`` builds every pars
 from __future__ import annotations
 
 import argparse
-import shlex
-import sys
 from collections.abc import Sequence
-from pathlib import Path
+from typing import Any
 
 from bench.cli import options as cli_common
 
@@ -18,7 +16,22 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     """Add ``tune`` to the ``bench`` subcommands ``sub``; returns its parser."""
     tune = sub.add_parser(
         "tune",
-        parents=[cli_common.PLANT, cli_common.NO_PROGRESS],
+        parents=[
+            cli_common.PLANT,
+            cli_common.NO_PROGRESS,
+            cli_common.steps(
+                "training steps per candidate (default: the paper's budget for the plant, else 150000)"
+            ),
+            cli_common.THREADS,
+            cli_common.store(
+                "model store of the best agents (default: $BENCH_MODEL_STORE, else the user store)"
+            ),
+            cli_common.overrides(
+                "pin a searched parameter (K=4, lambda1=0), episode.steps=N, observation=integral (every "
+                "candidate observes the error's integral; never searched), a hyperparameter "
+                "(learning_starts=500) or the plant (plant.wn=2); repeatable"
+            ),
+        ],
         help="find reward weights (K, lambda1, lambda2, w1, w2) whose TD3 agent meets a design specification",
     )
     tune.add_argument(
@@ -68,7 +81,7 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     tune.add_argument(
         "--out",
-        type=Path,
+        type=cli_common.path,
         default=None,
         help="output folder (default: runs/tune/<plant>/<spec>); rerun to resume",
     )
@@ -91,31 +104,6 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
         help="train the candidates under this scenario, as bench train --scenario (default: nominal plant)",
     )
     tune.add_argument(
-        "--steps",
-        type=cli_common.integer,
-        default=None,
-        help="training steps per candidate (default: the paper's budget for the plant, else 150000)",
-    )
-    tune.add_argument(
-        "--threads", type=cli_common.integer, default=1, help="torch threads (default 1; recorded)"
-    )
-    tune.add_argument(
-        "--store",
-        type=Path,
-        default=None,
-        help="model store of the best agents (default: $BENCH_MODEL_STORE, else the user store)",
-    )
-    tune.add_argument(
-        "--set",
-        dest="overrides",
-        action="append",
-        default=[],
-        metavar="KEY=VALUE",
-        help="pin a searched parameter (K=4, lambda1=0), episode.steps=N, observation=integral (every "
-        "candidate observes the error's integral; never searched), a hyperparameter "
-        "(learning_starts=500) or the plant (plant.wn=2); repeatable",
-    )
-    tune.add_argument(
         "--executor",
         default="local",
         help="where batches run: local (default: one after another here) or ray (Ray workers, one "
@@ -133,6 +121,29 @@ def add_parser(sub: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return tune
 
 
+def _tune_options(args: argparse.Namespace, argv: Sequence[str]) -> dict[str, Any]:
+    """The keyword arguments that a single tune (:func:`bench.tune.tune`) and a comparison
+    (:func:`bench.tune.comparison.compare`) take alike from ``bench tune``'s options."""
+    return {
+        "budget": args.budget,
+        "batch": args.batch,
+        "storage": args.storage,
+        "seed": args.seed,
+        "out": args.out,
+        "overrides": args.overrides,
+        "steps_per_candidate": args.steps,
+        "progress": cli_common.progress(args),
+        "threads": args.threads,
+        "store": args.store,
+        "command": cli_common.command_line(argv),
+        "scenario": args.scenario,
+        "episodes": args.episodes,
+        "fraction": args.fraction,
+        "train_scenario": args.train_scenario,
+        "seeds": args.seeds,
+    }
+
+
 def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
     """Run ``bench tune`` for parsed ``args`` (``argv``: the command line, recorded); returns 0."""
     if args.controllers is not None:
@@ -143,22 +154,7 @@ def run_cli(args: argparse.Namespace, argv: Sequence[str]) -> int:
     result = tune(
         args.plant,
         args.spec,
-        budget=args.budget,
-        batch=args.batch,
-        storage=args.storage,
-        seed=args.seed,
-        out=args.out,
-        overrides=args.overrides,
-        steps_per_candidate=args.steps,
-        progress=not args.no_progress and sys.stderr.isatty(),
-        threads=args.threads,
-        store=args.store,
-        command=shlex.join(["bench", *argv]),
-        scenario=args.scenario,
-        episodes=args.episodes,
-        fraction=args.fraction,
-        train_scenario=args.train_scenario,
-        seeds=args.seeds,
+        **_tune_options(args, argv),
         executor=args.executor,
         address=args.address,
         workers=args.workers,
@@ -213,22 +209,7 @@ def _run_comparison(args: argparse.Namespace, argv: Sequence[str]) -> int:
         args.plant,
         args.spec,
         args.controllers,
-        budget=args.budget,
-        batch=args.batch,
-        storage=args.storage,
-        seed=args.seed,
-        out=args.out,
-        overrides=args.overrides,
-        steps_per_candidate=args.steps,
-        progress=not args.no_progress and sys.stderr.isatty(),
-        threads=args.threads,
-        store=args.store,
-        command=shlex.join(["bench", *argv]),
-        scenario=args.scenario,
-        episodes=args.episodes,
-        fraction=args.fraction,
-        train_scenario=args.train_scenario,
-        seeds=args.seeds,
+        **_tune_options(args, argv),
         executor=tune_executor(args.executor, args.address, args.workers, threads=args.threads),
     )
     for line in result.summary():
