@@ -151,7 +151,7 @@ def _with_target(config: dict[str, Any]) -> dict[str, Any]:
     """``config`` with the decay target under ``target`` (:data:`~reports.schema.TARGET_KEY`): files
     written before it was renamed hold it as ``spec`` (``{"K": ...}``, a run folder) or ``spec_K`` (a
     robust folder, whose ``spec`` is the success specification). The one place that reads them."""
-    if TARGET_KEY in config or not isinstance(config, dict):
+    if not isinstance(config, dict) or TARGET_KEY in config:
         return config
     legacy = config.get("spec_K")
     spec = config.get("spec")

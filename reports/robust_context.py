@@ -236,7 +236,7 @@ def _summary(robust: Robust) -> tuple[Item, ...]:
         Item("controllers", ", ".join(robust.shown.values())),
         *_agents(robust),
     ]
-    k = _spec_k(config)
+    k = _target_k(config)
     if k is not None:
         items.append(Item("specification K", f"{_text(k)} 1/s"))
     if robust.vary is not None:
@@ -257,7 +257,7 @@ def _agents(robust: Robust) -> list[Item]:
     return items
 
 
-def _spec_k(config: dict[str, Any]) -> Any:
+def _target_k(config: dict[str, Any]) -> Any:
     """The decay target's K where the folder records it (``target``, :data:`~reports.schema.TARGET_KEY`),
     or None."""
     target = config.get(TARGET_KEY)

@@ -67,8 +67,8 @@ import control
 import numpy as np
 
 from bench.core.harness import Trajectory
-from reports.schema import BELOW_MIN_STEP as BELOW_MIN_STEP_OUTCOME
 from reports.schema import (
+    BELOW_MIN_STEP,
     COMPLETED,
     LOAD_METRICS,  # the metrics of the response to a load: NaN without one
     NOT_SETTLED,
@@ -81,7 +81,7 @@ SETTLED_TAIL = 0.1
 """Fraction of the horizon at the end that must lie inside the band for a response to count as settled."""
 SSE_TAIL = 0.05
 """Fraction of the samples measured, at their end, whose mean is the final value (:func:`final_value`)."""
-BELOW_MIN_STEP = "is below the minimum step size"
+BELOW_MIN_STEP_NOTE = "is below the minimum step size"
 """Marker in ``notes`` of a response whose step was too small to be measured (:func:`step_metrics`)."""
 TIMING_COLUMNS = ("step_ms_median", "step_ms_p99")
 """Columns that measure the machine rather than the closed loop: they differ between identical runs."""
@@ -232,7 +232,7 @@ def step_metrics(
     if step == 0:
         return StepMetrics(*(math.nan,) * 5, "zero step: the output starts on the reference", measured=False)
     if abs(step) < min_step:
-        why = f"step |y_r - y0| = {abs(step):.3g} {BELOW_MIN_STEP} {min_step:g}: step metrics undefined"
+        why = f"step |y_r - y0| = {abs(step):.3g} {BELOW_MIN_STEP_NOTE} {min_step:g}: step metrics undefined"
         return StepMetrics(*(math.nan,) * 5, why, measured=False)
     p = progress(y, y[0], y_ref)
     sse = abs(1 - final_value(p)) * 100
@@ -325,7 +325,7 @@ def _response(traj: Trajectory, angle: bool, min_step: float) -> tuple[dict[str,
     onset = load_onset(traj.load, traj.applied)
     sm = step_metrics(traj.t, traj.y[:, 0], float(traj.r[-1, 0]), angle=angle, min_step=min_step, onset=onset)
     outcome = COMPLETED if math.isfinite(sm.Ts) else NOT_SETTLED
-    outcome = outcome if sm.measured else BELOW_MIN_STEP_OUTCOME
+    outcome = outcome if sm.measured else BELOW_MIN_STEP
     values = {
         f.name: getattr(sm, f.name)
         for f in dataclasses.fields(StepMetrics)

@@ -37,7 +37,7 @@ from dataclasses import dataclass
 
 import pandas as pd
 
-from bench.core.metrics import BELOW_MIN_STEP as BELOW_MIN_STEP_TEXT
+from bench.core.metrics import BELOW_MIN_STEP_NOTE
 from common import validate
 from common.errors import ConfigError
 from reports.schema import (
@@ -167,9 +167,9 @@ def outcome_of(row: Mapping[str, object]) -> str:
     """How the episode of ``row`` ended: its ``outcome`` column (:data:`reports.schema.OUTCOMES`).
 
     A row written before the column existed (a stored table, a tune's stored trial) has none; its
-    outcome is then read from its ``notes`` and ``Ts``, whose stop and not-judged reasons begin with the
-    texts of :data:`STOP_MARKERS` and :data:`ZERO_STEP` or hold :data:`~bench.core.metrics.BELOW_MIN_STEP`:
-    this is the one place that reads ``notes`` for it.
+    outcome is then read from its ``notes`` and ``Ts``, whose stop and not-judged reasons begin with
+    the texts of :data:`STOP_MARKERS` and :data:`ZERO_STEP` or hold
+    :data:`~bench.core.metrics.BELOW_MIN_STEP_NOTE`: this is the one place that reads ``notes`` for it.
     """
     outcome = row.get(OUTCOME_COLUMN)
     if isinstance(outcome, str) and outcome:
@@ -180,7 +180,7 @@ def outcome_of(row: Mapping[str, object]) -> str:
     stop = next((n for n in notes if n.startswith(STOP_MARKERS)), "")
     if stop:
         return DIVERGED if stop.startswith(STOP_MARKERS[0]) else NON_FINITE
-    if any(BELOW_MIN_STEP_TEXT in n or n.startswith(ZERO_STEP) for n in notes):
+    if any(BELOW_MIN_STEP_NOTE in n or n.startswith(ZERO_STEP) for n in notes):
         return BELOW_MIN_STEP
     return COMPLETED if math.isfinite(_value(row, "Ts")) else NOT_SETTLED
 
