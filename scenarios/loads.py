@@ -195,12 +195,27 @@ class DrawnLoad:
     def columns(self, input_names: tuple[str, ...]) -> dict[str, float]:
         """Columns of ``episodes.csv``: ``load_time`` and ``load_<input>`` (a sequence's entry ``j``,
         from 1: ``load<j>_time``, ``load<j>_<input>``)."""
-        out: dict[str, float] = {}
-        for j, (time, size) in enumerate(zip(self.times, self.sizes, strict=True), start=1):
-            prefix = f"load{j}" if self.kind == "sequence" else "load"
-            out[f"{prefix}_time"] = time
-            out |= {f"{prefix}_{name}": value for name, value in zip(input_names, size, strict=True)}
-        return out
+        names = column_names(self.kind, len(self.times), input_names)
+        values = [v for time, size in zip(self.times, self.sizes, strict=True) for v in (time, *size)]
+        return dict(zip(names, values, strict=True))
+
+
+def column_names(kind: str, entries: int, input_names: tuple[str, ...]) -> list[str]:
+    """The names of :meth:`DrawnLoad.columns`, in order, for a load of ``kind`` with ``entries`` steps
+    (a sequence's length, else 1): per entry its ``time``, then its size per input."""
+    out = []
+    for j in range(1, entries + 1):
+        prefix = f"load{j}" if kind == "sequence" else "load"
+        out += [f"{prefix}_time", *(f"{prefix}_{name}" for name in input_names)]
+    return out
+
+
+def recorded_columns(load: LoadDisturbance | None, input_names: tuple[str, ...]) -> list[str]:
+    """The columns an episode of a scenario with ``load`` records (:meth:`DrawnLoad.columns`): none
+    without a load, for an empty one and for white noise (:func:`draw_load` draws no record there)."""
+    if load is None or load.empty or load.kind == "white":
+        return []
+    return column_names(load.kind, len(load.steps), input_names)
 
 
 # -- parsing ------------------------------------------------------------------------------------------

@@ -19,6 +19,7 @@ from controllers.td3.env import ResponseShapingEnv
 from controllers.td3.population import train_population
 from controllers.td3.settings import TD3Hyperparameters
 from controllers.td3.store import ModelStore
+from controllers.td3.train import curve_columns, train_agent
 from plants import make_plant
 from scenarios.episodes import TRAINING, draw_episodes
 from scenarios.library import load_scenario
@@ -124,6 +125,31 @@ def test_the_sb3_environment_runs_each_episode_on_its_draw():
             _, reward, _, truncated, info = env.step(np.zeros(1))
             assert np.isfinite(reward)
         assert truncated and info["truth"] == dict(episode.truth.params)
+        assert episode.load is not None and info["load"] == episode.load.columns(plant.input_names)
+
+
+@pytest.mark.parametrize("trainer", ["population", "sb3"])
+def test_the_training_curve_records_each_episodes_drawn_load(trainer):
+    """load-random draws a load's size and time per episode: the curve holds them, as episodes.csv
+    names them, equal to the training stream's draws of the agent's seed (not the evaluation's)."""
+    plant = make_plant("first_order")
+    hyper = TD3Hyperparameters(learning_starts=100)
+    config = from_preset(plant, "table1-1", seed=2, trainer=trainer, total_steps=600, hyper=hyper)
+    config = dataclasses.replace(
+        config,
+        scenario=load_scenario("load-random").to_dict(),
+        episode=dataclasses.replace(config.episode, episode_steps=200),
+    )
+    assert curve_columns(config)[-2:] == ["load_time", "load_u"]
+    agent = train_population([config])[0] if trainer == "population" else train_agent(config)
+    drawn = config.training_episodes(plant, range(3))
+    assert len(agent.curve) == 3
+    for column in ("load_time", "load_u"):
+        expected = [e.load.columns(plant.input_names)[column] for e in drawn]
+        assert agent.curve[column].tolist() == expected
+    assert agent.curve["load_u"].nunique() == 3 and agent.curve["load_u"].abs().max() <= 0.3
+    evaluation = draw_episodes(load_scenario("load-random"), plant, 201, seed=2, episodes=range(3))
+    assert [e.load.times for e in evaluation] != [e.load.times for e in drawn]
 
 
 def test_a_population_trains_under_every_part_of_a_scenario():

@@ -156,7 +156,8 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
     draws : TrainingDraws, optional
         Train under a scenario: episode ``e`` (counted from the first reset) runs on the truth,
         start, reference and disturbances that ``draws`` gives it; the infos of its last step carry
-        ``truth``, the drawn parameters.
+        ``truth``, the drawn parameters, and where it drew a step, impulse, ramp or sequence load
+        ``load``, that load's columns (:meth:`scenarios.loads.DrawnLoad.columns`).
     observation : str, optional
         ``"paper"`` (default) or ``"integral"``: the paper's observation followed by the integral of
         the error, held while the action is on a bound (:mod:`controllers.td3.integral`).
@@ -273,6 +274,8 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         info = self._info(u)
         if truncated and episode is not None:
             info["truth"] = dict(episode.truth.params)
+            if episode.load is not None:
+                info["load"] = episode.load.columns(self.plant.input_names)
         return obs, r, False, truncated, info
 
     def _disturbed_step(self, episode: Episode, u: np.ndarray) -> np.ndarray:

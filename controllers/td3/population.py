@@ -198,7 +198,9 @@ class _Scenario:
     def __init__(self, plant: Plant, weights: StackedRewardWeights) -> None:
         self.plant, self.episode, self.k = plant, 0, 0
         self.truths: list[dict[str, np.ndarray]] = []
-        """Per episode started, the drawn parameters of every agent (name -> (P,))."""
+        """Per episode started, the drawn parameters of every agent (name -> (P,)) and, where the
+        scenario draws a step, impulse, ramp or sequence load, its columns
+        (:meth:`~scenarios.loads.DrawnLoad.columns`, name -> (P,))."""
         self.params: dict[str, np.ndarray] = {}
         self.reference: np.ndarray = np.asarray(plant.y_ref, dtype=float)
         self.dist = Disturbances()
@@ -209,7 +211,9 @@ class _Scenario:
         episodes = [d.draw(self.episode) for d in draws]
         self.episode, self.k = self.episode + 1, 0
         self.params = {n: np.array([e.truth.params[n] for e in episodes]) for n in self.plant.params}
-        self.truths.append(self.params)
+        loads = [e.load.columns(self.plant.input_names) for e in episodes if e.load is not None]
+        drawn = {n: np.array([load[n] for load in loads]) for n in (loads[0] if loads else ())}
+        self.truths.append({f"{TRUTH_PREFIX}{n}": v for n, v in self.params.items()} | drawn)
         self.reference = np.stack([e.reference for e in episodes]) if draws[0].reference else reference
         self.dist = _stacked([e.disturbances for e in episodes])
         return np.stack([e.x0 for e in episodes]) if draws[0].start else x
@@ -280,7 +284,8 @@ class _GroupRun:
     """Per finished episode, the group's step count at its end."""
     seconds: float
     truths: list[dict[str, np.ndarray]] = dataclasses.field(default_factory=list)
-    """Per episode started under a training scenario, the drawn parameters (name -> (P,))."""
+    """Per episode started under a training scenario, its curve columns of what was drawn: the
+    parameters (``truth.<name>``) and the load (column -> (P,))."""
 
 
 def _train_group(
@@ -348,8 +353,8 @@ def _records(
             "steps": run.episode_ends,
             "return": [float(r[p]) for r in run.returns],
         }
-        for name in m.plant.params if run.truths else ():
-            columns[f"{TRUTH_PREFIX}{name}"] = [float(t[name][p]) for t in run.truths[: len(run.returns)]]
+        for name in run.truths[0] if run.truths else ():
+            columns[name] = [float(t[name][p]) for t in run.truths[: len(run.returns)]]
         curve = pd.DataFrame(columns, columns=curve_columns(m.config))
         agent = PopulationAgent(model, curve, m.config, m.config.hash(), run.seconds, steps, group, p)
         out.append(agent)

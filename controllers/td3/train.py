@@ -23,6 +23,7 @@ from controllers.td3.presets import get_preset
 from controllers.td3.sb3 import SplitLRPolicy, SplitLRTD3
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
 from plants import ConfigError, Plant
+from scenarios.loads import recorded_columns
 
 
 def make_env(config: AgentConfig, plant: Plant | None = None) -> ResponseShapingEnv:
@@ -71,11 +72,15 @@ parameters of each episode's drawn truth."""
 
 
 def curve_columns(config: AgentConfig) -> list[str]:
-    """The columns of the training curve: ``episode, steps, return``, and ``truth.<parameter>`` per
-    parameter of the plant for an agent trained under a scenario."""
+    """The columns of the training curve: ``episode, steps, return``; for an agent trained under a
+    scenario also ``truth.<parameter>`` per parameter of the plant and, where the scenario has a
+    step, impulse, ramp or sequence load, the load each episode drew, named as in ``episodes.csv``
+    (``load_time``, ``load_<input>``: :func:`scenarios.loads.recorded_columns`)."""
     columns = ["episode", "steps", "return"]
-    if config.scenario is not None:
+    scenario = config.training_scenario()
+    if scenario is not None:
         columns += [f"{TRUTH_PREFIX}{name}" for name in config.plant["params"]]
+        columns += recorded_columns(scenario.load, config.build_plant().input_names)
     return columns
 
 
@@ -95,10 +100,11 @@ class EpisodeLog(BaseCallback):
         self._return += float(self.locals["rewards"][0])
         self._bar.update(1)
         if self.locals["dones"][0]:
-            truth = self.locals["infos"][0].get("truth", {})
+            info = self.locals["infos"][0]
             self.rows.append(
                 {"episode": len(self.rows) + 1, "steps": self.num_timesteps, "return": self._return}
-                | {f"{TRUTH_PREFIX}{name}": value for name, value in truth.items()}
+                | {f"{TRUTH_PREFIX}{name}": value for name, value in info.get("truth", {}).items()}
+                | info.get("load", {})
             )
             self._return = 0.0
             recent = [r["return"] for r in self.rows[-10:]]
