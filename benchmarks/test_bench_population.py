@@ -72,3 +72,29 @@ def test_population_throughput_by_size(benchmark, population, threads):
     print(
         f"\nP={population}, {threads} thread(s): {statistics.median(rates):.0f} agent-steps/s (loop, median)"
     )
+
+
+@pytest.mark.parametrize("population", [96, 128])
+def test_sharded_workers_against_torch_threads(benchmark, population):
+    """Two cores two ways, alternating within one run: torch's two intra-op threads in one process
+    (``threads=2``) and two single-threaded worker processes of one shard each (``threads=1,
+    workers=2``, the bits of one single-threaded process). Prints both medians and ``ratio: X``
+    (workers over threads); the workers' timing includes their start and the networks' transfer."""
+    threaded: list[float] = []
+    sharded: list[float] = []
+
+    def threads_round() -> None:
+        threaded.append(measure_throughput(population, 1000, threads=2))
+
+    benchmark.pedantic(
+        lambda: sharded.append(measure_throughput(population, 1000, threads=1, workers=2)),
+        setup=threads_round,
+        rounds=ROUNDS,
+        iterations=1,
+    )
+    assert sharded and threaded and min(sharded + threaded) > 0
+    ratio = statistics.median(sharded) / statistics.median(threaded)
+    print(
+        f"\nP={population}: 2 threads {statistics.median(threaded):.0f}, 2 workers "
+        f"{statistics.median(sharded):.0f} agent-steps/s (medians of {len(sharded)})\nratio: {ratio:.2f}"
+    )

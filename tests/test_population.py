@@ -18,10 +18,12 @@ from controllers.td3.population import TRAINER, train_population
 from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
 from controllers.td3.presets import get_preset
 from controllers.td3.settings import TD3Hyperparameters, TrainSettings
+from controllers.td3.shards import split
 from controllers.td3.store import ModelStore
 from controllers.td3.store_keys import ModelKey
 from controllers.td3.train import build_model, make_env, train
 from plants import ConfigError, make_plant
+from scenarios.library import load_scenario
 
 HYPER = TD3Hyperparameters()
 
@@ -208,6 +210,43 @@ def test_seeded_population_training_is_bit_reproducible_and_groups_by_plant():
     assert not np.array_equal(_weights(agents[0])[0], _weights(agents[2])[0])
 
 
+@pytest.mark.parametrize("agents, workers", [(5, 2), (6, 3)])
+def test_sharded_training_gives_the_bits_of_one_process(agents, workers):
+    """Shards of 3 + 2 and 2 + 2 + 2 agents, each in a worker process of its own, under load-random
+    (per-agent truths and loads), with the integral observation: every weight, curve column (returns,
+    drawn loads) and update count equals the single-process training's, bit for bit."""
+    plant = make_plant("first_order")
+    hyper = TD3Hyperparameters(learning_starts=100)
+    scenario = load_scenario("load-random").to_dict()
+    configs = []
+    for seed in range(agents):
+        c = from_preset(plant, "table1-1", seed=seed, trainer=TRAINER, total_steps=500, hyper=hyper)
+        episode = dataclasses.replace(c.episode, episode_steps=200)
+        configs.append(dataclasses.replace(c, scenario=scenario, observation="integral", episode=episode))
+    counted: list[int] = []
+    one, sharded = (
+        train_population(configs),
+        train_population(configs, workers=workers, on_steps=counted.append),
+    )
+    assert [len(r) for r in split(agents, workers)] == ([3, 2] if agents == 5 else [2, 2, 2])
+    assert sum(counted) == 500 * agents  # the workers' progress reached the parent
+    for a, b in zip(one, sharded, strict=True):
+        assert all(np.array_equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
+        assert list(a.curve.columns)[-2:] == ["load_time", "load_u"] and a.curve.equals(b.curve)
+        assert a.model._n_updates == b.model._n_updates == 400 and a.group == b.group
+        assert (a.workers, b.workers) == (1, len(split(agents, workers)))
+    assert not np.array_equal(_weights(sharded[0])[0], _weights(sharded[-1])[0])
+
+
+def test_shards_hold_two_agents_or_more_and_need_one_thread():
+    assert [(r.start, r.stop) for r in split(7, 2)] == [(0, 4), (4, 7)]
+    assert len(split(3, 2)) == 1 and len(split(1, 8)) == 1 and len(split(96, 2)) == 2
+    assert all(len(r) >= 2 for n in range(2, 40) for w in range(1, 9) for r in split(n, w))
+    plant = make_plant("first_order")
+    with pytest.raises(ConfigError, match="threads must be 1, not 2"):
+        train_population([(plant, "table1-1", s) for s in range(4)], threads=2, workers=2, total_steps=2000)
+
+
 def test_invalid_specifications_are_refused():
     plant = make_plant("first_order")
     with pytest.raises(ConfigError, match="is for plant 'pendulum'"):
@@ -348,6 +387,11 @@ def test_bench_perf_training_prints_both_rates_and_their_ratio_last(capsys):
         (["train", "--plant", "first_order", "--preset", "table1-1", "--trainer", "dqn"], "unknown trainer"),
         (["train", "--plant", "first_order", "--preset", "table1-1", "--seed", "0,x"], "--seed must be"),
         (["perf", "latency"], "valid: training"),
+        (["train", "--plant", "first_order", "--workers", "2"], "needs --trainer population"),
+        (
+            ["train", "--plant", "first_order", "--trainer", "population", "--workers", "0"],
+            "--workers must be",
+        ),
         (["perf", "training", "--population", "0"], "--population must be"),
         (["perf", "training", "--threads", "0"], "--threads must be"),
         (["perf", "training", "--steps", "50"], "must exceed learning_starts"),

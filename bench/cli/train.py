@@ -60,6 +60,13 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
         "--trainer", default="sb3", help="sb3 (the reference, default) or population (all seeds at once)"
     )
     train.add_argument(
+        "--workers",
+        type=cli_common.integer,
+        default=1,
+        help="with --trainer population: processes, each training its share of the seeds single-threaded "
+        "(needs --threads 1), to the same bits as one process (default 1)",
+    )
+    train.add_argument(
         "--scenario",
         default=None,
         help="train under a scenario (domain randomisation): a library name (see `bench list`) or a .toml "
@@ -145,10 +152,14 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from bench.core.config import agent_run
     from bench.workflows.sweep import TRAINERS, parse_seeds
     from bench.workflows.training import resolve_training, train_and_store, train_population_and_store
+    from common import validate
     from plants import ConfigError
 
     if args.trainer not in TRAINERS:
         raise ConfigError(f"unknown trainer {args.trainer!r}; valid: {', '.join(TRAINERS)}")
+    workers = validate.threads(args.workers, "--workers")
+    if workers > 1 and args.trainer != "population":
+        raise ConfigError(f"--workers {workers} shards a population: it needs --trainer population")
     requests = [
         resolve_training(
             args.plant,
@@ -167,7 +178,7 @@ def _train(args: argparse.Namespace, argv: Sequence[str]) -> int:
     progress = cli_common.progress(args)
     command = cli_common.command_line(argv)
     if args.trainer == "population":
-        stored = train_population_and_store(requests, command=command, progress=progress)
+        stored = train_population_and_store(requests, command=command, progress=progress, workers=workers)
     else:
         stored = [train_and_store(r, command=command, progress=progress) for r in requests]
     for request, (where, meta, kept) in zip(requests, stored, strict=True):

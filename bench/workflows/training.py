@@ -241,6 +241,7 @@ def store_agent(store: ModelStore, key: ModelKey, agent: TrainedAgent, *, comman
         # The population trainer's random streams are seeded by its whole group, so the group is part
         # of what made the agent: kept beside the hash, which depends on the agent's settings only.
         metadata["group"] = [list(member) for member in group]
+        metadata["workers"] = getattr(agent, "workers", 1)  # how, not what: the bits do not depend on it
     where, published = store.put(key, agent.model, metadata, agent.curve)
     return StoredAgent(where, metadata, kept=not published)
 
@@ -256,17 +257,19 @@ def train_and_store(request: TrainRequest, *, command: str, progress: bool) -> S
 
 
 def train_population_and_store(
-    requests: Sequence[TrainRequest], *, command: str, progress: bool
+    requests: Sequence[TrainRequest], *, command: str, progress: bool, workers: int = 1
 ) -> list[StoredAgent]:
     """Train the agents of ``requests`` together with the population trainer, then store each
-    (one ``bench train`` invocation with several seeds: they are trained as one population)."""
+    (one ``bench train`` invocation with several seeds: they are trained as one population, cut into
+    ``workers`` single-threaded shards where that is more than 1: see
+    :func:`~controllers.td3.population.train_population`)."""
     from controllers.td3.population import train_population
 
     if not requests:
         raise ConfigError("no agents to train")
     for request in requests:  # refuse before the training (see above)
         request.store.holds(request.key, request.config)
-    agents = train_population([r.config for r in requests], progress=progress)
+    agents = train_population([r.config for r in requests], progress=progress, workers=workers)
     return [
         store_agent(r.store, r.key, agent, command=command) for r, agent in zip(requests, agents, strict=True)
     ]

@@ -69,6 +69,14 @@ class MLPStack:
         self.flat = torch.zeros(parameter_count(count, sizes))
         self.layers = layer_views(self.flat, count, sizes)
 
+    def __getstate__(self) -> dict[str, object]:
+        # The layers are views of ``flat``: pickle the flat tensor only and make them again.
+        return {"count": self.count, "sizes": self.sizes, "flat": self.flat}
+
+    def __setstate__(self, state: dict[str, object]) -> None:
+        self.__init__(state["count"], state["sizes"])  # type: ignore[misc]
+        self.flat.copy_(state["flat"])  # type: ignore[arg-type]
+
     def like(self) -> MLPStack:
         """A zero-filled stack of the same shape (for gradients, targets)."""
         return MLPStack(self.count, self.sizes)

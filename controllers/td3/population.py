@@ -56,11 +56,12 @@ from tqdm import tqdm
 
 from common import validate
 from common.limits import MAX_REPLAY, MAX_THREADS, MAX_TRAIN_STEPS
+from controllers.td3 import shards
 from controllers.td3.agent import AgentConfig, from_preset
 from controllers.td3.env import TrainingDraws, initial_state_box
 from controllers.td3.integral import observer_class
 from controllers.td3.observation import BatchErrorObserver, scale_action
-from controllers.td3.population_td3 import PopulationTD3, ReplayLayout
+from controllers.td3.population_td3 import Networks, PopulationTD3, ReplayLayout, Rows
 from controllers.td3.presets import get_preset
 from controllers.td3.reward import StackedRewardWeights, batch_reward
 from controllers.td3.sb3 import SplitLRTD3
@@ -91,6 +92,9 @@ class PopulationAgent(TrainedAgent):
     """``(plant, agent hash, seed)`` of every agent of the group, in training order."""
     index: int = 0
     """This agent's position in ``group``."""
+    workers: int = 1
+    """Processes its group trained on (:func:`train_population`'s ``workers``, less for a small
+    group): how it was trained, not what it is, since the bits do not depend on it."""
 
 
 @dataclass(frozen=True)
@@ -152,8 +156,16 @@ def _groups(members: Sequence[_Member]) -> list[list[_Member]]:
 class _Plants:
     """The environments of a group: states (P, n_x), stepped and observed in batch."""
 
-    def __init__(self, plant: Plant, configs: Sequence[AgentConfig], rng: np.random.Generator) -> None:
+    def __init__(
+        self,
+        plant: Plant,
+        configs: Sequence[AgentConfig],
+        rng: np.random.Generator,
+        rows: Rows | None = None,
+    ) -> None:
+        # ``rows``: where these agents lie in their group (the group's draws are read there).
         self.plant, self.rng, c0 = plant, rng, configs[0]
+        self.rows = Rows.whole(len(configs)) if rows is None else rows
         self.weights = StackedRewardWeights.stack([c.reward for c in configs])
         self.observer = observer_class(c0.observation)(plant, self.weights.K)
         self.episode_steps = c0.episode.episode_steps
@@ -169,7 +181,8 @@ class _Plants:
         if self.box is None:
             self.x = np.tile(np.asarray(self.plant.x0, dtype=float), (len(self.x), 1))
         elif self.draws is None or not self.draws[0].start:
-            self.x = self.rng.uniform(*self.box, size=self.x.shape)
+            drawn = self.rng.uniform(*self.box, size=(self.rows.size, self.plant.n_x))  # the group's
+            self.x = drawn[self.rows.slice]
         if self.scenario is None or self.draws is None:
             self.observer.reset(self.x, self.reference, out=out)
             return
@@ -275,33 +288,52 @@ def _generators(members: Sequence[_Member]) -> tuple[np.random.Generator, torch.
 
 @dataclass
 class _GroupRun:
-    """What training one group produced."""
+    """What training one group (or one shard of it) produced."""
 
-    learner: PopulationTD3
+    networks: Networks
+    """The trained networks of its agents."""
+    updates: int
+    """Gradient steps made (the same for every agent)."""
     returns: list[np.ndarray]
     """Per finished episode, the returns of all agents (P,)."""
     episode_ends: list[int]
     """Per finished episode, the group's step count at its end."""
     seconds: float
     truths: list[dict[str, np.ndarray]] = dataclasses.field(default_factory=list)
+    workers: int = 1
+    """Processes the group trained on."""
     """Per episode started under a training scenario, its curve columns of what was drawn: the
     parameters (``truth.<name>``) and the load (column -> (P,))."""
 
 
-def _train_group(
-    members: Sequence[_Member],
-    init: Sequence[SplitLRTD3],
-    bar: tqdm,
-    on_steps: Callable[[int], None] | None,
-) -> _GroupRun:
+class _Progress:
+    """Where a group's training reports: agent-steps made, and each finished episode's mean return."""
+
+    def __init__(self, bar: tqdm | None, on_steps: Callable[[int], None] | None) -> None:
+        self.bar, self.on_steps = bar, on_steps
+
+    def steps(self, count: int) -> None:
+        if self.bar is not None:
+            self.bar.update(count)
+        if self.on_steps is not None:
+            self.on_steps(count)
+
+    def episode(self, episodes: int, mean_return: float) -> None:
+        if self.bar is not None:
+            self.bar.set_postfix(episodes=episodes, mean_return=f"{mean_return:.4g}")
+
+
+def _train_group(members: Sequence[_Member], rows: Rows, init: Networks, progress: _Progress) -> _GroupRun:
+    """Train the agents ``rows`` of the group ``members`` (all of them, or one shard), from the
+    networks ``init`` (theirs only). Every draw of the group's generators is made at the group's
+    size and read at ``rows`` (:class:`~controllers.td3.population_td3.Rows`)."""
     plant, hyper, steps = members[0].plant, members[0].config.hyper, members[0].config.total_steps
     rng, gen = _generators(members)
-    envs = _Plants(plant, [m.config for m in members], rng)
-    P, n_u = len(members), plant.n_u
+    envs = _Plants(plant, [m.config for m in members[rows.slice]], rng, rows)
+    P, n_u, G, mine = rows.count, plant.n_u, rows.size, rows.slice
     layout = ReplayLayout(envs.observer.observation_size, n_u)
-    learner = PopulationTD3(P, layout, hyper, gen)
-    for p, model in enumerate(init):
-        learner.load_sb3(p, model)
+    learner = PopulationTD3(P, layout, hyper, gen, rows)
+    learner.networks.put(0, init)
     row = np.zeros((P, layout.width), dtype=np.float32)  # the transition being assembled
     row_t = torch.from_numpy(row)
     obs, next_obs = row[:, layout.obs], row[:, layout.next_obs]
@@ -312,10 +344,10 @@ def _train_group(
     with torch.inference_mode(), _flushed_denormals(torch.get_num_threads() == 1):
         for t in range(1, steps + 1):
             if t <= hyper.learning_starts:  # SB3 samples the action space while num_timesteps < it
-                action = rng.uniform(-1.0, 1.0, size=(P, n_u)).astype(np.float32)
+                action = rng.uniform(-1.0, 1.0, size=(G, n_u)).astype(np.float32)[mine]
             else:
                 action = learner.act(row_t[:, layout.obs])
-            action = np.clip(action + rng.normal(0.0, sigma, size=(P, n_u)), -1.0, 1.0)
+            action = np.clip(action + rng.normal(0.0, sigma, size=(G, n_u))[mine], -1.0, 1.0)
             reward = envs.step(action, out=next_obs)
             row[:, layout.action], row[:, layout.reward] = action, reward[:, None]
             learner.replay.add(row_t)
@@ -324,7 +356,7 @@ def _train_group(
             if k == envs.episode_steps:  # a timeout: stored as non-terminal, next_obs kept
                 returns.append(episode_return.copy())
                 ends.append(t)
-                bar.set_postfix(episodes=len(ends), mean_return=f"{episode_return.mean():.4g}")
+                progress.episode(len(ends), float(episode_return.mean()))
                 episode_return[:], k = 0.0, 0
                 envs.reset(out=obs)
             else:
@@ -332,11 +364,10 @@ def _train_group(
             if t > hyper.learning_starts:
                 for _ in range(hyper.gradient_steps):
                     learner.update()
-            bar.update(P)
-            if on_steps is not None:
-                on_steps(P)
+            progress.steps(P)
     truths = [] if envs.scenario is None else envs.scenario.truths
-    return _GroupRun(learner, returns, ends, time.perf_counter() - start, truths)
+    seconds = time.perf_counter() - start
+    return _GroupRun(learner.networks, learner.updates, returns, ends, seconds, truths)
 
 
 def _records(
@@ -346,8 +377,8 @@ def _records(
     group = tuple((m.config.plant_name, m.config.hash(), m.config.seed) for m in members)
     steps = members[0].config.total_steps
     for p, (m, model) in enumerate(zip(members, models, strict=True)):
-        run.learner.export_sb3(p, model)
-        model.num_timesteps, model._n_updates = steps, run.learner.updates
+        run.networks.export_sb3(p, model)
+        model.num_timesteps, model._n_updates = steps, run.updates
         columns: dict[str, Any] = {
             "episode": np.arange(1, len(run.episode_ends) + 1),
             "steps": run.episode_ends,
@@ -356,7 +387,9 @@ def _records(
         for name in run.truths[0] if run.truths else ():
             columns[name] = [float(t[name][p]) for t in run.truths[: len(run.returns)]]
         curve = pd.DataFrame(columns, columns=curve_columns(m.config))
-        agent = PopulationAgent(model, curve, m.config, m.config.hash(), run.seconds, steps, group, p)
+        agent = PopulationAgent(
+            model, curve, m.config, m.config.hash(), run.seconds, steps, group, p, run.workers
+        )
         out.append(agent)
     return out
 
@@ -386,8 +419,10 @@ def train_population(
     threads: int = 1,
     progress: bool = False,
     on_steps: Callable[[int], None] | None = None,
+    workers: int = 1,
 ) -> list[PopulationAgent]:
-    """Train one TD3 agent per specification, all in this process, in batched groups.
+    """Train one TD3 agent per specification, in batched groups, in this process or sharded over
+    worker processes.
 
     Parameters
     ----------
@@ -404,8 +439,15 @@ def train_population(
     progress : bool
         Show a progress bar per group on stderr (agent-steps/s, episodes, mean return).
     on_steps : callable, optional
-        Called after every environment step of a group with the agent-steps it made (the group's
-        size), e.g. to report progress to another process; it should be cheap.
+        Called with the agent-steps a group made since the last call: after every environment step
+        (the group's size), or with ``workers`` every few dozen steps of a shard; e.g. to report
+        progress to another process; it should be cheap.
+    workers : int
+        Processes per group: 1 (default) trains each group in this process; more cut each group
+        into as many contiguous shards (:mod:`controllers.td3.shards`), each trained
+        single-threaded in a process of its own, to the same bits as one group trained in one
+        single-threaded process. Needs ``threads`` 1 (each worker is one thread; a configuration
+        of more threads is refused); a group whose plant cannot be pickled trains here.
 
     Returns
     -------
@@ -420,15 +462,22 @@ def train_population(
     if total_steps is not None:
         total_steps = validate.integer(total_steps, "total_steps", low=1, high=MAX_TRAIN_STEPS)
     threads = validate.integer(threads, "threads", low=1, high=MAX_THREADS)
+    workers = validate.integer(workers, "workers", low=1, high=MAX_THREADS)
     groups = _groups([_member(i, spec, hyper, total_steps, threads) for i, spec in enumerate(specs)])
     for members in groups:
         check_replay(len(members), members[0].config.hyper.buffer_size)
+        if workers > 1 and members[0].config.threads != 1:
+            raise ConfigError(
+                f"workers={workers} trains each shard in a single-threaded process of its own, so the "
+                f"agents' threads must be 1, not {members[0].config.threads} (the count is part of "
+                "what made the bits); use threads=1, or workers=1 for torch's threads"
+            )
     by_index: dict[int, PopulationAgent] = {}
     previous_threads = torch.get_num_threads()
     try:
         for members in groups:
             torch.set_num_threads(members[0].config.threads)
-            records = _group(members, progress, on_steps)
+            records = _group(members, progress, on_steps, workers)
             by_index.update((m.index, r) for m, r in zip(members, records, strict=True))
     finally:
         torch.set_num_threads(previous_threads)
@@ -436,23 +485,69 @@ def train_population(
 
 
 def _group(
-    members: Sequence[_Member], progress: bool, on_steps: Callable[[int], None] | None
+    members: Sequence[_Member], progress: bool, on_steps: Callable[[int], None] | None, workers: int
 ) -> list[PopulationAgent]:
-    steps = members[0].config.total_steps
+    steps, P = members[0].config.total_steps, len(members)
     # SB3's own constructor gives each agent its initial weights, and later holds the trained ones.
     models = [build_model(make_env(m.config, m.plant), m.config.hyper, m.config.seed) for m in members]
-    desc = f"{members[0].plant.name} x{len(members)}"
+    obs_shape, act_shape = models[0].observation_space.shape, models[0].action_space.shape
+    assert obs_shape is not None and act_shape is not None  # Box spaces
+    layout = ReplayLayout(int(obs_shape[0]), int(act_shape[0]))
+    networks = Networks.zeros(P, layout, tuple(members[0].config.hyper.hidden))
+    for p, model in enumerate(models):
+        networks.load_sb3(p, model)
+    desc = f"{members[0].plant.name} x{P}"
     bar = tqdm(
-        total=steps * len(members),
-        unit="agent-step",
-        unit_scale=True,
-        desc=desc,
-        disable=not progress,
-        file=sys.stderr,
+        total=steps * P, unit="agent-step", unit_scale=True, desc=desc, disable=not progress, file=sys.stderr
     )
+    shard_rows = shards.split(P, workers)
     with bar:
-        run = _train_group(members, models, bar, on_steps)
+        report = _Progress(bar, on_steps)
+        if len(shard_rows) > 1 and _picklable(members):
+            run = _sharded(members, shard_rows, networks, report)
+        else:
+            run = _train_group(members, Rows.whole(P), networks, report)
     return _records(members, run, models)
+
+
+def _picklable(members: Sequence[_Member]) -> bool:
+    # A plant made in a script (a lambda in its update) cannot travel to a worker: such a group
+    # trains here, to the same bits.
+    import pickle
+
+    try:
+        pickle.dumps(members)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return False
+    return True
+
+
+def _sharded(
+    members: Sequence[_Member], shard_rows: Sequence[Rows], networks: Networks, report: _Progress
+) -> _GroupRun:
+    """Train ``shard_rows`` of the group in worker processes (:mod:`controllers.td3.shards`) and put
+    the group's record together: the shards' networks into ``networks``, returns and draws side by
+    side in agent order. ``seconds`` is the wall time here, the workers' start included."""
+    start = time.perf_counter()
+    tasks = [(members, rows, networks.rows(rows)) for rows in shard_rows]
+    runs = shards.run(_train_shard, tasks, report.steps)
+    for rows, run in zip(shard_rows, runs, strict=True):
+        networks.put(rows.start, run.networks)
+    first = runs[0]
+    returns = [np.concatenate([r.returns[i] for r in runs]) for i in range(len(first.returns))]
+    truths = [
+        {name: np.concatenate([r.truths[i][name] for r in runs]) for name in drawn}
+        for i, drawn in enumerate(first.truths)
+    ]
+    seconds = time.perf_counter() - start
+    return _GroupRun(networks, first.updates, returns, first.episode_ends, seconds, truths, len(runs))
+
+
+def _train_shard(task: tuple[Sequence[_Member], Rows, Networks], reporter: shards.Reporter) -> _GroupRun:
+    """A worker's shard (see :func:`_sharded`), single-threaded as :func:`train_population` checked."""
+    members, rows, init = task
+    torch.set_num_threads(1)
+    return _train_group(members, rows, init, _Progress(None, reporter))
 
 
 def measure_throughput(
@@ -463,15 +558,17 @@ def measure_throughput(
     preset: str = "table1-1",
     threads: int = 1,
     learning_starts: int = 128,
+    workers: int = 1,
 ) -> float:
     """Aggregate training throughput in agent-steps/s, one gradient step per environment step.
 
     Trains ``population`` agents (seeds 0 ... P-1) for ``steps`` steps with ``learning_starts``
     small, so that nearly every step carries a gradient step, and divides ``P * steps`` by the wall
-    time of the training loop (model building and export excluded, as in SB3's ``learn`` timing).
+    time of the training loop (model building and export excluded, as in SB3's ``learn`` timing;
+    with ``workers`` > 1 the workers' start and the networks' way to them and back included).
     """
     hyper = TD3Hyperparameters(learning_starts=learning_starts)
     system = make_plant(plant)
     specs = [(system, preset, seed) for seed in range(population)]
-    agents = train_population(specs, hyper, total_steps=steps, threads=threads)
+    agents = train_population(specs, hyper, total_steps=steps, threads=threads, workers=workers)
     return population * steps / agents[0].seconds

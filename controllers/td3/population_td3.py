@@ -69,19 +69,56 @@ class ReplayLayout:
         return 2 * (self.n_obs + self.n_act) + 1
 
 
+@dataclass(frozen=True)
+class Rows:
+    """Agents ``start ... stop - 1`` of a group of ``size``: the shard one learner trains.
+
+    Every random draw of a group is made at the group's size and read at the shard's rows, so that a
+    shard's agents see the numbers they would see trained with the whole group (bit for bit: the
+    other arithmetic is per agent).
+    """
+
+    size: int
+    start: int
+    stop: int
+
+    @classmethod
+    def whole(cls, size: int) -> Rows:
+        """All of a group of ``size``."""
+        return cls(size, 0, size)
+
+    @property
+    def slice(self) -> slice:
+        return slice(self.start, self.stop)
+
+    def __len__(self) -> int:
+        return self.stop - self.start
+
+    @property
+    def count(self) -> int:
+        return self.stop - self.start
+
+
 class Replay:
     """P circular replay buffers of one capacity in one preallocated float32 tensor.
 
     All agents of a group add one transition per step, so they share the write position and the fill
     level; each samples its own minibatch, uniformly with replacement over its stored transitions
-    (SB3's ``ReplayBuffer.sample``).
+    (SB3's ``ReplayBuffer.sample``). The indices are drawn for the whole group (``rows``) and read
+    at this shard's agents.
     """
 
-    def __init__(self, agents: int, capacity: int, batch: int, layout: ReplayLayout) -> None:
+    def __init__(
+        self, agents: int, capacity: int, batch: int, layout: ReplayLayout, rows: Rows | None = None
+    ) -> None:
         self.agents, self.capacity, self.layout = agents, capacity, layout
+        self.rows = Rows.whole(agents) if rows is None else rows
+        if self.rows.count != agents:
+            raise ValueError(f"{agents} buffers cannot hold the {self.rows.count} agents of {self.rows}")
         self.storage = torch.empty(agents * capacity, layout.width)
         self.batch = torch.empty(agents, batch, layout.width)
-        self._index = torch.empty(agents, batch, dtype=torch.int64)
+        self._drawn = torch.empty(self.rows.size, batch, dtype=torch.int64)
+        self._index = self._drawn[self.rows.slice]
         self._rows = torch.empty(agents, batch, dtype=torch.int64)
         self._offsets = torch.arange(agents).mul_(capacity).unsqueeze(1)
         self.pos = self.size = 0
@@ -94,7 +131,7 @@ class Replay:
 
     def sample(self, generator: torch.Generator) -> Tensor:
         """A fresh minibatch (P, N, width) per agent, written into :attr:`batch`."""
-        torch.randint(0, self.size, self._index.shape, generator=generator, out=self._index)
+        torch.randint(0, self.size, self._drawn.shape, generator=generator, out=self._drawn)
         return self.gather(self._index)
 
     def gather(self, index: Tensor) -> Tensor:
@@ -102,6 +139,78 @@ class Replay:
         torch.add(index, self._offsets, out=self._rows)
         torch.index_select(self.storage, 0, self._rows.view(-1), out=self.batch.view(-1, self.layout.width))
         return self.batch
+
+
+@dataclass
+class Networks:
+    """The four network stacks of P agents: actors and twin critics, each with its target.
+
+    Critic ``c`` of agent ``p`` is network ``c P + p`` of the critic stacks (G = 2P), so that the
+    twin critics of all agents form one batch after their shared first-layer input.
+    """
+
+    actor: MLPStack
+    actor_target: MLPStack
+    critic: MLPStack
+    critic_target: MLPStack
+
+    @classmethod
+    def zeros(cls, agents: int, layout: ReplayLayout, hidden: tuple[int, ...]) -> Networks:
+        """Zero-filled networks of ``agents`` agents (``hidden`` units per hidden layer)."""
+        actor = MLPStack(agents, (layout.n_obs, *hidden, layout.n_act))
+        critic = MLPStack(2 * agents, (layout.n_obs + layout.n_act, *hidden, 1))
+        return cls(actor, actor.like(), critic, critic.like())
+
+    @property
+    def agents(self) -> int:
+        return self.actor.count
+
+    def stacks(self) -> tuple[MLPStack, MLPStack, MLPStack, MLPStack]:
+        return self.actor, self.actor_target, self.critic, self.critic_target
+
+    def rows(self, rows: Rows) -> Networks:
+        """A copy of the networks of agents ``rows.start ... rows.stop - 1`` only."""
+        out = Networks.zeros(rows.count, *self._shape())
+        out.put(0, self, rows.start, rows.count)
+        return out
+
+    def put(self, start: int, source: Networks, source_start: int = 0, count: int | None = None) -> None:
+        """Copy ``count`` agents (default: all of ``source``) from agent ``source_start`` of
+        ``source`` on into agents ``start ...`` of these networks."""
+        n = source.agents - source_start if count is None else count
+        with torch.no_grad():
+            for mine, theirs, copies in zip(self.stacks(), source.stacks(), (1, 1, 2, 2), strict=True):
+                for c in range(copies):  # the twin critics: network c P + p
+                    to, frm = c * self.agents + start, c * source.agents + source_start
+                    for (w, b), (w_from, b_from) in zip(mine.layers, theirs.layers, strict=True):
+                        w[to : to + n].copy_(w_from[frm : frm + n])
+                        b[to : to + n].copy_(b_from[frm : frm + n])
+
+    def _shape(self) -> tuple[ReplayLayout, tuple[int, ...]]:
+        sizes = self.actor.sizes
+        return ReplayLayout(sizes[0], sizes[-1]), tuple(sizes[1:-1])
+
+    def load_sb3(self, agent: int, model: Any) -> None:
+        """Take agent ``agent``'s networks (actor, critics and targets) from an SB3 TD3 model."""
+        with torch.no_grad():
+            for stack, index, module in self._pairs(agent, model):
+                stack.set_linear(index, _linears(module))
+
+    def export_sb3(self, agent: int, model: Any) -> None:
+        """Write agent ``agent``'s networks into an SB3 TD3 model of the same architecture."""
+        with torch.no_grad():
+            for stack, index, module in self._pairs(agent, model):
+                for lin, (w, b) in zip(_linears(module), stack.linear_state(index), strict=True):
+                    lin.weight.copy_(w)
+                    lin.bias.copy_(b)
+
+    def _pairs(self, agent: int, model: Any) -> list[tuple[MLPStack, int, torch.nn.Module]]:
+        P = self.agents
+        pairs = [(self.actor, agent, model.actor.mu), (self.actor_target, agent, model.actor_target.mu)]
+        for c in range(2):
+            pairs.append((self.critic, c * P + agent, model.critic.q_networks[c]))
+            pairs.append((self.critic_target, c * P + agent, model.critic_target.q_networks[c]))
+        return pairs
 
 
 class PopulationTD3:
@@ -119,25 +228,36 @@ class PopulationTD3:
     hyper : TD3Hyperparameters
     generator : torch.Generator
         Source of the minibatch indices and the target smoothing noise.
+    rows : Rows, optional
+        Where these P agents lie in their group (default: they are the group): the generator's
+        draws are made for the whole group and read at these rows.
     """
 
     def __init__(
-        self, agents: int, layout: ReplayLayout, hyper: TD3Hyperparameters, generator: torch.Generator
+        self,
+        agents: int,
+        layout: ReplayLayout,
+        hyper: TD3Hyperparameters,
+        generator: torch.Generator,
+        rows: Rows | None = None,
     ) -> None:
         P, N, h = agents, hyper.batch_size, tuple(hyper.hidden)
         self.agents, self.layout, self.hyper, self.generator = P, layout, hyper, generator
         actor_sizes, critic_sizes = (layout.n_obs, *h, layout.n_act), (layout.n_obs + layout.n_act, *h, 1)
-        self.actor, self.critic = MLPStack(P, actor_sizes), MLPStack(2 * P, critic_sizes)
-        self.actor_target, self.critic_target = self.actor.like(), self.critic.like()
+        self.networks = Networks.zeros(P, layout, h)
+        self.actor, self.critic = self.networks.actor, self.networks.critic
+        self.actor_target, self.critic_target = self.networks.actor_target, self.networks.critic_target
         self._actor_grad, self._critic_grad = self.actor.like(), self.critic.like()
         self.actor_optimizer = Adam(self.actor.flat, hyper.actor_lr)
         self.critic_optimizer = Adam(self.critic.flat, hyper.critic_lr)
-        self.replay = Replay(P, hyper.buffer_size, N, layout)
+        self.replay = Replay(P, hyper.buffer_size, N, layout, rows)
+        self.rows = self.replay.rows
         self._ws_act = Workspace(P, 1, actor_sizes)
         self._ws_actor, self._ws_critic = Workspace(P, N, actor_sizes), Workspace(2 * P, N, critic_sizes)
         self._action = torch.empty(P, 1, layout.n_act)
         self._tanh = torch.empty(P, N, layout.n_act)
-        self._noise = torch.empty(P, N, layout.n_act)
+        self._drawn_noise = torch.empty(self.rows.size, N, layout.n_act)
+        self._noise = self._drawn_noise[self.rows.slice]
         self._target = torch.empty(P, N, 1)
         self._dq = torch.empty(2 * P, N, 1)
         self._dq_actor = torch.full((P, N, 1), -1.0 / N)  # d(-mean Q1)/dQ1
@@ -175,7 +295,7 @@ class PopulationTD3:
         hyper, lay, P = self.hyper, self.layout, self.agents
         out = forward(self.actor_target.layers, batch[..., lay.next_obs], self._ws_actor)
         torch.tanh(out, out=self._tanh)
-        self._draw_noise(self._noise)
+        self._draw_noise(self._drawn_noise)  # the whole group's, read at this shard's rows
         self._noise.clamp_(-hyper.target_noise_clip, hyper.target_noise_clip)
         next_action = batch[..., lay.next_action]
         torch.add(self._tanh, self._noise, out=next_action)
@@ -205,25 +325,11 @@ class PopulationTD3:
     # -- SB3 models ------------------------------------------------------------------------------
     def load_sb3(self, agent: int, model: Any) -> None:
         """Take agent ``agent``'s networks (actor, critics and targets) from an SB3 TD3 model."""
-        with torch.no_grad():
-            for stack, index, module in self._pairs(agent, model):
-                stack.set_linear(index, _linears(module))
+        self.networks.load_sb3(agent, model)
 
     def export_sb3(self, agent: int, model: Any) -> None:
         """Write agent ``agent``'s networks into an SB3 TD3 model of the same architecture."""
-        with torch.no_grad():
-            for stack, index, module in self._pairs(agent, model):
-                for lin, (w, b) in zip(_linears(module), stack.linear_state(index), strict=True):
-                    lin.weight.copy_(w)
-                    lin.bias.copy_(b)
-
-    def _pairs(self, agent: int, model: Any) -> list[tuple[MLPStack, int, torch.nn.Module]]:
-        P = self.agents
-        pairs = [(self.actor, agent, model.actor.mu), (self.actor_target, agent, model.actor_target.mu)]
-        for c in range(2):
-            pairs.append((self.critic, c * P + agent, model.critic.q_networks[c]))
-            pairs.append((self.critic_target, c * P + agent, model.critic_target.q_networks[c]))
-        return pairs
+        self.networks.export_sb3(agent, model)
 
 
 def _linears(module: torch.nn.Module) -> list[torch.nn.Linear]:
