@@ -237,6 +237,23 @@ def _terminate(pool: Pool, before: set[BaseProcess]) -> None:
         helper.join()
 
 
+def picklable(value: object) -> bool:
+    """Whether ``value`` can travel to a worker of :func:`worker_pool` (a plant or designer made in
+    a script, with a lambda in it, cannot: its callers then do the work in this process)."""
+    import pickle
+
+    try:
+        pickle.dumps(value)
+    except (pickle.PicklingError, TypeError, AttributeError):
+        return False
+    return True
+
+
+def start_method() -> str | None:
+    """``"fork"`` where the platform has it (the workers import nothing again), else the default."""
+    return "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+
+
 @contextlib.contextmanager
 def sync_manager(*, start_method: str | None = None) -> Iterator[SyncManager]:
     """A started ``multiprocessing`` manager (``multiprocessing.Manager()``: queues and the like that

@@ -248,9 +248,11 @@ class LQISettings:
 
 TD3_TRAINERS = ("population", "sb3")
 """The trainers whose policies the model store holds (``sb3`` is the reference)."""
-TD3_OBSERVATIONS = ("paper", "integral")
+TD3_OBSERVATIONS = ("paper", "integral", "increment")
 """What a TD3 agent observes: the paper's observation (eq. 3: states, target state, ``m = e' + K e``,
-``m_tg``, ``K``), or that followed by the error's integral (:mod:`controllers.td3.integral`)."""
+``m_tg``, ``K``), that followed by the error's integral (:mod:`controllers.td3.integral`), or that
+followed by its previous command, whose change per sample its action then is
+(:mod:`controllers.td3.increment`)."""
 
 
 @dataclass(frozen=True)

@@ -13,14 +13,13 @@ way the evaluations come back in the order of the points, and are the same.
 from __future__ import annotations
 
 import contextlib
-import multiprocessing
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
 from bench.tune.judge import Evaluation, Judge
 from common.errors import ConfigError
-from common.signals import worker_pool
+from common.signals import picklable, start_method, worker_pool
 from controllers.base import DecayTarget
 
 if TYPE_CHECKING:
@@ -125,12 +124,11 @@ def judging(
     start-up imports), else spawned; each point is a task of its own, so that a slow design (a long
     MPC horizon) does not hold back the others. A designer that cannot be pickled (a plant defined by
     a lambda) is judged in this process."""
-    if workers <= 1 or not _picklable(designer):
+    if workers <= 1 or not picklable(designer):
         yield lambda points: [designer.evaluate(space, point, loops) for point in points]
         return
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
     shown = space.to_dict()
-    with worker_pool(workers, start_method=method) as pool:
+    with worker_pool(workers, start_method=start_method()) as pool:
         yield lambda points: pool.map(_evaluate, [_Task(designer, shown, dict(p)) for p in points], 1)
 
 
@@ -141,13 +139,3 @@ def available_cores() -> int:
     if hasattr(os, "sched_getaffinity"):
         return len(os.sched_getaffinity(0))
     return os.cpu_count() or 1
-
-
-def _picklable(designer: Designer) -> bool:
-    import pickle
-
-    try:
-        pickle.dumps(designer)
-    except (pickle.PicklingError, TypeError, AttributeError):
-        return False
-    return True

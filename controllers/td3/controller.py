@@ -188,8 +188,8 @@ class TD3Controller:
         else:
             obs = self._observer.observe(x, r)
         action = np.asarray(self.policy.action(obs), dtype=float)
-        self._observer.integrate(action)  # as lqi: z_{k+1} from e_k and the (bounded) command on it
-        return scale_action(self._plant, action)
+        # As the environment: the action's command (z_{k+1} from e_k and the bounded command, as lqi).
+        return scale_action(self._plant, self._observer.command(action))
 
 
 HASH = re.compile(r"[0-9a-fA-F]{8,64}")

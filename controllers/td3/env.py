@@ -259,8 +259,8 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         a = np.asarray(action, dtype=float).reshape(-1)
         if a.shape != (self.plant.n_u,) or not np.all(np.isfinite(a)):
             raise ValueError(f"action must be {self.plant.n_u} finite number(s), got {action!r}")
-        u = self.plant.saturate(scale_action(self.plant, a))
-        self.observer.integrate(a)  # e_k and the action taken on it: z_{k+1}, before e_{k+1} is seen
+        # The command of a_k (with z_{k+1} from e_k and a_k for the integral), before e_{k+1} is seen.
+        u = self.plant.saturate(scale_action(self.plant, self.observer.command(a)))
         episode = self._episode
         if episode is None:
             self._x = self.plant.step(self._x, u)

@@ -51,6 +51,7 @@ import numpy as np
 
 from common import validate
 from controllers.settings import TD3_OBSERVATIONS
+from controllers.td3.increment import BatchIncrementObserver
 from controllers.td3.observation import BatchErrorObserver
 from plants import Plant
 
@@ -123,7 +124,8 @@ def observer_class(observation: str) -> type[BatchErrorObserver]:
         For a name not in :data:`controllers.settings.TD3_OBSERVATIONS`.
     """
     chosen = validate.choice(observation, "observation", TD3_OBSERVATIONS)
-    return BatchIntegralObserver if chosen == "integral" else BatchErrorObserver
+    classes = {"integral": BatchIntegralObserver, "increment": BatchIncrementObserver}
+    return classes.get(chosen, BatchErrorObserver)
 
 
 def observation_of(agent: Mapping[str, Any]) -> str:

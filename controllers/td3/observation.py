@@ -27,11 +27,13 @@ def _features_size(plant: Plant) -> int:
 
 def observation_space(plant: Plant, observation: str = "paper") -> spaces.Box:
     """The unbounded float32 Box of :class:`ErrorObserver`'s observations for ``plant``, followed by
-    the n_y error integrals for the ``"integral"`` observation (:mod:`controllers.td3.integral`).
+    the n_y error integrals for the ``"integral"`` observation (:mod:`controllers.td3.integral`) or
+    the n_u previous commands for ``"increment"`` (:mod:`controllers.td3.increment`).
 
     Unbounded because ``m`` contains a finite-difference derivative with no a-priori limit.
     """
-    size = 2 * _features_size(plant) + 2 * plant.n_y + 1 + (plant.n_y if observation == "integral" else 0)
+    extra = {"integral": plant.n_y, "increment": plant.n_u}.get(observation, 0)
+    size = 2 * _features_size(plant) + 2 * plant.n_y + 1 + extra
     return spaces.Box(-np.inf, np.inf, shape=(size,), dtype=np.float32)
 
 
@@ -164,6 +166,16 @@ class BatchErrorObserver:
         """Nothing: the paper's observation holds no integral (the integral observation's does:
         :class:`controllers.td3.integral.BatchIntegralObserver`). ``action``: (B, n_u)."""
 
+    def command(self, action: np.ndarray) -> np.ndarray:
+        """The normalised commands (B, n_u) that the agents' actions (B, n_u) on the latest
+        observation issue, after updating what the observation keeps of them: the actions themselves,
+        with :meth:`integrate` (the incremental agent's differ:
+        :class:`controllers.td3.increment.BatchIncrementObserver`). The environment, the population
+        trainer and the benchmark's controller all scale this onto the bounds
+        (:func:`scale_action`)."""
+        self.integrate(action)
+        return action
+
     def _states(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.batch_size, self.plant.n_x):
@@ -222,7 +234,9 @@ class ErrorObserver:
         Desired error-decay rate in 1/s, finite and > 0.
     batch : type, optional
         The batch observer computing it: :class:`BatchErrorObserver` (the paper's observation), or
-        :class:`controllers.td3.integral.BatchIntegralObserver` (followed by the error's integral).
+        :class:`controllers.td3.integral.BatchIntegralObserver` (followed by the error's integral),
+        or :class:`controllers.td3.increment.BatchIncrementObserver` (followed by the previous
+        command, whose change the action is).
 
     Attributes
     ----------
@@ -272,6 +286,10 @@ class ErrorObserver:
         """Integrate the latest error for the normalised action (n_u,) taken on it (the integral
         observation; nothing for the paper's): see ``batch``'s ``integrate``."""
         self._batch.integrate(np.reshape(action, (1, self.plant.n_u)))
+
+    def command(self, action: np.ndarray) -> np.ndarray:
+        """The normalised command (n_u,) that the action (n_u,) issues: see ``batch``'s ``command``."""
+        return np.asarray(self._batch.command(np.reshape(action, (1, self.plant.n_u))))[0]
 
     def _state(self, x: np.ndarray) -> np.ndarray:
         x = np.asarray(x, dtype=float)

@@ -56,6 +56,7 @@ from tqdm import tqdm
 
 from common import validate
 from common.limits import MAX_REPLAY, MAX_THREADS, MAX_TRAIN_STEPS
+from common.signals import picklable
 from controllers.td3 import shards
 from controllers.td3.agent import AgentConfig, from_preset
 from controllers.td3.env import TrainingDraws, initial_state_box
@@ -191,8 +192,7 @@ class _Plants:
 
     def step(self, action: np.ndarray, out: np.ndarray) -> np.ndarray:
         """Apply normalised actions (P, n_u); observations into ``out``; returns the rewards (P,)."""
-        u = self.plant.saturate(scale_action(self.plant, action))
-        self.observer.integrate(action)  # as the environment: e_k and the action taken on it
+        u = self.plant.saturate(scale_action(self.plant, self.observer.command(action)))  # as the env
         if self.scenario is not None:
             self.x, o = self.scenario.step(self.observer, self.x, u, out)
             return batch_reward(self.weights, o.e, o.e_dot, o.m, u)
@@ -300,10 +300,10 @@ class _GroupRun:
     """Per finished episode, the group's step count at its end."""
     seconds: float
     truths: list[dict[str, np.ndarray]] = dataclasses.field(default_factory=list)
-    workers: int = 1
-    """Processes the group trained on."""
     """Per episode started under a training scenario, its curve columns of what was drawn: the
     parameters (``truth.<name>``) and the load (column -> (P,))."""
+    workers: int = 1
+    """Processes the group trained on."""
 
 
 class _Progress:
@@ -503,23 +503,12 @@ def _group(
     shard_rows = shards.split(P, workers)
     with bar:
         report = _Progress(bar, on_steps)
-        if len(shard_rows) > 1 and _picklable(members):
+        # A plant made in a script (a lambda in it) cannot travel to a worker: its group trains here.
+        if len(shard_rows) > 1 and picklable(members):
             run = _sharded(members, shard_rows, networks, report)
         else:
             run = _train_group(members, Rows.whole(P), networks, report)
     return _records(members, run, models)
-
-
-def _picklable(members: Sequence[_Member]) -> bool:
-    # A plant made in a script (a lambda in its update) cannot travel to a worker: such a group
-    # trains here, to the same bits.
-    import pickle
-
-    try:
-        pickle.dumps(members)
-    except (pickle.PicklingError, TypeError, AttributeError):
-        return False
-    return True
 
 
 def _sharded(

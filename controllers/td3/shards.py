@@ -15,12 +15,11 @@ whole kernels. ``benchmarks/test_bench_population.py`` measures the two side by 
 
 from __future__ import annotations
 
-import multiprocessing
 import queue as queue_module
 from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
-from common.signals import sync_manager, worker_pool
+from common.signals import start_method, sync_manager, worker_pool
 from controllers.td3.population_td3 import Rows
 
 T = TypeVar("T")
@@ -77,7 +76,7 @@ def run(train: Callable[[T, Reporter], R], tasks: Sequence[T], on_steps: Callabl
     ``on_steps`` is called here with the agent-steps the workers report. An interrupt or a worker's
     death stops every worker (:func:`common.signals.worker_pool`).
     """
-    method = "fork" if "fork" in multiprocessing.get_all_start_methods() else None
+    method = start_method()
     with sync_manager(start_method=method) as manager, worker_pool(len(tasks), start_method=method) as pool:
         progress = manager.Queue()
         pending = [pool.apply_async(_call, (train, task, progress)) for task in tasks]
