@@ -149,10 +149,11 @@ def shown_names(config: dict[str, Any], controllers: tuple[str, ...]) -> dict[st
         Controller name -> shown name. A controller whose design records ``training_scenario`` (a
         TD3 agent: the scenario's identity, :func:`scenarios.library.scenario_identity`, so a user's
         file named like a library scenario with other content is ``<name>-<digest>``; null for the
-        nominal plant) shows as ``<controller>
-        (trained: <scenario>|nominal)``, its name before any ``@<variant>``; where two shown names
-        would be equal, the design's trainer and seed are added (``td3 (trained: nominal, sb3 seed
-        0)``), and where they are still equal, the controller's full name is kept. Every other
+        nominal plant) shows as ``<controller> (trained: <scenario>|nominal)``, its name before any
+        ``@<variant>``, with the agent's observation where the design records one (``td3 (trained:
+        load-random, increment)``); where two shown names would be equal, the design's trainer and
+        seed are added (``td3 (trained: nominal, sb3 seed 0)``), and where they are still equal, the
+        controller's full name is kept. Every other
         controller shows its own name, as does an agent recorded before designs named their training
         scenario.
     """
@@ -166,6 +167,8 @@ def shown_names(config: dict[str, Any], controllers: tuple[str, ...]) -> dict[st
     def shown(name: str, detail: bool) -> str:
         design = trained[name]
         text = f"trained: {design['training_scenario'] or 'nominal'}"
+        if design.get("observation", "paper") != "paper":  # integral, increment
+            text += f", {design['observation']}"
         if detail:
             text += f", {design.get('trainer')} seed {design.get('seed')}"
         return f"{name.split('@', 1)[0]} ({text})"

@@ -713,6 +713,15 @@ def test_shown_names_say_what_each_agent_was_trained_on() -> None:
         "pid": "pid",
     }
     assert shown_names({"designs": {"td3": {"label": "x"}}}, ("td3",)) == {"td3": "td3"}
+    # Two agents trained under one scenario, of one trainer and seed, told apart by what they observe.
+    loaded = {
+        f"td3@{kind}": _td3_design(f"{kind}/population-seed0", "load-random") | {"observation": kind}
+        for kind in ("integral", "increment")
+    }
+    assert shown_names({"designs": loaded}, tuple(loaded)) == {
+        "td3@integral": "td3 (trained: load-random, integral)",
+        "td3@increment": "td3 (trained: load-random, increment)",
+    }
 
 
 def test_nominal_and_scenario_trained_agents_are_told_apart_in_the_report(tmp_path: Path) -> None:

@@ -61,9 +61,10 @@ def test_every_shipped_agent_keeps_its_recorded_hash():
     for path in metadata:
         meta = json.loads(path.read_text())
         config = from_dict(meta["agent"])
-        # The paper's observation, but for the integral agents shipped under load-random (issue 17).
-        integral = "+load-random" in path.parent.parent.name and path.parent.parent.name.startswith("k")
-        assert config.observation == ("integral" if integral else "paper"), path
+        # The paper's observation, but for the integral and incremental agents shipped under
+        # load-random (issue 17), which are designs of their own (k<K>-<hash>).
+        own = "+load-random" in path.parent.parent.name and path.parent.parent.name.startswith("k")
+        assert (config.observation in ("integral", "increment")) if own else config.observation == "paper"
         assert config.hash() == meta["agent_hash"], path
 
 

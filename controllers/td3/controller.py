@@ -167,6 +167,8 @@ class TD3Controller:
             "training_steps": metadata.get("steps"),
             "training_scenario": scenario_label(agent.get("scenario"), plant.name),
         }
+        if observation_of(agent) != "paper":  # recorded only where it is not the paper's (as the hash)
+            self.design = {**self.design, "observation": observation_of(agent)}
         self._plant = plant
         self._observer = ErrorObserver(plant, K, observer_class(observation_of(agent)))
         self.policy = ActorNetwork(model)

@@ -12,6 +12,10 @@
 #     bench train --plant <plant> --preset <preset> --scenario load-random --trainer population \
 #         --seed 0,1,2,3,4 --set observation=integral
 #   (the integral makes it another agent, so its label is k<K>-<hash>: see models/<plant>/);
+# - td3@<increment>+load-random/population-seed0: the same preset moving its command instead of
+#   setting it (the previous command observed), trained under load-random, made by
+#     bench train --plant <plant> --preset <preset> --scenario load-random --trainer population \
+#         --seed 0,1,2,3,4 --set observation=increment   (pendulum: --steps 200000, as its integral agent)
 # and the default td3 too where it is another agent (SB3 for table1-1 and table3-3, see
 # models/defaults.json). On second_order also pid@place, the PID of pole placement
 # (--set pid@place.rule=place): the default PID cancels the plant's lightly damped poles
@@ -25,8 +29,8 @@ cd "$(dirname "$0")/../.."
 
 bench=${BENCH:-.venv/bin/bench}
 declare -A agents=(
-    [first_order]="td3,td3@table1-1/population-seed0,td3@table1-1+combined/population-seed0,td3@k4-df544fda+load-random/population-seed0"
-    [second_order]="td3@table2-2/population-seed0,td3@table2-2+combined/population-seed0,td3@k1-d860406a+load-random/population-seed0"
+    [first_order]="td3,td3@table1-1/population-seed0,td3@table1-1+combined/population-seed0,td3@k4-df544fda+load-random/population-seed0,td3@k4-e9cf88a1+load-random/population-seed0"
+    [second_order]="td3@table2-2/population-seed0,td3@table2-2+combined/population-seed0,td3@k1-d860406a+load-random/population-seed0,td3@k1-c5d36f03+load-random/population-seed0"
     [pendulum]="td3,td3@table3-3/population-seed0,td3@table3-3+combined/population-seed0,td3@k2-d9a028a6+load-random/population-seed0-steps200000"
 )
 plants=${PLANTS:-first_order second_order pendulum}
