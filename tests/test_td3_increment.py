@@ -134,3 +134,38 @@ def test_the_increment_is_another_design_and_trains_reproducibly():
     assert a.curve.equals(b.curve) and np.isfinite(a.curve["return"]).all()
     env = ResponseShapingEnv(plant, config.reward, config.episode, observation="increment")
     assert a.model.observation_space.shape == env.observation_space.shape == (6,)
+
+
+@pytest.mark.slow
+def test_under_a_load_drawn_per_episode_the_incremental_agent_rejects_it():
+    """Two seeds of each of the integral and the incremental agent, 20 000 steps under
+    ``load-random``, judged on 30 evaluation episodes of it (seed 0, the stream ``bench robust`` draws,
+    disjoint from training's) against ``SSE <= 0.5`` %: the incremental agents meet it in most
+    episodes, the integral ones in few (measured once: see the assertion's message)."""
+    from bench.core.metrics import evaluate
+
+    plant, hyper = make_plant("first_order"), TD3Hyperparameters(learning_starts=1000)
+    scenario = load_scenario("load-random")
+    configs = [
+        dataclasses.replace(
+            default_config(plant, 4.0, total_steps=20_000, hyper=hyper, seed=seed), observation=observation
+        ).trained_under(scenario, plant)
+        for observation in ("integral", "increment")
+        for seed in (0, 1)
+    ]
+    agents = train_population(configs, workers=2)
+    episodes = draw_episodes(scenario, plant, 200, seed=0, episodes=range(30))
+    met: dict[str, list[float]] = {"integral": [], "increment": []}
+    for agent in agents:
+        meta = {"agent": agent.config.to_dict(), "agent_hash": agent.config_hash, "trainer": "population",
+                "seed": agent.config.seed, "model_sha256": ""}  # fmt: skip
+        controller = TD3Controller(plant, agent.model, "test", meta, [])
+        runs = [
+            simulate(e.truth, controller, 200, x0=e.x0, reference=e.reference, disturbances=e.disturbances)
+            for e in episodes
+        ]
+        met[agent.config.observation].append(
+            float(np.mean([evaluate(t, plant.name).SSE <= 0.5 for t in runs]))
+        )
+    print(f"\nshare of episodes meeting SSE <= 0.5 %: {met}")
+    assert min(met["increment"]) >= 0.8 and max(met["integral"]) <= 0.5, met

@@ -36,8 +36,9 @@ def _train_parser(sub: argparse._SubParsersAction) -> None:
             cli_common.store("model store directory (default: $BENCH_MODEL_STORE, else the user store)"),
             cli_common.overrides(
                 "K=2, reward.lambda1=0.5 (lambda1, lambda2, w1, w2), episode.steps=400 (random_init, "
-                "init_low, init_high), observation=integral (the error's integral observed too), a "
-                "hyperparameter (actor_lr=3e-4) or the plant (plant.wn=2); repeatable"
+                "init_low, init_high), observation=integral (the error's integral observed too) or "
+                "increment (the action moves the command), a hyperparameter (actor_lr=3e-4) or the plant "
+                "(plant.wn=2); repeatable"
             ),
         ],
         help="train TD3 agents of one configuration (any plant, K and weights, or a preset) and store them",

@@ -31,7 +31,7 @@ bench=${BENCH:-.venv/bin/bench}
 declare -A agents=(
     [first_order]="td3,td3@table1-1/population-seed0,td3@table1-1+combined/population-seed0,td3@k4-df544fda+load-random/population-seed0,td3@k4-e9cf88a1+load-random/population-seed0"
     [second_order]="td3@table2-2/population-seed0,td3@table2-2+combined/population-seed0,td3@k1-d860406a+load-random/population-seed0,td3@k1-c5d36f03+load-random/population-seed0"
-    [pendulum]="td3,td3@table3-3/population-seed0,td3@table3-3+combined/population-seed0,td3@k2-d9a028a6+load-random/population-seed0-steps200000"
+    [pendulum]="td3,td3@table3-3/population-seed0,td3@table3-3+combined/population-seed0,td3@k2-d9a028a6+load-random/population-seed0-steps200000,td3@k2-78702efe+load-random/population-seed0-steps200000"
 )
 plants=${PLANTS:-first_order second_order pendulum}
 for plant in $plants; do
