@@ -1,8 +1,9 @@
-"""Training throughput with the integral observation (``observation=integral``) against the paper's,
-measured side by side: issue 17's target is at least 90 % of today's agent-steps per second.
+"""Training throughput with integral action (``observation=integral`` or ``increment``) against the
+paper's observation, measured side by side: issue 17's target is at least 90 % of today's
+agent-steps per second.
 
 ``pytest benchmarks/test_bench_integral.py --benchmark-only -s`` prints both aggregate rates of the
-population trainer and ``ratio: X`` (integral over paper, median of the per-round ratios). The two
+population trainer and ``ratio: X`` (integral action over paper, median of the per-round ratios). The two
 observations alternate round by round (the paper's in the benchmark's untimed setup), so that both
 see the same load on a shared machine; each rate is of the training loop only
 (:attr:`~controllers.td3.train.TrainedAgent.seconds`, models built and exported outside it), with one
@@ -41,10 +42,11 @@ def _rate(configs: list[AgentConfig]) -> float:
     return len(configs) * STEPS / agents[0].seconds
 
 
+@pytest.mark.parametrize("observation", ["integral", "increment"])
 @pytest.mark.parametrize("population", [16, 64])
-def test_integral_observation_training_throughput_against_the_papers(benchmark, population):
+def test_integral_observation_training_throughput_against_the_papers(benchmark, population, observation):
     torch.set_num_threads(1)
-    paper, integral = _configs(population, "paper"), _configs(population, "integral")
+    paper, integral = _configs(population, "paper"), _configs(population, observation)
     paper_rates: list[float] = []
     integral_rates: list[float] = []
     benchmark.pedantic(
@@ -57,6 +59,6 @@ def test_integral_observation_training_throughput_against_the_papers(benchmark, 
     ratios = [i / p for i, p in zip(integral_rates, paper_rates, strict=True)]
     print(
         f"\npopulation of {population}, 1 thread, {len(ratios)} round(s): paper "
-        f"{statistics.median(paper_rates):.0f}, integral {statistics.median(integral_rates):.0f} "
+        f"{statistics.median(paper_rates):.0f}, {observation} {statistics.median(integral_rates):.0f} "
         f"agent-steps/s (loop, medians)\nratio: {statistics.median(ratios):.3f}"
     )

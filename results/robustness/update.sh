@@ -16,6 +16,8 @@
 #   setting it (the previous command observed), trained under load-random, made by
 #     bench train --plant <plant> --preset <preset> --scenario load-random --trainer population \
 #         --seed 0,1,2,3,4 --set observation=increment   (pendulum: --steps 200000, as its integral agent)
+#   and on second_order also at twice the budget (--steps 300000, ...-steps300000), where the paper's
+#   budget leaves seed 0 settling 0.5 % off the reference;
 # and the default td3 too where it is another agent (SB3 for table1-1 and table3-3, see
 # models/defaults.json). On second_order also pid@place, the PID of pole placement
 # (--set pid@place.rule=place): the default PID cancels the plant's lightly damped poles
@@ -30,7 +32,7 @@ cd "$(dirname "$0")/../.."
 bench=${BENCH:-.venv/bin/bench}
 declare -A agents=(
     [first_order]="td3,td3@table1-1/population-seed0,td3@table1-1+combined/population-seed0,td3@k4-df544fda+load-random/population-seed0,td3@k4-e9cf88a1+load-random/population-seed0"
-    [second_order]="td3@table2-2/population-seed0,td3@table2-2+combined/population-seed0,td3@k1-d860406a+load-random/population-seed0,td3@k1-c5d36f03+load-random/population-seed0"
+    [second_order]="td3@table2-2/population-seed0,td3@table2-2+combined/population-seed0,td3@k1-d860406a+load-random/population-seed0,td3@k1-c5d36f03+load-random/population-seed0,td3@k1-c5d36f03+load-random/population-seed0-steps300000"
     [pendulum]="td3,td3@table3-3/population-seed0,td3@table3-3+combined/population-seed0,td3@k2-d9a028a6+load-random/population-seed0-steps200000,td3@k2-78702efe+load-random/population-seed0-steps200000"
 )
 plants=${PLANTS:-first_order second_order pendulum}
