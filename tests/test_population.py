@@ -228,7 +228,7 @@ def test_sharded_training_gives_the_bits_of_one_process(agents, workers):
         train_population(configs),
         train_population(configs, workers=workers, on_steps=counted.append),
     )
-    assert [len(r) for r in split(agents, workers)] == ([3, 2] if agents == 5 else [2, 2, 2])
+    assert [r.count for r in split(agents, workers)] == ([3, 2] if agents == 5 else [2, 2, 2])
     assert sum(counted) == 500 * agents  # the workers' progress reached the parent
     for a, b in zip(one, sharded, strict=True):
         assert all(np.array_equal(x, y) for x, y in zip(_weights(a), _weights(b), strict=True))
@@ -241,7 +241,7 @@ def test_sharded_training_gives_the_bits_of_one_process(agents, workers):
 def test_shards_hold_two_agents_or_more_and_need_one_thread():
     assert [(r.start, r.stop) for r in split(7, 2)] == [(0, 4), (4, 7)]
     assert len(split(3, 2)) == 1 and len(split(1, 8)) == 1 and len(split(96, 2)) == 2
-    assert all(len(r) >= 2 for n in range(2, 40) for w in range(1, 9) for r in split(n, w))
+    assert all(r.count >= 2 for n in range(2, 40) for w in range(1, 9) for r in split(n, w))
     plant = make_plant("first_order")
     with pytest.raises(ConfigError, match="threads must be 1, not 2"):
         train_population([(plant, "table1-1", s) for s in range(4)], threads=2, workers=2, total_steps=2000)

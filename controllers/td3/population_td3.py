@@ -91,11 +91,9 @@ class Rows:
     def slice(self) -> slice:
         return slice(self.start, self.stop)
 
-    def __len__(self) -> int:
-        return self.stop - self.start
-
     @property
     def count(self) -> int:
+        """Agents in the shard."""
         return self.stop - self.start
 
 

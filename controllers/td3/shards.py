@@ -7,10 +7,12 @@ own rows (:class:`~controllers.td3.population_td3.Rows`), and all other arithmet
 each agent comes out bit for bit as it does when the whole group trains in one single-threaded
 process (``tests/test_population.py`` checks it). The shards share nothing while they train.
 
-Why processes and not torch's threads: the networks are tiny (16-32-16), so torch's intra-op
+Why processes beside torch's threads: the networks are tiny (16-32-16), so torch's intra-op
 threads split kernels of a few hundred microseconds each and the Python between kernels, the
 plants' numpy steps included, runs on one core; two single-threaded processes keep both cores on
-whole kernels. ``benchmarks/test_bench_population.py`` measures the two side by side.
+whole kernels, and do not wait for each other at every kernel on a busy machine.
+``benchmarks/test_bench_population.py`` measures the two side by side: on the 2-core development
+machine two workers gave 1.0-1.2 times two threads' agent-steps/s (``docs/performance.md``).
 """
 
 from __future__ import annotations
