@@ -158,9 +158,11 @@ class AgentConfig:
     draws its truth, start, reference and disturbances from the scenario's training stream
     (:data:`scenarios.episodes.TRAINING`) of ``seed`` (:meth:`training_episodes`)."""
     observation: str = "paper"
-    """What the agent observes (:data:`controllers.settings.TD3_OBSERVATIONS`): ``paper``, eq. (3), or
-    ``integral``, that followed by the error's integral (:mod:`controllers.td3.integral`). Hashed only
-    where it is not the paper's, so every agent trained before the option keeps its hash."""
+    """What the agent observes (:data:`controllers.settings.TD3_OBSERVATIONS`): ``paper``, eq. (3);
+    ``integral``, that followed by the error's integral (:mod:`controllers.td3.integral`); or
+    ``increment``, that followed by its previous command, whose change its action then is
+    (:mod:`controllers.td3.increment`). Hashed only where it is not the paper's, so every agent
+    trained before the option keeps its hash."""
 
     def __post_init__(self) -> None:
         set_ = object.__setattr__

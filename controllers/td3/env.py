@@ -159,8 +159,10 @@ class ResponseShapingEnv(gymnasium.Env[np.ndarray, np.ndarray]):
         ``truth``, the drawn parameters, and where it drew a step, impulse, ramp or sequence load
         ``load``, that load's columns (:meth:`scenarios.loads.DrawnLoad.columns`).
     observation : str, optional
-        ``"paper"`` (default) or ``"integral"``: the paper's observation followed by the integral of
-        the error, held while the action is on a bound (:mod:`controllers.td3.integral`).
+        ``"paper"`` (default); ``"integral"``: the paper's observation followed by the integral of
+        the error, held while the action is on a bound (:mod:`controllers.td3.integral`); or
+        ``"increment"``: followed by the previous command, which the action moves
+        (:mod:`controllers.td3.increment`).
 
     Notes
     -----
