@@ -141,7 +141,8 @@ def test_under_a_load_drawn_per_episode_the_incremental_agent_rejects_it():
     """Two seeds of each of the integral and the incremental agent, 20 000 steps under
     ``load-random``, judged on 30 evaluation episodes of it (seed 0, the stream ``bench robust`` draws,
     disjoint from training's) against ``SSE <= 0.5`` %: the incremental agents meet it in most
-    episodes, the integral ones in few (measured once: see the assertion's message)."""
+    episodes, the integral ones in few. Measured once (2 workers, 47 s): increment 30 and 30 of 30,
+    integral 7 and 4 of 30; asserted with room: at least 80 % against at most 50 %."""
     from bench.core.metrics import evaluate
 
     plant, hyper = make_plant("first_order"), TD3Hyperparameters(learning_starts=1000)
