@@ -3,6 +3,7 @@
 - Every test runs with a user store of its own: what a command writes where no store is named goes to
   a temporary folder, never to the user data folder of whoever runs the tests, nor to another test's.
 - ``leaky_tank`` registers, for one test, a plant that no registry or entry point knows.
+- ``constant_load`` writes a scenario file of one constant load from the start, for one test.
 - A test that runs the command line end to end (its body calls ``main(`` of :mod:`bench.cli`, or the
   ``bench`` script) is marked ``cli``, so that ``pytest -m "not cli and not slow"`` is the fast unit
   tier (a ``-m`` on the command line replaces the default ``-m 'not slow'``).
@@ -14,6 +15,7 @@ import dataclasses
 import inspect
 import re
 from collections.abc import Callable, Iterator
+from pathlib import Path
 from typing import Any
 
 import pytest
@@ -57,6 +59,26 @@ def _tank(name: str) -> Plant:
         params={"c": 0.5},
         description="h' = -0.5 h + q",
     )
+
+
+CONSTANT_LOAD = """name = "load-constant"
+description = "a constant load of -30 % of the input bound on the plant input from the start"
+
+[load]
+kind = "step"
+size = -0.3
+relative = true
+time = 0.0
+"""
+
+
+@pytest.fixture
+def constant_load(tmp_path: Path) -> str:
+    """The path (as text) of a scenario file, ``load-constant``: a load of -30 % of the input bound on
+    the plant input from the start, and nothing else."""
+    path = tmp_path / "load-constant.toml"
+    path.write_text(CONSTANT_LOAD)
+    return str(path)
 
 
 @pytest.fixture

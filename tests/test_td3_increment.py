@@ -24,14 +24,6 @@ from plants import make_plant
 from scenarios.episodes import draw_episodes
 from scenarios.library import load_scenario
 
-CONSTANT_LOAD = """name = "load-constant"
-description = "a constant load of -30 % of the input bound on the plant input from the start"
-[load]
-kind = "step"
-size = -0.3
-time = 0.0
-"""
-
 
 def test_the_command_is_the_previous_one_moved_and_clipped_and_is_observed_next():
     plant = make_plant("first_order")
@@ -56,18 +48,16 @@ def test_the_command_is_the_previous_one_moved_and_clipped_and_is_observed_next(
     assert np.all(observer.u == 0.0)  # every episode starts from a zero command
 
 
-def test_the_sb3_environment_and_the_population_issue_the_same_commands(tmp_path):
+def test_the_sb3_environment_and_the_population_issue_the_same_commands(constant_load):
     """Two agents of one group under a constant load, the same actions (some driving the command onto
     a bound): each row of the population's observations and rewards is its own environment's, bit
     for bit, and the environment applied the hand-computed command."""
-    path = tmp_path / "load-constant.toml"
-    path.write_text(CONSTANT_LOAD)
     plant = make_plant("first_order")
     configs = [
         dataclasses.replace(from_preset(plant, "table1-1", seed=s, total_steps=2000), observation="increment")
         for s in (0, 1)
     ]
-    configs = [c.trained_under(load_scenario(str(path)), plant) for c in configs]
+    configs = [c.trained_under(load_scenario(constant_load), plant) for c in configs]
     envs = [make_env(c, plant) for c in configs]
     batch = _Plants(plant, configs, np.random.default_rng(0))
     out = np.zeros((2, batch.observer.observation_size), dtype=np.float32)
@@ -98,14 +88,12 @@ class _Proportional:
 
 
 @pytest.mark.parametrize("observation", ["paper", "increment"])
-def test_an_incremental_policy_settles_a_constant_load_without_offset(tmp_path, observation):
+def test_an_incremental_policy_settles_a_constant_load_without_offset(constant_load, observation):
     """first_order (x' = -2x + 3u, dt 0.05, Euler), r = 0, a constant load d = -0.3 on the input. The
     policy a = g m with g = 0.1 (``m = e' + K e``, K = 4; the sampled loop's poles 0.88 and -0.34).
     Setting the command (paper): at rest e' = 0, so u = g K e and 0 = -2x + 3(u + d) with e = -x give
     e = -3d / (2 + 3 g K) = 0.28125. Moving the command (increment, u' = g STEP / dt m: a PI of gains
     0.4 and 1.6, poles near -1.6 +- 1.5j): at rest the policy's output is zero, so m = 0 and e = 0."""
-    path = tmp_path / "load-constant.toml"
-    path.write_text(CONSTANT_LOAD)
     plant = make_plant("first_order").replace(x0=(0.0,), y_ref=(0.0,))
     config = dataclasses.replace(default_config(plant, 4.0), observation=observation)
     model = build_model(make_env(config, plant), config.hyper, config.seed)
@@ -113,7 +101,7 @@ def test_an_incremental_policy_settles_a_constant_load_without_offset(tmp_path, 
             "seed": config.seed, "model_sha256": ""}  # fmt: skip
     controller = TD3Controller(plant, model, "test", meta, [])
     controller.policy = _Proportional(0.1, m_index=2)  # [x, x_tg, m, m_tg, K(, u)]
-    episode = draw_episodes(load_scenario(str(path)), plant, 600, seed=0, episodes=[0])[0]
+    episode = draw_episodes(load_scenario(constant_load), plant, 600, seed=0, episodes=[0])[0]
     trajectory = simulate(plant, controller, 600, x0=episode.x0, disturbances=episode.disturbances)
     e_end = -trajectory.y[-1, 0]
     if observation == "paper":

@@ -36,15 +36,6 @@ MODELS = Path(__file__).resolve().parents[1] / "models"
 TABLE1_1 = "929da8b8ebf4"
 """The first 12 hex digits of table1-1's hash on first_order (seed 0, population), as the docs and
 the shipped store have named it since configurations were hashed (issue 10)."""
-CONSTANT_LOAD = """name = "load-constant"
-description = "a constant load of -30 % of the input bound on the plant input from the start"
-
-[load]
-kind = "step"
-size = -0.3
-relative = true
-time = 0.0
-"""
 
 
 def test_a_default_configuration_hashes_as_before_the_option():
@@ -142,17 +133,15 @@ def test_the_integral_holds_while_the_command_is_on_a_bound(x0, action, held):
         before, e = _integral(env, obs), -env.state[0]
 
 
-def test_the_sb3_environment_and_the_population_observe_the_same_integral(tmp_path):
+def test_the_sb3_environment_and_the_population_observe_the_same_integral(constant_load):
     """Two agents of one group under a load from the start, the same actions (some on the bounds):
     each row of the population's observations is its own environment's, bit for bit."""
-    path = tmp_path / "load-constant.toml"
-    path.write_text(CONSTANT_LOAD)
     plant = make_plant("first_order")
     configs = [
         dataclasses.replace(from_preset(plant, "table1-1", seed=s, total_steps=2000), observation="integral")
         for s in (0, 1)
     ]
-    configs = [c.trained_under(load_scenario(str(path)), plant) for c in configs]
+    configs = [c.trained_under(load_scenario(constant_load), plant) for c in configs]
     envs = [make_env(c, plant) for c in configs]
     batch = _Plants(plant, configs, np.random.default_rng(0))
     out = np.zeros((2, batch.observer.observation_size), dtype=np.float32)
@@ -282,13 +271,11 @@ def test_under_a_load_drawn_per_episode_the_integral_agent_settles_closer_than_t
     assert 1.5 * np.median(sse["integral"]) < np.median(sse["paper"]), sse
 
 
-def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path, capsys):
+def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path, capsys, constant_load):
     """Both trainers through the command line, a short training under a constant load; the stored
     agents observe the integral, and bench run evaluates them under the library's load-step."""
     from bench.cli import main
 
-    path = tmp_path / "load-constant.toml"
-    path.write_text(CONSTANT_LOAD)
     store = tmp_path / "store"
     for trainer in ("population", "sb3"):
         overrides = ["observation=integral", "learning_starts=1000", "episode.steps=200"]
@@ -299,11 +286,11 @@ def test_bench_train_and_run_an_integral_agent_under_a_load_end_to_end(tmp_path,
             store=store,
             overrides=overrides,
             trainer=trainer,
-            scenario=str(path),
+            scenario=constant_load,
         )
         args = ["train", "--plant", "first_order", "--seed", "0", "--steps", "1100", "--trainer", trainer]
         sets = [word for item in overrides for word in ("--set", item)]
-        assert main([*args, *sets, "--scenario", str(path), "--store", str(store), "--no-progress"]) == 0
+        assert main([*args, *sets, "--scenario", constant_load, "--store", str(store), "--no-progress"]) == 0
         assert request.key.label in capsys.readouterr().out
         meta = ModelStore(store).metadata(request.key)
         assert meta["agent"]["observation"] == "integral" and meta["agent_hash"] == request.config.hash()

@@ -166,9 +166,9 @@ class TD3Controller:
             "model_sha256": metadata["model_sha256"],
             "training_steps": metadata.get("steps"),
             "training_scenario": scenario_label(agent.get("scenario"), plant.name),
+            # recorded only where it is not the paper's, as the hash holds it
+            **({} if observation_of(agent) == "paper" else {"observation": observation_of(agent)}),
         }
-        if observation_of(agent) != "paper":  # recorded only where it is not the paper's (as the hash)
-            self.design = {**self.design, "observation": observation_of(agent)}
         self._plant = plant
         self._observer = ErrorObserver(plant, K, observer_class(observation_of(agent)))
         self.policy = ActorNetwork(model)

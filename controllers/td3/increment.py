@@ -32,7 +32,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from controllers.td3.observation import BatchErrorObserver
+from controllers.td3.observation import BatchAugmentedObserver
 from plants import Plant
 
 STEP = 0.2
@@ -41,35 +41,23 @@ range, so a command crosses its range in 10 samples. Part of what ``"increment"`
 trained with another step is another design, under another name."""
 
 
-class BatchIncrementObserver(BatchErrorObserver):
+class BatchIncrementObserver(BatchAugmentedObserver):
     """:class:`~controllers.td3.observation.BatchErrorObserver`'s observation followed by the previous
     normalised command ``u`` (B, n_u), whose change the action is (:meth:`command`).
-
-    Attributes
-    ----------
-    u : ndarray, shape (B, n_u)
-        The command of the latest :meth:`command` (zero after :meth:`reset`), normalised.
     """
 
     def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray) -> None:
-        super().__init__(plant, K)
-        self._paper = self.observation_size
-        self.observation_size = self._paper + plant.n_u
-        self.u = np.zeros((self.batch_size, plant.n_u))
+        super().__init__(plant, K, plant.n_u)
 
-    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """First observations, with ``u = 0``; see :meth:`BatchErrorObserver.reset`."""
-        self.u = np.zeros_like(self.u)
-        return super().reset(x, r, out)
+    @property
+    def u(self) -> np.ndarray:
+        """The command of the latest :meth:`command` (zero after :meth:`reset`), normalised, (B, n_u):
+        the observation's last part."""
+        return self.extra
 
-    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Observations (B, observation_size) at ``x`` for ``r``, ``u`` last; see
-        :meth:`BatchErrorObserver.observe`."""
-        if out is None:
-            out = np.empty((self.batch_size, self.observation_size), dtype=np.float32)
-        super().observe(x, r, out[:, : self._paper])
-        out[:, self._paper :] = self.u
-        return out
+    @u.setter
+    def u(self, value: np.ndarray) -> None:
+        self.extra = value
 
     def command(self, action: np.ndarray) -> np.ndarray:
         """The normalised commands (B, n_u): the previous ones moved by ``STEP`` times the actions

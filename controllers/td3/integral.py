@@ -52,7 +52,7 @@ import numpy as np
 from common import validate
 from controllers.settings import TD3_OBSERVATIONS
 from controllers.td3.increment import BatchIncrementObserver
-from controllers.td3.observation import BatchErrorObserver
+from controllers.td3.observation import BatchAugmentedObserver, BatchErrorObserver
 from plants import Plant
 
 AT_BOUND = 1e-6
@@ -69,7 +69,7 @@ def on_bound(action: np.ndarray) -> np.ndarray:
     return np.abs(np.asarray(action, dtype=float)) >= 1.0 - AT_BOUND
 
 
-class BatchIntegralObserver(BatchErrorObserver):
+class BatchIntegralObserver(BatchAugmentedObserver):
     """:class:`~controllers.td3.observation.BatchErrorObserver`'s observation followed by ``z`` (B, n_y).
 
     The batch axis leads, as there; row ``b`` is the observation of agent ``b`` alone (an
@@ -81,32 +81,20 @@ class BatchIntegralObserver(BatchErrorObserver):
     ----------
     plant, K
         As :class:`~controllers.td3.observation.BatchErrorObserver`.
-
-    Attributes
-    ----------
-    z : ndarray, shape (B, n_y)
-        The error integrals of the latest observation (output units times seconds).
     """
 
     def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray) -> None:
-        super().__init__(plant, K)
-        self._paper = self.observation_size
-        self.observation_size = self._paper + plant.n_y
-        self.z = np.zeros((self.batch_size, plant.n_y))
+        super().__init__(plant, K, plant.n_y)
 
-    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """First observations, with ``z = 0``; see :meth:`BatchErrorObserver.reset`."""
-        self.z = np.zeros_like(self.z)
-        return super().reset(x, r, out)
+    @property
+    def z(self) -> np.ndarray:
+        """The error integrals of the latest observation, (B, n_y), in output units times seconds:
+        the observation's last part."""
+        return self.extra
 
-    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        """Observations (B, observation_size) at ``x`` for ``r``, ``z`` last; see
-        :meth:`BatchErrorObserver.observe`."""
-        if out is None:
-            out = np.empty((self.batch_size, self.observation_size), dtype=np.float32)
-        super().observe(x, r, out[:, : self._paper])
-        out[:, self._paper :] = self.z
-        return out
+    @z.setter
+    def z(self, value: np.ndarray) -> None:
+        self.extra = value
 
     def integrate(self, action: np.ndarray) -> None:
         """Integrate the latest observation's error over one sample, for the normalised actions

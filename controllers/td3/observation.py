@@ -207,6 +207,33 @@ class BatchErrorObserver:
         out[:, offset + self._cos_dst + 1] = np.sin(th)
 
 
+class BatchAugmentedObserver(BatchErrorObserver):
+    """:class:`BatchErrorObserver`'s observation followed by ``width`` entries per agent of a state
+    the observer keeps, :attr:`extra` (B, width), zero at every :meth:`reset`: the error's integral
+    (:class:`controllers.td3.integral.BatchIntegralObserver`) or the previous command
+    (:class:`controllers.td3.increment.BatchIncrementObserver`), each of which updates it."""
+
+    def __init__(self, plant: Plant, K: Sequence[float] | np.ndarray, width: int) -> None:
+        super().__init__(plant, K)
+        self._paper = self.observation_size
+        self.observation_size = self._paper + width
+        self.extra = np.zeros((self.batch_size, width))
+
+    def reset(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """First observations, with :attr:`extra` zero; see :meth:`BatchErrorObserver.reset`."""
+        self.extra = np.zeros_like(self.extra)
+        return super().reset(x, r, out)
+
+    def observe(self, x: np.ndarray, r: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Observations (B, observation_size) at ``x`` for ``r``, :attr:`extra` last; see
+        :meth:`BatchErrorObserver.observe`."""
+        if out is None:
+            out = np.empty((self.batch_size, self.observation_size), dtype=np.float32)
+        super().observe(x, r, out[:, : self._paper])
+        out[:, self._paper :] = self.extra
+        return out
+
+
 class ErrorObserver:
     """Builds the paper's observation from ``(x, r)`` and keeps ``e_{k-1}`` for the finite difference.
 
